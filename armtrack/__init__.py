@@ -1,0 +1,28 @@
+"""armtrack: shoulder and elbow joint angles from two wearable inertial sensors.
+
+Notebook use::
+
+    import armtrack
+    cfg = armtrack.load_config("configs/default.toml")
+    angles = armtrack.track("recording.h5", cfg)      # pandas.DataFrame
+
+Heavy modules (Pinocchio, numba) load on first use, not at import.
+"""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"
+
+__all__ = ["__version__", "load_config", "track", "calibrate"]
+
+
+def __getattr__(name: str):
+    if name == "load_config":
+        from .io.configfile import load_config
+
+        return load_config
+    if name in ("track", "calibrate"):
+        from . import api
+
+        return getattr(api, name)
+    raise AttributeError(f"module 'armtrack' has no attribute {name!r}")

@@ -1,0 +1,229 @@
+"""Still-period calibration: gyro biases and mounting tilt.
+
+During the still period at the start of a recording (``[calibration] duration_s``,
+the arm held in ``initial_pose_deg``) each gyroscope reads only its bias plus
+noise, and each accelerometer reads gravity (+9.81 m/s^2 along the world's up
+axis, expressed in the sensor frame).
+
+What a still pose can tell, and what it cannot:
+
+* the **gyro bias** of each sensor: the mean gyro reading (to about
+  sigma / sqrt(N): ~0.1 deg/s for 3 s at 128 Hz with the paper's noise);
+* the **tilt** of each sensor: the direction of gravity in the sensor frame. The
+  mounting R_segment_sensor is rotated by the smallest rotation that makes the
+  predicted gravity direction (model at the initial pose) agree with the
+  measured one;
+* **not** the rotation of a sensor about the vertical: with the arm hanging that
+  is its rotation about the segment's long axis, which acts as a constant
+  shoulder-rotation (upper arm) or pronation (forearm) offset. It stays as given
+  in the config (see PHYSICS-NOTES.md, item 3).
+
+The period must really be still: each sensor's gyro and accelerometer spread
+per axis and its mean |acc| are checked against ``gyro_still_std``,
+``accel_still_std`` and ``gravity_tolerance``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .config import GRAVITY, Config, SensorConfig
+from .errors import CalibrationError
+from .model import ArmModel
+from .recording import Recording
+
+SENSOR_NAMES = ("upper_arm", "forearm")
+
+
+@dataclass(frozen=True)
+class SensorCalibration:
+    """Calibration of one IMU.
+
+    gyro_bias: (3,) rad/s in the sensor frame; mounting: (3, 3) refined R_segment_sensor;
+    tilt_correction_deg: angle of the refinement; gyro_std: (3,) rad/s, acc_std: (3,) m/s^2
+    spread over the still period; acc_norm: m/s^2, |mean acc|.
+    """
+
+    gyro_bias: np.ndarray
+    mounting: np.ndarray
+    tilt_correction_deg: float
+    gyro_std: np.ndarray
+    acc_std: np.ndarray
+    acc_norm: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "gyro_bias_rad_s": [float(v) for v in self.gyro_bias],
+            "mounting": [[float(v) for v in row] for row in self.mounting],
+            "tilt_correction_deg": float(self.tilt_correction_deg),
+            "gyro_std_rad_s": [float(v) for v in self.gyro_std],
+            "acc_std_m_s2": [float(v) for v in self.acc_std],
+            "acc_norm_m_s2": float(self.acc_norm),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> SensorCalibration:
+        return cls(
+            gyro_bias=np.asarray(d["gyro_bias_rad_s"], dtype=float).reshape(3),
+            mounting=np.asarray(d["mounting"], dtype=float).reshape(3, 3),
+            tilt_correction_deg=float(d["tilt_correction_deg"]),
+            gyro_std=np.asarray(d["gyro_std_rad_s"], dtype=float).reshape(3),
+            acc_std=np.asarray(d["acc_std_m_s2"], dtype=float).reshape(3),
+            acc_norm=float(d["acc_norm_m_s2"]),
+        )
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Result of :func:`calibrate`: both sensors, the pose used, where it came from."""
+
+    upper_arm: SensorCalibration
+    forearm: SensorCalibration
+    initial_pose_deg: tuple[float, ...]
+    start_s: float  # time_s of the still period's first sample
+    duration_s: float
+    n_samples: int
+    source: dict[str, Any] = field(default_factory=dict)  # input file identity
+
+    def sensor(self, name: str) -> SensorCalibration:
+        return getattr(self, name)
+
+    def apply_to_config(self, config: Config) -> Config:
+        """The config with the refined mountings (used to build the tracking model)."""
+        from dataclasses import replace
+
+        sensors = config.sensors
+        new = {}
+        for name in SENSOR_NAMES:
+            s: SensorConfig = getattr(sensors, name)
+            R = self.sensor(name).mounting
+            new[name] = replace(s, mounting=tuple(tuple(float(v) for v in row) for row in R))
+        return replace(config, sensors=replace(sensors, **new))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "format": "armtrack-calibration",
+            "format_version": 1,
+            "initial_pose_deg": [float(v) for v in self.initial_pose_deg],
+            "still_period": {"start_s": self.start_s, "duration_s": self.duration_s,
+                             "n_samples": self.n_samples},
+            "sensors": {n: self.sensor(n).to_dict() for n in SENSOR_NAMES},
+            "input": self.source,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Calibration:
+        sp = d["still_period"]
+        return cls(
+            upper_arm=SensorCalibration.from_dict(d["sensors"]["upper_arm"]),
+            forearm=SensorCalibration.from_dict(d["sensors"]["forearm"]),
+            initial_pose_deg=tuple(float(v) for v in d["initial_pose_deg"]),
+            start_s=float(sp["start_s"]), duration_s=float(sp["duration_s"]),
+            n_samples=int(sp["n_samples"]), source=dict(d.get("input", {})),
+        )
+
+
+def rotation_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(3, 3) the smallest rotation R with R @ u_hat = v_hat (u, v: (3,), any length)."""
+    a = np.asarray(u, float) / np.linalg.norm(u)
+    b = np.asarray(v, float) / np.linalg.norm(v)
+    axis = np.cross(a, b)
+    s = np.linalg.norm(axis)
+    c = float(np.dot(a, b))
+    if s < 1e-12:
+        if c > 0:
+            return np.eye(3)
+        # opposite: rotate by pi about any axis perpendicular to a
+        perp = np.cross(a, [1.0, 0.0, 0.0])
+        if np.linalg.norm(perp) < 1e-6:
+            perp = np.cross(a, [0.0, 1.0, 0.0])
+        k = perp / np.linalg.norm(perp)
+        return 2.0 * np.outer(k, k) - np.eye(3)
+    k = axis / s
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    angle = np.arctan2(s, c)
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * (K @ K)
+
+
+def still_window(recording: Recording, duration_s: float) -> slice:
+    """Sample indices of the still period: the first ``duration_s`` seconds of the overlap."""
+    n = int(round(duration_s / recording.dt))
+    return slice(0, n)
+
+
+def calibrate(recording: Recording, config: Config,
+              initial_pose_deg: np.ndarray | None = None,
+              start_s: float | None = None) -> Calibration:
+    """Estimate gyro biases and refine mounting tilt on the still period.
+
+    recording: the two arm sensors on a common time base; config: nominal geometry and
+    thresholds; initial_pose_deg: (5,) deg, the pose held (default: the config's);
+    start_s: where the still period starts (default: the first sample). Raises
+    :class:`CalibrationError` if the period is too short or not still.
+    """
+    cal = config.calibration
+    pose = np.asarray(cal.initial_pose_deg if initial_pose_deg is None else initial_pose_deg,
+                      dtype=float).reshape(5)
+    n_need = int(round(cal.duration_s / recording.dt))
+    i0 = 0 if start_s is None else int(np.searchsorted(recording.time_s, start_s - 1e-9))
+    if len(recording) - i0 < n_need:
+        raise CalibrationError(
+            f"the recording holds {(len(recording) - i0) * recording.dt:.2f} s from the still "
+            f"period's start, shorter than the {cal.duration_s:g} s still period "
+            "([calibration] duration_s); record a longer still period or lower duration_s",
+            recording.source)
+    win = slice(i0, i0 + n_need)
+    model = ArmModel(config)
+    q0 = np.deg2rad(pose)
+    zero = np.zeros(5)
+    predicted = model.measure(q0[None], zero[None], zero[None])[0]  # (12,) at rest
+    sensors = {}
+    for k, name in enumerate(SENSOR_NAMES):
+        s = getattr(recording, name)
+        gyro = s.gyro[win]
+        acc = s.acc[win]
+        valid = np.isfinite(gyro).all(axis=1) & np.isfinite(acc).all(axis=1)
+        if valid.sum() < max(10, 0.8 * n_need):
+            raise CalibrationError(
+                f"{name} sensor has only {int(valid.sum())} of {n_need} samples in the still "
+                "period; the calibration needs at least 80 % of them", recording.source)
+        gyro = gyro[valid]
+        acc = acc[valid]
+        g_std = gyro.std(axis=0)
+        a_std = acc.std(axis=0)
+        a_mean = acc.mean(axis=0)
+        a_norm = float(np.linalg.norm(a_mean))
+        t_start = float(recording.time_s[win.start])
+        where = f"in the still period ({t_start:.2f}-{t_start + cal.duration_s:.2f} s)"
+        if g_std.max() > cal.gyro_still_std:
+            raise CalibrationError(
+                f"the {name} sensor moved {where}: gyro spread {np.rad2deg(g_std.max()):.1f} "
+                f"deg/s (limit {np.rad2deg(cal.gyro_still_std):.1f} deg/s, "
+                "[calibration] gyro_still_std); record a still period, calibrate on another "
+                "recording (--calibration), or raise the limit", recording.source)
+        if a_std.max() > cal.accel_still_std:
+            raise CalibrationError(
+                f"the {name} sensor moved {where}: accelerometer spread {a_std.max():.2f} "
+                f"m/s^2 (limit {cal.accel_still_std:g}, [calibration] accel_still_std); "
+                "record a still period or calibrate on another recording", recording.source)
+        if abs(a_norm - GRAVITY) > cal.gravity_tolerance:
+            raise CalibrationError(
+                f"the {name} accelerometer reads |acc| = {a_norm:.2f} m/s^2 {where}, expected "
+                f"{GRAVITY} +- {cal.gravity_tolerance:g}; check the units (m/s^2, not g) and "
+                "that the sensor was still", recording.source)
+        bias = gyro.mean(axis=0)
+        sc: SensorConfig = getattr(config.sensors, name)
+        up_pred = predicted[6 * k + 3: 6 * k + 6]  # specific force at rest, sensor frame
+        R_corr = rotation_between(a_mean, up_pred)  # R_corr @ measured = predicted
+        mounting = sc.R @ R_corr
+        tilt = float(np.rad2deg(np.arccos(np.clip((np.trace(R_corr) - 1) / 2, -1, 1))))
+        sensors[name] = SensorCalibration(gyro_bias=bias, mounting=mounting,
+                                          tilt_correction_deg=tilt, gyro_std=g_std,
+                                          acc_std=a_std, acc_norm=a_norm)
+    return Calibration(upper_arm=sensors["upper_arm"], forearm=sensors["forearm"],
+                       initial_pose_deg=tuple(float(v) for v in pose),
+                       start_s=float(recording.time_s[win.start]), duration_s=cal.duration_s,
+                       n_samples=n_need, source=dict(recording.identity))

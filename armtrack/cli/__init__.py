@@ -1,0 +1,70 @@
+"""Command-line interface: parses options, calls the library, maps errors to exit codes.
+
+Each command lives in its own module ``armtrack.cli.cmd_<name>`` exposing a click
+command named ``command``. Only modules that exist are registered, so ``--help``
+lists only commands that work.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import sys
+import traceback
+
+import click
+
+from .. import __version__
+from ..errors import ArmtrackError
+
+_COMMANDS = ("simulate", "calibrate", "track", "compare", "summarize", "batch", "import",
+             "optical")
+
+
+class _Group(click.Group):
+    """A click group whose commands turn ArmtrackError into one line and exit 2."""
+
+    def invoke(self, ctx: click.Context):
+        try:
+            return super().invoke(ctx)
+        except ArmtrackError as exc:
+            abort(exc, debug=bool(ctx.obj and ctx.obj.get("debug")))
+
+
+def abort(exc: BaseException, debug: bool = False) -> None:
+    """The one error path: one line on stderr ('armtrack: error: ...'), exit code 2.
+
+    With ``--debug`` the traceback is printed first.
+    """
+    if debug:
+        traceback.print_exception(exc)
+    msg = str(exc).replace("\n", " ")
+    click.echo(f"armtrack: error: {msg}", err=True)
+    sys.exit(getattr(exc, "exit_code", 2))
+
+
+@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, "--version", prog_name="armtrack")
+@click.option("--debug", is_flag=True, help="Show the full traceback of an error.")
+@click.pass_context
+def main(ctx: click.Context, debug: bool) -> None:
+    """armtrack: shoulder and elbow joint angles from two wearable inertial sensors.
+
+    A 5-DOF arm model (Pinocchio) and an unscented Kalman filter, after
+    El-Gohary & McNames (IEEE TBME 2012). Exit codes: 0 success, 1 some work
+    failed (batch), 2 bad input, config or usage.
+    """
+    ctx.ensure_object(dict)
+    ctx.obj["debug"] = debug
+
+
+def _register() -> None:
+    for name in _COMMANDS:
+        mod_name = f"{__name__}.cmd_{name}"
+        if importlib.util.find_spec(mod_name) is None:
+            continue
+        mod = importlib.import_module(mod_name)
+        main.add_command(mod.command, name=name)
+
+
+_register()

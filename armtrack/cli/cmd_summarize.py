@@ -1,0 +1,65 @@
+"""``armtrack summarize``: agreement across recordings (means and spreads per angle)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import click
+
+from ..errors import InputError
+
+_REQUIRED = ("angles", "clock_offset_s", "offsets_deg", "excluded_fraction")
+
+
+@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+@click.argument("report_dirs", nargs=-1, required=True,
+                type=click.Path(path_type=Path), metavar="REPORT_DIR...")
+@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False, path_type=Path),
+              default=None, metavar="OUT_DIR",
+              help="Write summary.md and summary.csv here (without it, only print the table).")
+def command(report_dirs: tuple[Path, ...], out_dir: Path | None) -> None:
+    """Mean ± SD across recordings of each angle's RMSE, r, peak error, bias and MAE.
+
+    Each REPORT_DIR is the output of `armtrack compare -o` (its report.json is read; a
+    report.json path is accepted too). Like the seed paper's Tables II and III: one row
+    per angle, and one per task and angle where the reports have tasks.
+    """
+    from ..io.atomic import atomic_write
+    from ..reporting.tables import summarize_reports, summary_csv, summary_markdown
+
+    labels = [str(d) for d in report_dirs]
+    reports = [read_report(d) for d in report_dirs]
+    summary = summarize_reports(reports)
+    md = summary_markdown(summary, labels, reports)
+    click.echo(md, nl=False)
+    if out_dir is not None:
+        with atomic_write(out_dir / "summary.csv", "w", encoding="utf-8", newline="") as fh:
+            fh.write(summary_csv(summary))
+        with atomic_write(out_dir / "summary.md", "w", encoding="utf-8") as fh:
+            fh.write(md)
+        click.echo(f"wrote summary.md and summary.csv to {out_dir}")
+
+
+def read_report(path: Path) -> dict[str, Any]:
+    """The report.json of a report directory (or the file itself), with its keys checked."""
+    file = path / "report.json" if path.is_dir() else path
+    try:
+        text = file.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        what = "no report.json in this directory" if path.is_dir() else "not found"
+        raise InputError(f"{what} (expected the output folder of `armtrack compare -o`)",
+                         path) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"cannot read: {exc}", file) from None
+    try:
+        report = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"not valid JSON: {exc}", file) from None
+    missing = [k for k in _REQUIRED if not isinstance(report, dict) or k not in report]
+    if missing or not isinstance(report["angles"], dict):
+        raise InputError(
+            f"not an armtrack compare report: missing {', '.join(missing) or 'angles'}", file
+        )
+    return report

@@ -1,0 +1,125 @@
+"""Options and helpers shared by several commands."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from contextlib import contextmanager
+from pathlib import Path
+
+import click
+import numpy as np
+
+from ..config import ANGLE_COLUMNS, Config
+from ..errors import InputError, UsageError
+
+config_option = click.option(
+    "-c", "--config", "config_path", type=click.Path(dir_okay=False, path_type=Path),
+    default=None, help="TOML config (keys not given come from the defaults).")
+
+pose_options = [
+    click.option("--initial-pose-deg", "initial_pose", default=None, metavar="A,B,C,D,E",
+                 help="Pose held in the still period: five angles in contract order, deg "
+                      "(default: [calibration] initial_pose_deg)."),
+    click.option("--initial-pose-from", "initial_pose_from", default=None,
+                 type=click.Path(dir_okay=False, path_type=Path), metavar="OPTICAL.csv",
+                 help="Take the pose from an optical CSV: mean of each angle over the still "
+                      "period (angles it lacks come from the config)."),
+]
+
+
+def add_options(options):
+    def deco(f):
+        for o in reversed(options):
+            f = o(f)
+        return f
+    return deco
+
+
+def parse_pose(text: str) -> np.ndarray:
+    """'a,b,c,d,e' -> (5,) deg; anything else is a UsageError."""
+    parts = [p for p in text.replace(" ", "").split(",") if p != ""]
+    try:
+        vals = np.array([float(p) for p in parts])
+    except ValueError:
+        raise UsageError(f"--initial-pose-deg must be five numbers separated by commas, got "
+                         f"{text!r}") from None
+    if vals.size != 5 or not np.all(np.isfinite(vals)):
+        raise UsageError(f"--initial-pose-deg must be five finite numbers (flexion, abduction, "
+                         f"rotation, elbow, pronation), got {text!r}")
+    return vals
+
+
+def pose_from_optical(path: Path, t0: float, duration_s: float,
+                      default_deg: np.ndarray) -> np.ndarray:
+    """(5,) deg: mean optical angle over [t0, t0 + duration_s) per column, else the default.
+
+    When the optical file has no row in that window, its first 0.25 s are used.
+    """
+    from ..io.csvfiles import read_optical_csv
+
+    df = read_optical_csv(path)
+    t = df["time_s"].to_numpy()
+    sel = (t >= t0) & (t < t0 + duration_s)
+    if not sel.any():
+        sel = t < t[0] + 0.25
+    if t[sel].size == 0 or t[0] > t0 + duration_s + 5.0:
+        raise InputError(f"no optical rows in the still period {t0:.2f}-{t0 + duration_s:.2f} s "
+                         "(is it on the recording's clock?)", path)
+    pose = np.asarray(default_deg, dtype=float).copy()
+    for i, c in enumerate(ANGLE_COLUMNS):
+        if c in df.columns:
+            v = df[c].to_numpy()[sel]
+            v = v[np.isfinite(v)]
+            if v.size:
+                pose[i] = float(v.mean())
+    return pose
+
+
+def resolve_pose(config: Config, initial_pose: str | None, initial_pose_from: Path | None,
+                 t0: float) -> np.ndarray | None:
+    """The pose the user asked for, or None (= the config's / the calibration's)."""
+    if initial_pose and initial_pose_from:
+        raise UsageError("give either --initial-pose-deg or --initial-pose-from, not both")
+    if initial_pose:
+        return parse_pose(initial_pose)
+    if initial_pose_from:
+        return pose_from_optical(initial_pose_from, t0, config.calibration.duration_s,
+                                 np.asarray(config.calibration.initial_pose_deg))
+    return None
+
+
+def load_config_option(path: Path | None) -> Config:
+    from ..io.configfile import load_config
+
+    return load_config(path)
+
+
+@contextmanager
+def progress_bar(description: str, enabled: bool | None = None):
+    """Yield a callback progress(done, total); a rich bar only when stderr is a terminal."""
+    if enabled is None:
+        enabled = sys.stderr.isatty()
+    if not enabled:
+        yield None
+        return
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    with Progress(TextColumn("{task.description}"), BarColumn(),
+                  TextColumn("{task.percentage:>3.0f}%"), TimeRemainingColumn(),
+                  console=Console(stderr=True), transient=True) as prog:
+        task = prog.add_task(description, total=None)
+
+        def update(done: int, total: int) -> None:
+            prog.update(task, completed=done, total=total)
+
+        yield update
+
+
+def default_output(rec: Path, suffix: str) -> Path:
+    """REC.h5 -> ./REC<suffix> (in the current directory)."""
+    return Path.cwd() / (rec.stem + suffix)
+
+
+ProgressFn = Callable[[int, int], None]

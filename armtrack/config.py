@@ -1,0 +1,313 @@
+"""Configuration: frozen dataclasses, defaults, validation.
+
+The contract (``CONTRACT.md`` section 3) fixes the schema. A user's file may
+give only some keys; the rest come from :func:`default_dict` for the arm side
+the user chose (labels, sensor positions and mountings differ between the right
+and the left arm). Reading TOML files is :mod:`armtrack.io.configfile`'s job;
+this module only turns nested dicts into validated objects.
+
+Keys beyond the contract (all optional, documented in the README):
+``[filter]``: ``initial_angle_sd_deg``, ``initial_rate_sd_deg_s``,
+``initial_accel_sd_deg_s2``, ``gate_sigma``, ``gyro_bias_states``, ``bias_walk_var``,
+``initial_bias_sd_deg_s``;
+``[calibration]``: ``gyro_still_std``, ``accel_still_std``, ``gravity_tolerance``.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from .errors import ConfigError
+
+ANGLE_COLUMNS = (
+    "shoulder_flexion_deg",
+    "shoulder_abduction_deg",
+    "shoulder_rotation_deg",
+    "elbow_flexion_deg",
+    "forearm_pronation_deg",
+)
+N_ANGLES = 5
+GRAVITY = 9.81  # m/s^2, magnitude; gravity points along -y of the thorax frame
+
+_RIGHT_MOUNT = [[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
+_LEFT_MOUNT = [[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]
+
+
+def default_dict(side: str = "right") -> dict[str, Any]:
+    """The built-in defaults for one arm side, as the nested dict a TOML file would give.
+
+    ``configs/default.toml`` and ``configs/left.toml`` spell out the same values
+    (a test checks that they agree).
+    """
+    s = 1.0 if side == "right" else -1.0
+    name = "Right" if side == "right" else "Left"
+    mount = _RIGHT_MOUNT if side == "right" else _LEFT_MOUNT
+    return {
+        "arm": {"side": side, "upper_arm_length": 0.30, "forearm_length": 0.26},
+        "sensors": {
+            "upper_arm": {
+                "label": f"{name} Upper Arm",
+                "position": [0.0, -0.15, s * 0.045],
+                "mounting": copy.deepcopy(mount),
+            },
+            "forearm": {
+                "label": f"{name} Wrist",
+                "position": [0.0, -0.234, s * 0.03],
+                "mounting": copy.deepcopy(mount),
+            },
+        },
+        "filter": {
+            "process_noise_var": 1.0,
+            "gyro_noise_var": 0.001,
+            "accel_noise_var": 0.01,
+            "alpha": 1.0,
+            "initial_angle_sd_deg": 2.0,
+            "initial_rate_sd_deg_s": 5.0,
+            "initial_accel_sd_deg_s2": 50.0,
+            "gate_sigma": 0.0,
+            "gyro_bias_states": True,
+            "bias_walk_var": 1e-8,
+            "initial_bias_sd_deg_s": 0.0,
+        },
+        "calibration": {
+            "duration_s": 3.0,
+            "initial_pose_deg": [0.0, 0.0, 0.0, 0.0, 0.0],
+            "gyro_still_std": 0.1,
+            "accel_still_std": 0.5,
+            "gravity_tolerance": 0.6,
+        },
+    }
+
+
+@dataclass(frozen=True)
+class ArmConfig:
+    side: str  # "right" | "left"
+    upper_arm_length: float  # m, shoulder centre -> elbow centre
+    forearm_length: float  # m, elbow centre -> wrist centre
+
+    @property
+    def sign(self) -> float:
+        """+1 for the right arm, -1 for the left (the mirror of the contract)."""
+        return 1.0 if self.side == "right" else -1.0
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    label: str
+    position: tuple[float, float, float]  # m, in the segment frame (H or F)
+    mounting: tuple[tuple[float, float, float], ...]  # R_segment_sensor, row by row
+
+    @property
+    def R(self) -> np.ndarray:
+        """(3, 3) R_segment_sensor: v_segment = R @ v_sensor."""
+        return np.array(self.mounting, dtype=float)
+
+    @property
+    def p(self) -> np.ndarray:
+        """(3,) m, sensor position in its segment frame."""
+        return np.array(self.position, dtype=float)
+
+
+@dataclass(frozen=True)
+class SensorsConfig:
+    upper_arm: SensorConfig
+    forearm: SensorConfig
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    process_noise_var: float  # (rad/s^2)^2, drives the joint angular accelerations
+    gyro_noise_var: float  # (rad/s)^2
+    accel_noise_var: float  # (m/s^2)^2
+    alpha: float  # AR(1) coefficient of the angular accelerations, 0..1
+    initial_angle_sd_deg: float  # one sigma of the initial angles
+    initial_rate_sd_deg_s: float  # one sigma of the initial angular rates
+    initial_accel_sd_deg_s2: float  # one sigma of the initial angular accelerations
+    gate_sigma: float  # robust update: inflate R for residuals beyond this many sigma (0 = off)
+    gyro_bias_states: bool  # estimate both gyros' residual biases as random-walk states
+    bias_walk_var: float  # (rad/s)^2 per s, random walk of the gyro biases
+    initial_bias_sd_deg_s: float  # one sigma of the residual bias after calibration (0 = from
+    # the calibration's own statistics: gyro noise sd / sqrt(still samples))
+
+
+@dataclass(frozen=True)
+class CalibrationConfig:
+    duration_s: float  # still period at the start, s
+    initial_pose_deg: tuple[float, float, float, float, float]  # contract order
+    gyro_still_std: float  # rad/s, largest gyro std per axis accepted as still
+    accel_still_std: float  # m/s^2, largest accelerometer std per axis accepted as still
+    gravity_tolerance: float  # m/s^2, largest | |acc| - 9.81 | accepted
+
+
+@dataclass(frozen=True)
+class Config:
+    arm: ArmConfig
+    sensors: SensorsConfig
+    filter: FilterConfig
+    calibration: CalibrationConfig
+    source: str = "<defaults>"  # where the values came from, for messages
+
+    def to_dict(self) -> dict[str, Any]:
+        """Nested plain dict (TOML/JSON-able) of every value, without ``source``."""
+        d = asdict(self)
+        d.pop("source")
+        for s in ("upper_arm", "forearm"):
+            d["sensors"][s]["position"] = list(d["sensors"][s]["position"])
+            d["sensors"][s]["mounting"] = [list(r) for r in d["sensors"][s]["mounting"]]
+        d["calibration"]["initial_pose_deg"] = list(d["calibration"]["initial_pose_deg"])
+        return d
+
+    def replace(self, **sections: Any) -> Config:
+        """A copy with whole sections replaced (dataclasses.replace on the top level)."""
+        from dataclasses import replace
+
+        return replace(self, **sections)
+
+
+def _merge(base: dict, user: dict, path: str, source: str) -> dict:
+    """Recursively merge ``user`` over ``base``; unknown keys are errors naming the key path."""
+    out = copy.deepcopy(base)
+    for key, value in user.items():
+        key_path = f"{path}.{key}" if path else key
+        if key not in base:
+            known = ", ".join(sorted(base))
+            raise ConfigError(
+                f"unknown key '{key_path}' (known keys here: {known}); remove or rename it",
+                source,
+            )
+        if isinstance(base[key], dict):
+            if not isinstance(value, dict):
+                raise ConfigError(
+                    f"'{key_path}' must be a table ([{key_path}]), got {type(value).__name__}",
+                    source,
+                )
+            out[key] = _merge(base[key], value, key_path, source)
+        else:
+            out[key] = value
+    return out
+
+
+def _number(d: dict, key: str, path: str, source: str, *, positive: bool = False,
+            lo: float | None = None, hi: float | None = None, nonneg: bool = False) -> float:
+    v = d[key]
+    key_path = f"{path}.{key}"
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ConfigError(f"'{key_path}' must be a number, got {v!r}", source)
+    v = float(v)
+    if not math.isfinite(v):
+        raise ConfigError(f"'{key_path}' must be finite, got {v!r}", source)
+    if positive and v <= 0:
+        raise ConfigError(f"'{key_path}' must be > 0, got {v!r}", source)
+    if nonneg and v < 0:
+        raise ConfigError(f"'{key_path}' must be >= 0, got {v!r}", source)
+    if lo is not None and v < lo or hi is not None and v > hi:
+        raise ConfigError(f"'{key_path}' must be between {lo} and {hi}, got {v!r}", source)
+    return v
+
+
+def _boolean(d: dict, key: str, path: str, source: str) -> bool:
+    v = d[key]
+    if not isinstance(v, bool):
+        raise ConfigError(f"'{path}.{key}' must be true or false, got {v!r}", source)
+    return v
+
+
+def _vector(v: Any, n: int, key_path: str, source: str) -> tuple[float, ...]:
+    if not isinstance(v, (list, tuple)) or len(v) != n:
+        raise ConfigError(f"'{key_path}' must be a list of {n} numbers, got {v!r}", source)
+    out = []
+    for x in v:
+        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+            raise ConfigError(f"'{key_path}' must hold {n} finite numbers, got {v!r}", source)
+        out.append(float(x))
+    return tuple(out)
+
+
+def _rotation(v: Any, key_path: str, source: str) -> tuple[tuple[float, float, float], ...]:
+    if not isinstance(v, (list, tuple)) or len(v) != 3:
+        raise ConfigError(f"'{key_path}' must be a 3x3 matrix written row by row, got {v!r}",
+                          source)
+    rows = tuple(_vector(r, 3, key_path, source) for r in v)
+    R = np.array(rows)
+    ortho = np.abs(R @ R.T - np.eye(3)).max()
+    det = np.linalg.det(R)
+    if ortho > 1e-6 or abs(det - 1.0) > 1e-6:
+        raise ConfigError(
+            f"'{key_path}' is not a proper rotation (|R R^T - I| = {ortho:.2g}, det = {det:.4g}); "
+            "give orthonormal rows with determinant +1 (columns = sensor axes in segment "
+            "coordinates)",
+            source,
+        )
+    return rows
+
+
+def config_from_dict(user: dict[str, Any] | None = None, source: str = "<defaults>") -> Config:
+    """Merge ``user`` over the defaults for its arm side and validate everything.
+
+    Raises :class:`ConfigError` naming ``source`` and the key path.
+    """
+    user = user or {}
+    side = "right"
+    arm = user.get("arm")
+    if isinstance(arm, dict) and "side" in arm:
+        side = arm["side"]
+        if side not in ("right", "left"):
+            raise ConfigError(f"'arm.side' must be \"right\" or \"left\", got {side!r}", source)
+    d = _merge(default_dict(side), user, "", source)
+
+    a = d["arm"]
+    arm_cfg = ArmConfig(
+        side=side,
+        upper_arm_length=_number(a, "upper_arm_length", "arm", source, positive=True),
+        forearm_length=_number(a, "forearm_length", "arm", source, positive=True),
+    )
+    sensors = {}
+    for name in ("upper_arm", "forearm"):
+        s = d["sensors"][name]
+        path = f"sensors.{name}"
+        if not isinstance(s["label"], str) or not s["label"].strip():
+            raise ConfigError(f"'{path}.label' must be a non-empty string, got {s['label']!r}",
+                              source)
+        sensors[name] = SensorConfig(
+            label=s["label"],
+            position=_vector(s["position"], 3, f"{path}.position", source),
+            mounting=_rotation(s["mounting"], f"{path}.mounting", source),
+        )
+    f = d["filter"]
+    filt = FilterConfig(
+        process_noise_var=_number(f, "process_noise_var", "filter", source, positive=True),
+        gyro_noise_var=_number(f, "gyro_noise_var", "filter", source, positive=True),
+        accel_noise_var=_number(f, "accel_noise_var", "filter", source, positive=True),
+        alpha=_number(f, "alpha", "filter", source, lo=0.0, hi=1.0),
+        initial_angle_sd_deg=_number(f, "initial_angle_sd_deg", "filter", source, positive=True),
+        initial_rate_sd_deg_s=_number(f, "initial_rate_sd_deg_s", "filter", source,
+                                      positive=True),
+        initial_accel_sd_deg_s2=_number(f, "initial_accel_sd_deg_s2", "filter", source,
+                                        positive=True),
+        gate_sigma=_number(f, "gate_sigma", "filter", source, nonneg=True),
+        gyro_bias_states=_boolean(f, "gyro_bias_states", "filter", source),
+        bias_walk_var=_number(f, "bias_walk_var", "filter", source, nonneg=True),
+        initial_bias_sd_deg_s=_number(f, "initial_bias_sd_deg_s", "filter", source,
+                                      nonneg=True),
+    )
+    c = d["calibration"]
+    cal = CalibrationConfig(
+        duration_s=_number(c, "duration_s", "calibration", source, positive=True),
+        initial_pose_deg=_vector(c["initial_pose_deg"], 5, "calibration.initial_pose_deg",
+                                 source),
+        gyro_still_std=_number(c, "gyro_still_std", "calibration", source, positive=True),
+        accel_still_std=_number(c, "accel_still_std", "calibration", source, positive=True),
+        gravity_tolerance=_number(c, "gravity_tolerance", "calibration", source, positive=True),
+    )
+    return Config(arm=arm_cfg, sensors=SensorsConfig(**sensors), filter=filt, calibration=cal,
+                  source=str(source))
+
+
+def default_config(side: str = "right") -> Config:
+    """The built-in configuration for one side."""
+    return config_from_dict({"arm": {"side": side}})

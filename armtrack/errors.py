@@ -1,0 +1,36 @@
+"""The project's exception types.
+
+Every error a user can cause (bad file, bad config, bad option) is an
+:class:`ArmtrackError`. Its message is one line: what was found, what was
+expected, how to fix it. The CLI turns it into that line on stderr and exit
+code 2 (see ``armtrack.cli.abort``); library users catch it like any exception.
+"""
+
+from __future__ import annotations
+
+
+class ArmtrackError(Exception):
+    """Base class of all errors caused by input (exit code 2 in the CLI)."""
+
+    exit_code = 2
+
+    def __init__(self, message: str, path: str | None = None):
+        self.path = str(path) if path is not None else None
+        self.message = message
+        super().__init__(f"{self.path}: {message}" if self.path else message)
+
+
+class ConfigError(ArmtrackError):
+    """A configuration file or value is wrong (unknown key, wrong type, impossible value)."""
+
+
+class InputError(ArmtrackError):
+    """A recording or CSV cannot be used (missing, truncated, NaN, wrong units...)."""
+
+
+class CalibrationError(ArmtrackError):
+    """The still period is not still, too short, or otherwise unusable for calibration."""
+
+
+class UsageError(ArmtrackError):
+    """Options that do not fit together."""

@@ -1,0 +1,101 @@
+"""TOML configuration files: read them into :class:`armtrack.config.Config`, write them back.
+
+The schema and the validation live in :mod:`armtrack.config`; this module only deals with
+the file (missing, unreadable, not UTF-8, TOML syntax) and with writing a config as TOML
+text (for sidecar files next to outputs, so a result can be reproduced).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from ..config import Config, config_from_dict, default_config
+from ..errors import ConfigError
+
+
+def load_config(path: str | os.PathLike | None = None) -> Config:
+    """The configuration in the TOML file ``path`` merged over the defaults; None: defaults.
+
+    Raises :class:`ConfigError` naming the file: missing, unreadable, not UTF-8, a TOML
+    syntax error (with its line and column), or a bad key or value (with its key path).
+    """
+    if path is None:
+        return default_config("right")
+    p = Path(path)
+    if not p.exists():
+        raise ConfigError("config file not found; expected a TOML file: check the path", p)
+    if p.is_dir():
+        raise ConfigError("is a directory, expected a TOML config file", p)
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        reason = " ".join(str(exc).split())
+        raise ConfigError(f"cannot read the config file ({reason}); check its permissions",
+                          p) from exc
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"not UTF-8 text (bad byte at offset {exc.start}); expected a TOML "
+                          "file saved as UTF-8", p) from exc
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        reason = " ".join(str(exc).split())
+        raise ConfigError(f"TOML syntax error: {reason}; fix the file (see "
+                          "configs/default.toml for the format)", p) from exc
+    return config_from_dict(data, source=str(p))
+
+
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+
+
+def _key(name: str) -> str:
+    return name if _BARE_KEY.fullmatch(name) else json.dumps(name)
+
+
+def _value(v: Any) -> str:
+    """A TOML literal for a str, bool, int, float or (nested) list of them."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)  # shortest round-trip form: 0.3, 1e-05, -0.0 are all valid TOML
+    if isinstance(v, str):
+        # JSON string escapes are TOML escapes; JSON leaves DEL alone, TOML forbids it raw
+        return json.dumps(v, ensure_ascii=False).replace("\x7f", "\\u007f")
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} as TOML")
+
+
+def _table(lines: list[str], name: str, d: dict[str, Any]) -> None:
+    scalars = {k: v for k, v in d.items() if not isinstance(v, dict)}
+    tables = {k: v for k, v in d.items() if isinstance(v, dict)}
+    if scalars:
+        if name:
+            lines.append(f"\n[{name}]")
+        lines += [f"{_key(k)} = {_value(v)}" for k, v in scalars.items()]
+    for k, sub in tables.items():
+        _table(lines, f"{name}.{_key(k)}" if name else _key(k), sub)
+
+
+def dump_config_toml(config: Config) -> str:
+    """``config`` as TOML text that :func:`load_config` reads back to an equal Config.
+
+    Every key is written (``config.to_dict()``), so the text documents a run completely.
+    """
+    source = " ".join(str(config.source).split())
+    lines = [f"# armtrack configuration (values from {source})"]
+    _table(lines, "", config.to_dict())
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,295 @@
+"""Joint-angle, optical-reference, flag and segment CSV files (``CONTRACT.md`` section 4).
+
+Writers are atomic (:func:`armtrack.io.atomic.atomic_write`): a failed or interrupted
+write leaves no partial file. Readers check the header and every cell a caller relies on
+and raise :class:`armtrack.errors.InputError` with one line naming the file, what was
+expected and what was found.
+
+Angle CSV (output of ``track``, input of ``compare``)::
+
+    time_s,shoulder_flexion_deg,shoulder_abduction_deg,shoulder_rotation_deg,
+    elbow_flexion_deg,forearm_pronation_deg[,<angle>_sd_deg ...][,extra ...]
+
+``<angle>`` is the angle column without ``_deg`` (``shoulder_flexion_deg`` ->
+``shoulder_flexion_sd_deg``). Time in s, angles in degrees, written with ``%.6f``.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import pandas as pd
+
+from ..config import ANGLE_COLUMNS, N_ANGLES
+from ..errors import InputError
+from .atomic import atomic_write
+
+TIME_COLUMN = "time_s"
+ANGLES_HEADER = (TIME_COLUMN, *ANGLE_COLUMNS)
+SD_COLUMNS = tuple(c[: -len("_deg")] + "_sd_deg" for c in ANGLE_COLUMNS)
+SEGMENT_COLUMNS = ("start_s", "end_s", "name")
+
+_FLOAT_FMT = "%.6f"
+_MISSING_TEXT = frozenset({"", "nan"})
+
+
+# ---------------------------------------------------------------------------------------
+# writers
+
+
+def write_angles_csv(
+    path: str | os.PathLike,
+    time_s: np.ndarray,
+    angles_deg: np.ndarray,
+    sd_deg: np.ndarray | None = None,
+    extra: Mapping[str, np.ndarray] | None = None,
+) -> None:
+    """Write a joint-angle CSV atomically.
+
+    time_s:     (N,) s, finite and strictly increasing
+    angles_deg: (N, 5) deg, contract column order (:data:`armtrack.config.ANGLE_COLUMNS`)
+    sd_deg:     (N, 5) deg, one-sigma uncertainties, written as ``<angle>_sd_deg``, or None
+    extra:      name -> (N,) array, written after the other columns in the given order;
+                integer and boolean arrays as integers, everything else with ``%.6f``
+
+    A wrong shape, a non-finite or unsorted time, or an extra name that repeats a column
+    raises ``ValueError`` (a programming error, not a user's one).
+    """
+    t = np.asarray(time_s, dtype=float)
+    if t.ndim != 1 or t.size == 0:
+        raise ValueError(f"time_s must be a non-empty (N,) array, got shape {t.shape}")
+    n = t.shape[0]
+    if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+        raise ValueError("time_s must be finite and strictly increasing")
+    columns: list[str] = list(ANGLES_HEADER)
+    blocks: list[np.ndarray] = [t[:, None], _matrix(angles_deg, n, "angles_deg")]
+    fmts: list[str] = [_FLOAT_FMT] * (1 + N_ANGLES)
+    if sd_deg is not None:
+        columns += SD_COLUMNS
+        blocks.append(_matrix(sd_deg, n, "sd_deg"))
+        fmts += [_FLOAT_FMT] * N_ANGLES
+    for name, values in (extra or {}).items():
+        if name in columns:
+            raise ValueError(f"extra column {name!r} repeats a column of the file")
+        v = np.asarray(values)
+        if v.shape != (n,):
+            raise ValueError(f"extra column {name!r} must have shape ({n},), got {v.shape}")
+        integral = v.dtype.kind in "biu"
+        columns.append(name)
+        blocks.append(v.astype(float)[:, None])
+        fmts.append("%d" if integral else _FLOAT_FMT)
+    data = np.hstack(blocks)
+    with atomic_write(path, "w", encoding="utf-8", newline="") as fh:
+        fh.write(",".join(columns) + "\n")
+        np.savetxt(fh, data, fmt=fmts, delimiter=",")
+
+
+def write_truth_csv(
+    path: str | os.PathLike,
+    time_s: np.ndarray,
+    angles_deg: np.ndarray,
+    extra: Mapping[str, np.ndarray] | None = None,
+) -> None:
+    """Write true angles (simulations) in the angle-CSV format, without uncertainties.
+
+    Shapes and units as :func:`write_angles_csv`.
+    """
+    write_angles_csv(path, time_s, angles_deg, sd_deg=None, extra=extra)
+
+
+def _matrix(a: np.ndarray, n: int, name: str) -> np.ndarray:
+    m = np.asarray(a, dtype=float)
+    if m.shape != (n, N_ANGLES):
+        raise ValueError(f"{name} must have shape ({n}, {N_ANGLES}), got {m.shape}")
+    return m
+
+
+# ---------------------------------------------------------------------------------------
+# readers
+
+
+def read_angles_csv(path: str | os.PathLike) -> pd.DataFrame:
+    """Read a joint-angle CSV.
+
+    The header must start with ``time_s`` and the five angle columns, in that order; later
+    columns (``<angle>_sd_deg``, anything else) are kept as read. Returns a DataFrame with
+    ``time_s`` (N,) s and the angle columns (N,) deg as float64; an empty or ``nan`` angle
+    cell is a missing sample (NaN). Raises :class:`InputError` for a missing or empty
+    file, a wrong header (saying which columns were expected and which were found), a
+    non-numeric cell, or a ``time_s`` that is empty, NaN or not strictly increasing.
+    """
+    df = _read_table(path)
+    found = list(df.columns)
+    if tuple(found[: len(ANGLES_HEADER)]) != ANGLES_HEADER:
+        raise InputError(
+            f"wrong header for a joint-angle CSV: expected the first columns to be "
+            f"{','.join(ANGLES_HEADER)}; found {_show_columns(found)}",
+            path,
+        )
+    for col in ANGLES_HEADER:
+        df[col] = _numeric_column(df[col], col, path)
+    _check_time(df[TIME_COLUMN].to_numpy(), path)
+    for col in found[len(ANGLES_HEADER):]:
+        df[col] = _maybe_numeric(df[col])
+    return df
+
+
+def read_optical_csv(path: str | os.PathLike) -> pd.DataFrame:
+    """Read an optical reference CSV.
+
+    Needs ``time_s`` and at least one of the five angle columns (in any order); unknown
+    columns are ignored. Returns a DataFrame with ``time_s`` (M,) s followed by the angle
+    columns found, in contract order, (M,) deg as float64; an empty or ``nan`` cell is a
+    missing sample (NaN). Errors as :func:`read_angles_csv`.
+    """
+    df = _read_table(path)
+    found = list(df.columns)
+    present = [c for c in ANGLE_COLUMNS if c in found]
+    if TIME_COLUMN not in found or not present:
+        raise InputError(
+            f"wrong header for an optical reference CSV: expected {TIME_COLUMN} and at least "
+            f"one of {','.join(ANGLE_COLUMNS)}; found {_show_columns(found)}",
+            path,
+        )
+    out = pd.DataFrame({c: _numeric_column(df[c], c, path) for c in (TIME_COLUMN, *present)})
+    _check_time(out[TIME_COLUMN].to_numpy(), path)
+    return out
+
+
+def read_flag_csv(
+    path: str | os.PathLike, column: str = "ref_ok", time_s: np.ndarray | None = None
+) -> np.ndarray:
+    """Read a 0/1 quality column (e.g. ``ref_ok`` of ``<trial>.optical_extra.csv``).
+
+    The file's rows must be the optical CSV's rows: with ``time_s`` (M,) s given, the file
+    must have M rows and, if it has a ``time_s`` column, the same time stamps (to the
+    CSV's 1 µs resolution). Returns (M,) bool, True where the cell is 1.
+    """
+    df = _read_table(path)
+    if column not in df.columns:
+        raise InputError(
+            f"no column {column!r}; found {_show_columns(list(df.columns))}", path
+        )
+    flags = _numeric_column(df[column], column, path).to_numpy()
+    bad = ~np.isin(flags, (0.0, 1.0))
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise InputError(
+            f"column {column!r} must hold 0 or 1, data row {i + 1} has {flags[i]!r}", path
+        )
+    if time_s is not None:
+        t_ref = np.asarray(time_s, dtype=float)
+        if len(df) != t_ref.shape[0]:
+            raise InputError(
+                f"has {len(df)} data rows but the optical CSV has {t_ref.shape[0]}; "
+                "the flag file must have the optical CSV's rows",
+                path,
+            )
+        if TIME_COLUMN in df.columns:
+            t = _numeric_column(df[TIME_COLUMN], TIME_COLUMN, path).to_numpy()
+            off = np.abs(t - t_ref)
+            if not np.all(off <= 1.5e-6):  # the CSVs' time resolution is 1 µs (%.6f)
+                i = int(np.argmax(~(off <= 1.5e-6)))
+                raise InputError(
+                    f"time_s of data row {i + 1} is {t[i]:.6f} s but the optical CSV's is "
+                    f"{t_ref[i]:.6f} s; the flag file must have the optical CSV's rows",
+                    path,
+                )
+    return flags == 1.0
+
+
+def read_segments_csv(path: str | os.PathLike) -> list[tuple[float, float, str]]:
+    """Read task segments: a CSV with columns ``start_s,end_s,name`` (s, on the angles' clock).
+
+    Returns a list of (start_s, end_s, name) in file order. Each segment is the half-open
+    interval [start_s, end_s); end_s must be greater than start_s and name non-empty.
+    """
+    df = _read_table(path)
+    missing = [c for c in SEGMENT_COLUMNS if c not in df.columns]
+    if missing:
+        raise InputError(
+            f"wrong header for a segments CSV: expected {','.join(SEGMENT_COLUMNS)}; "
+            f"found {_show_columns(list(df.columns))}",
+            path,
+        )
+    start = _numeric_column(df["start_s"], "start_s", path).to_numpy()
+    end = _numeric_column(df["end_s"], "end_s", path).to_numpy()
+    out = []
+    for i, (a, b, name) in enumerate(zip(start, end, df["name"], strict=True)):
+        label = "" if pd.isna(name) else str(name).strip()
+        if not (np.isfinite(a) and np.isfinite(b)) or b <= a:
+            raise InputError(
+                f"segment in data row {i + 1} needs finite start_s < end_s, got {a!r}, {b!r}",
+                path,
+            )
+        if not label:
+            raise InputError(f"segment in data row {i + 1} has an empty name", path)
+        out.append((float(a), float(b), label))
+    return out
+
+
+def _read_table(path: str | os.PathLike) -> pd.DataFrame:
+    """The CSV as strings (no NaN inference), header names stripped. One-line errors."""
+    try:
+        df = pd.read_csv(path, dtype=str, keep_default_na=False, encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise InputError("file not found", path) from None
+    except IsADirectoryError:
+        raise InputError("is a directory, expected a CSV file", path) from None
+    except PermissionError:
+        raise InputError("permission denied", path) from None
+    except pd.errors.EmptyDataError:
+        raise InputError("empty file, expected a header row and data rows", path) from None
+    except UnicodeDecodeError:
+        raise InputError("not a text CSV file (cannot decode as UTF-8)", path) from None
+    except pd.errors.ParserError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else "parse error"
+        raise InputError(f"not a valid CSV: {first}", path) from None
+    df.columns = [str(c).strip() for c in df.columns]
+    if df.empty:
+        raise InputError(
+            f"no data rows (header: {_show_columns(list(df.columns))})", path
+        )
+    return df
+
+
+def _numeric_column(s: pd.Series, name: str, path: str | os.PathLike) -> pd.Series:
+    """Parse a column of strings as float64; empty or 'nan' -> NaN; anything else -> error."""
+    text = s.astype(str).str.strip()
+    values = pd.to_numeric(text, errors="coerce").astype(float)
+    bad = values.isna() & ~text.str.lower().isin(_MISSING_TEXT)
+    if bad.any():
+        i = int(np.argmax(bad.to_numpy()))
+        raise InputError(
+            f"column {name!r}, data row {i + 1}: {text.iloc[i]!r} is not a number", path
+        )
+    return values
+
+
+def _maybe_numeric(s: pd.Series) -> pd.Series:
+    text = s.astype(str).str.strip()
+    values = pd.to_numeric(text, errors="coerce").astype(float)
+    bad = values.isna() & ~text.str.lower().isin(_MISSING_TEXT)
+    return s if bad.any() else values
+
+
+def _check_time(t: np.ndarray, path: str | os.PathLike) -> None:
+    t = np.asarray(t, dtype=float)
+    if not np.all(np.isfinite(t)):
+        i = int(np.argmax(~np.isfinite(t)))
+        raise InputError(f"time_s is empty or NaN in data row {i + 1}", path)
+    steps = np.diff(t)
+    if np.any(steps <= 0):
+        i = int(np.argmax(steps <= 0)) + 1
+        raise InputError(
+            f"time_s is not strictly increasing: data row {i + 1} has {t[i]:.6f} s after "
+            f"{t[i - 1]:.6f} s",
+            path,
+        )
+
+
+def _show_columns(cols: Sequence[str], limit: int = 12) -> str:
+    shown = ",".join(cols[:limit])
+    return shown + (f",... ({len(cols)} columns)" if len(cols) > limit else "")

@@ -1,0 +1,347 @@
+"""The 5-DOF arm as a Pinocchio model, and the IMU measurement function.
+
+Frames (CONTRACT.md section 1): thorax T (x anterior, y superior, z to the
+subject's right) is Pinocchio's world frame; the shoulder centre is its origin.
+Joints, in the contract's order, for the right arm:
+
+    1 shoulder flexion    Rz(+q1)      joint frame = H after joint 3
+    2 shoulder abduction  Rx(-q2)
+    3 shoulder rotation   Ry(+q3)
+    4 elbow flexion       Rz(+q4)      placed at (0, -upper_arm_length, 0) in H
+    5 forearm pronation   Ry(+q5)      joint frame = F
+
+The left arm mirrors joints 2, 3 and 5 (Rx(+q2), Ry(-q3), Ry(-q5)) so that every
+positive direction keeps its clinical meaning. Each sensor is an operational
+frame on its segment with placement ``jMf = (R_segment_sensor, position)``.
+
+The measurement of a state (q, dq, ddq) is 12 numbers (column order used
+everywhere in armtrack):
+
+    0:3  upper-arm gyroscope, rad/s, upper-arm sensor frame
+    3:6  upper-arm accelerometer (specific force, gravity included), m/s^2
+    6:9  forearm gyroscope, rad/s, forearm sensor frame
+    9:12 forearm accelerometer, m/s^2
+
+Two engines compute it: :meth:`ArmModel.measure_pinocchio` (Pinocchio's forward
+kinematics: frame velocity and classical acceleration) and a compiled kernel
+(:func:`measure_kernel`, numba) whose constants are read off the Pinocchio model
+(joint placements ``jointPlacements``, joint axes, frame placements ``jMf``).
+Tests prove the two equal to 1e-9, and both equal to finite differences of
+poses built directly from the contract's rotations.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+from numba import njit
+
+from .config import GRAVITY, Config
+
+SENSORS = ("upper_arm", "forearm")
+_SENSOR_JOINT = (3, 5)  # Pinocchio joint index carrying each sensor (0 is the universe)
+
+
+def joint_axes(side: str) -> np.ndarray:
+    """(5, 3) unit rotation axis of each joint in its own joint frame, contract order."""
+    s = 1.0 if side == "right" else -1.0
+    return np.array(
+        [[0.0, 0.0, 1.0], [-s, 0.0, 0.0], [0.0, s, 0.0], [0.0, 0.0, 1.0], [0.0, s, 0.0]]
+    )
+
+
+@dataclass(frozen=True)
+class KernelConstants:
+    """Everything the compiled kernel needs, read off a Pinocchio model.
+
+    joint_R:  (5, 3, 3) rotation of each joint's placement in its parent joint frame
+    joint_p:  (5, 3) m, translation of each joint's placement in its parent joint frame
+    axis:     (5, 3) unit joint axis in the joint frame
+    sensor_R: (2, 3, 3) jMf rotation (R_segment_sensor) of each sensor frame
+    sensor_p: (2, 3) m, jMf translation of each sensor frame
+    sensor_joint: (2,) int, 0-based index (into the 5 joints) of the joint carrying each sensor
+    gravity:  (3,) m/s^2 in T, (0, -9.81, 0)
+    """
+
+    joint_R: np.ndarray
+    joint_p: np.ndarray
+    axis: np.ndarray
+    sensor_R: np.ndarray
+    sensor_p: np.ndarray
+    sensor_joint: np.ndarray
+    gravity: np.ndarray
+
+    def as_tuple(self) -> tuple:
+        return (self.joint_R, self.joint_p, self.axis, self.sensor_R, self.sensor_p,
+                self.sensor_joint, self.gravity)
+
+
+class ArmModel:
+    """The Pinocchio model of one arm, built once from a :class:`Config`.
+
+    ``model`` is the Pinocchio ``Model`` (shared, read-only); ``data`` a ``Data``
+    for this object's own use (make one ``ArmModel`` or one ``Data`` per worker).
+    """
+
+    def __init__(self, config: Config):
+        self.config = config
+        arm = config.arm
+        self.side = arm.side
+        model = pin.Model()
+        model.name = f"arm_{arm.side}"
+        model.gravity = pin.Motion(np.array([0.0, -GRAVITY, 0.0]), np.zeros(3))
+        axes = joint_axes(arm.side)
+        names = ("shoulder_flexion", "shoulder_abduction", "shoulder_rotation",
+                 "elbow_flexion", "forearm_pronation")
+        placements = [pin.SE3.Identity() for _ in range(5)]
+        placements[3] = pin.SE3(np.eye(3), np.array([0.0, -arm.upper_arm_length, 0.0]))
+        parent = 0
+        for i in range(5):
+            joint = pin.JointModelRevoluteUnaligned(axes[i].copy())
+            parent = model.addJoint(parent, joint, placements[i], names[i])
+            # Tiny inertias keep Pinocchio's dynamics algorithms well defined; the
+            # kinematics used here do not depend on them.
+            model.appendBodyToJoint(parent, pin.Inertia.FromSphere(0.1, 0.01), pin.SE3.Identity())
+        self.frame_ids: dict[str, int] = {}
+        for name, j in zip(SENSORS, _SENSOR_JOINT, strict=True):
+            s = getattr(config.sensors, name)
+            jMf = pin.SE3(s.R, s.p)
+            fid = model.addFrame(pin.Frame(f"{name}_imu", j, jMf, pin.FrameType.OP_FRAME))
+            self.frame_ids[name] = fid
+        wrist = pin.SE3(np.eye(3), np.array([0.0, -arm.forearm_length, 0.0]))
+        self.frame_ids["wrist"] = model.addFrame(
+            pin.Frame("wrist", 5, wrist, pin.FrameType.OP_FRAME))
+        self.frame_ids["elbow"] = model.addFrame(
+            pin.Frame("elbow", 4, pin.SE3.Identity(), pin.FrameType.OP_FRAME))
+        self.model = model
+        self.data = model.createData()
+        self.constants = self._read_constants()
+
+    # -- constants for the compiled kernel -------------------------------------------
+    def _read_constants(self) -> KernelConstants:
+        m = self.model
+        joint_R = np.array([m.jointPlacements[j].rotation for j in range(1, 6)])
+        joint_p = np.array([m.jointPlacements[j].translation for j in range(1, 6)])
+        axis = np.array([m.joints[j].extract().axis for j in range(1, 6)])
+        sensor_R, sensor_p, sensor_joint = [], [], []
+        for name in SENSORS:
+            f = m.frames[self.frame_ids[name]]
+            sensor_R.append(f.placement.rotation)
+            sensor_p.append(f.placement.translation)
+            sensor_joint.append(f.parentJoint - 1)
+        return KernelConstants(
+            joint_R=np.ascontiguousarray(joint_R), joint_p=np.ascontiguousarray(joint_p),
+            axis=np.ascontiguousarray(axis), sensor_R=np.ascontiguousarray(sensor_R),
+            sensor_p=np.ascontiguousarray(sensor_p),
+            sensor_joint=np.array(sensor_joint, dtype=np.int64),
+            gravity=np.array(m.gravity.linear, dtype=float),
+        )
+
+    # -- Pinocchio engine -------------------------------------------------------------
+    def measure_pinocchio(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
+        """The 12 IMU readings of one state, by Pinocchio's forward kinematics.
+
+        q: (5,) rad, dq: (5,) rad/s, ddq: (5,) rad/s^2 -> (12,) (column order in the module doc).
+        """
+        model, data = self.model, self.data
+        pin.forwardKinematics(model, data, q, dq, ddq)
+        pin.updateFramePlacements(model, data)
+        out = np.empty(12)
+        g = model.gravity.linear  # in T
+        for k, name in enumerate(SENSORS):
+            fid = self.frame_ids[name]
+            omega = pin.getFrameVelocity(model, data, fid, pin.LOCAL).angular  # sensor frame
+            acc = pin.getFrameClassicalAcceleration(model, data, fid, pin.LOCAL).linear
+            oRf = data.oMf[fid].rotation
+            out[6 * k: 6 * k + 3] = omega
+            out[6 * k + 3: 6 * k + 6] = acc - oRf.T @ g  # specific force, sensor frame
+        return out
+
+    def measure_pinocchio_batch(self, q: np.ndarray, dq: np.ndarray,
+                                ddq: np.ndarray) -> np.ndarray:
+        """(N, 5) x3 -> (N, 12), one Pinocchio evaluation per row (slow, reference)."""
+        return np.array([self.measure_pinocchio(a, b, c) for a, b, c in zip(q, dq, ddq,
+                                                                           strict=True)])
+
+    # -- compiled engine ---------------------------------------------------------------
+    def measure(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
+        """IMU readings for many states with the compiled kernel.
+
+        q: (N, 5) rad, dq: (N, 5) rad/s, ddq: (N, 5) rad/s^2 -> (N, 12).
+        """
+        q = np.ascontiguousarray(np.atleast_2d(q), dtype=float)
+        dq = np.ascontiguousarray(np.atleast_2d(dq), dtype=float)
+        ddq = np.ascontiguousarray(np.atleast_2d(ddq), dtype=float)
+        out = np.empty((q.shape[0], 12))
+        measure_kernel_batch(q, dq, ddq, *self.constants.as_tuple(), out)
+        return out
+
+    # -- poses ---------------------------------------------------------------------------
+    def frame_pose(self, q: np.ndarray, name: str) -> pin.SE3:
+        """oMf of a named frame (upper_arm, forearm, elbow, wrist) at configuration q (5,) rad."""
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+        return self.data.oMf[self.frame_ids[name]].copy()
+
+    def segment_rotations(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(R_TH, R_TF), each (3, 3), at configuration q (5,) rad."""
+        pin.forwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+        return (self.data.oMi[3].rotation.copy(), self.data.oMi[5].rotation.copy())
+
+
+# ---------------------------------------------------------------------------------------
+# Compiled kernel. Serial chain recursion in the thorax frame T:
+#   R_j = R_{j-1} jR_j Rot(u_j, q_j),  r_j = R_{j-1} jp_j (offset of joint j's origin, in T)
+#   a_j = a_{j-1} + alpha_{j-1} x r_j + w_{j-1} x (w_{j-1} x r_j)   (classical acceleration)
+#   w_j = w_{j-1} + e_j dq_j,  alpha_j = alpha_{j-1} + e_j ddq_j + w_{j-1} x e_j dq_j
+# with e_j = R_{j-1} jR_j u_j the joint axis in T. A sensor on joint j at (R_s, p_s):
+#   gyro = (R_j R_s)^T w_j,  f = (R_j R_s)^T (a_j + alpha_j x r + w_j x (w_j x r) - g),
+#   r = R_j p_s.
+# ---------------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def chain_poses(q, joint_R, joint_p, axis, Rj, rj, ej):
+    """Orientation-dependent part of the kernel (depends on q only).
+
+    q: (5,) rad. Writes Rj (5, 3, 3) joint frame orientations in T, rj (5, 3) m offset of
+    each joint origin from its parent's origin in T, ej (5, 3) joint axes in T.
+    Scalar code on purpose: no temporaries, no views (this runs 11 times per sample).
+    """
+    # P = orientation of the parent joint frame in T (identity for the first joint)
+    p00, p01, p02 = 1.0, 0.0, 0.0
+    p10, p11, p12 = 0.0, 1.0, 0.0
+    p20, p21, p22 = 0.0, 0.0, 1.0
+    for j in range(5):
+        # A = P @ joint_R[j]
+        b00, b01, b02 = joint_R[j, 0, 0], joint_R[j, 0, 1], joint_R[j, 0, 2]
+        b10, b11, b12 = joint_R[j, 1, 0], joint_R[j, 1, 1], joint_R[j, 1, 2]
+        b20, b21, b22 = joint_R[j, 2, 0], joint_R[j, 2, 1], joint_R[j, 2, 2]
+        a00 = p00 * b00 + p01 * b10 + p02 * b20
+        a01 = p00 * b01 + p01 * b11 + p02 * b21
+        a02 = p00 * b02 + p01 * b12 + p02 * b22
+        a10 = p10 * b00 + p11 * b10 + p12 * b20
+        a11 = p10 * b01 + p11 * b11 + p12 * b21
+        a12 = p10 * b02 + p11 * b12 + p12 * b22
+        a20 = p20 * b00 + p21 * b10 + p22 * b20
+        a21 = p20 * b01 + p21 * b11 + p22 * b21
+        a22 = p20 * b02 + p21 * b12 + p22 * b22
+        t0, t1, t2 = joint_p[j, 0], joint_p[j, 1], joint_p[j, 2]
+        rj[j, 0] = p00 * t0 + p01 * t1 + p02 * t2
+        rj[j, 1] = p10 * t0 + p11 * t1 + p12 * t2
+        rj[j, 2] = p20 * t0 + p21 * t1 + p22 * t2
+        x, y, z = axis[j, 0], axis[j, 1], axis[j, 2]
+        ej[j, 0] = a00 * x + a01 * y + a02 * z
+        ej[j, 1] = a10 * x + a11 * y + a12 * z
+        ej[j, 2] = a20 * x + a21 * y + a22 * z
+        # Rodrigues rotation about the unit axis u = (x, y, z) by q[j]
+        c = np.cos(q[j])
+        s = np.sin(q[j])
+        C = 1.0 - c
+        r00 = c + x * x * C
+        r01 = x * y * C - z * s
+        r02 = x * z * C + y * s
+        r10 = y * x * C + z * s
+        r11 = c + y * y * C
+        r12 = y * z * C - x * s
+        r20 = z * x * C - y * s
+        r21 = z * y * C + x * s
+        r22 = c + z * z * C
+        p00 = a00 * r00 + a01 * r10 + a02 * r20
+        p01 = a00 * r01 + a01 * r11 + a02 * r21
+        p02 = a00 * r02 + a01 * r12 + a02 * r22
+        p10 = a10 * r00 + a11 * r10 + a12 * r20
+        p11 = a10 * r01 + a11 * r11 + a12 * r21
+        p12 = a10 * r02 + a11 * r12 + a12 * r22
+        p20 = a20 * r00 + a21 * r10 + a22 * r20
+        p21 = a20 * r01 + a21 * r11 + a22 * r21
+        p22 = a20 * r02 + a21 * r12 + a22 * r22
+        Rj[j, 0, 0], Rj[j, 0, 1], Rj[j, 0, 2] = p00, p01, p02
+        Rj[j, 1, 0], Rj[j, 1, 1], Rj[j, 1, 2] = p10, p11, p12
+        Rj[j, 2, 0], Rj[j, 2, 1], Rj[j, 2, 2] = p20, p21, p22
+
+
+@njit(cache=True)
+def chain_measure(X, s, Rj, rj, ej, sensor_R, sensor_p, sensor_joint, gravity, kin, out):
+    """Rate-dependent part: IMU readings of state row ``s`` into ``out[s, 0:12]``.
+
+    X: (M, >=15) states (q, dq, ddq first, SI units); Rj, rj, ej from chain_poses for
+    X[s, 0:5]; kin: (5, 9) scratch. Everything is in T until the final rotation into each
+    sensor frame. Scalar code on purpose: no temporaries, no views.
+    """
+    # angular velocity w, angular acceleration l, origin acceleration a, all in T
+    w0 = w1 = w2 = 0.0
+    l0 = l1 = l2 = 0.0
+    a0 = a1 = a2 = 0.0
+    for j in range(5):
+        r0, r1, r2 = rj[j, 0], rj[j, 1], rj[j, 2]
+        # a_j = a + l x r + w x (w x r), with the parent's w and l
+        c0 = w1 * r2 - w2 * r1
+        c1 = w2 * r0 - w0 * r2
+        c2 = w0 * r1 - w1 * r0
+        a0 += l1 * r2 - l2 * r1 + w1 * c2 - w2 * c1
+        a1 += l2 * r0 - l0 * r2 + w2 * c0 - w0 * c2
+        a2 += l0 * r1 - l1 * r0 + w0 * c1 - w1 * c0
+        e0, e1, e2 = ej[j, 0], ej[j, 1], ej[j, 2]
+        d = X[s, 5 + j]
+        dd = X[s, 10 + j]
+        # l_j = l + e ddq + w x e dq ; w_j = w + e dq
+        l0 += e0 * dd + (w1 * e2 - w2 * e1) * d
+        l1 += e1 * dd + (w2 * e0 - w0 * e2) * d
+        l2 += e2 * dd + (w0 * e1 - w1 * e0) * d
+        w0 += e0 * d
+        w1 += e1 * d
+        w2 += e2 * d
+        kin[j, 0], kin[j, 1], kin[j, 2] = w0, w1, w2
+        kin[j, 3], kin[j, 4], kin[j, 5] = l0, l1, l2
+        kin[j, 6], kin[j, 7], kin[j, 8] = a0, a1, a2
+    for k in range(2):
+        j = sensor_joint[k]
+        p0, p1, p2 = sensor_p[k, 0], sensor_p[k, 1], sensor_p[k, 2]
+        r0 = Rj[j, 0, 0] * p0 + Rj[j, 0, 1] * p1 + Rj[j, 0, 2] * p2
+        r1 = Rj[j, 1, 0] * p0 + Rj[j, 1, 1] * p1 + Rj[j, 1, 2] * p2
+        r2 = Rj[j, 2, 0] * p0 + Rj[j, 2, 1] * p1 + Rj[j, 2, 2] * p2
+        v0, v1, v2 = kin[j, 0], kin[j, 1], kin[j, 2]
+        m0, m1, m2 = kin[j, 3], kin[j, 4], kin[j, 5]
+        c0 = v1 * r2 - v2 * r1
+        c1 = v2 * r0 - v0 * r2
+        c2 = v0 * r1 - v1 * r0
+        # specific force in T: classical acceleration of the sensor point minus gravity
+        f0 = kin[j, 6] + m1 * r2 - m2 * r1 + v1 * c2 - v2 * c1 - gravity[0]
+        f1 = kin[j, 7] + m2 * r0 - m0 * r2 + v2 * c0 - v0 * c2 - gravity[1]
+        f2 = kin[j, 8] + m0 * r1 - m1 * r0 + v0 * c1 - v1 * c0 - gravity[2]
+        for i in range(3):
+            # column i of R_T_sensor = Rj[j] @ sensor_R[k][:, i]; reading = column . vector
+            g0 = Rj[j, 0, 0] * sensor_R[k, 0, i] + Rj[j, 0, 1] * sensor_R[k, 1, i] \
+                + Rj[j, 0, 2] * sensor_R[k, 2, i]
+            g1 = Rj[j, 1, 0] * sensor_R[k, 0, i] + Rj[j, 1, 1] * sensor_R[k, 1, i] \
+                + Rj[j, 1, 2] * sensor_R[k, 2, i]
+            g2 = Rj[j, 2, 0] * sensor_R[k, 0, i] + Rj[j, 2, 1] * sensor_R[k, 1, i] \
+                + Rj[j, 2, 2] * sensor_R[k, 2, i]
+            out[s, 6 * k + i] = g0 * v0 + g1 * v1 + g2 * v2
+            out[s, 6 * k + 3 + i] = g0 * f0 + g1 * f1 + g2 * f2
+
+
+@njit(cache=True)
+def measure_kernel_batch(q, dq, ddq, joint_R, joint_p, axis, sensor_R, sensor_p, sensor_joint,
+                         gravity, out):
+    """(N, 5) rad, rad/s, rad/s^2 -> out (N, 12), one full kernel evaluation per row."""
+    N = q.shape[0]
+    Rj = np.empty((5, 3, 3))
+    rj = np.empty((5, 3))
+    ej = np.empty((5, 3))
+    kin = np.empty((5, 9))
+    X = np.empty((1, 15))
+    qv = np.empty(5)
+    tmp = np.empty((1, 12))
+    for n in range(N):
+        for j in range(5):
+            qv[j] = q[n, j]
+            X[0, j] = q[n, j]
+            X[0, 5 + j] = dq[n, j]
+            X[0, 10 + j] = ddq[n, j]
+        chain_poses(qv, joint_R, joint_p, axis, Rj, rj, ej)
+        chain_measure(X, 0, Rj, rj, ej, sensor_R, sensor_p, sensor_joint, gravity, kin, tmp)
+        for i in range(12):
+            out[n, i] = tmp[0, i]

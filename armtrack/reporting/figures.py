@@ -1,0 +1,96 @@
+"""Figures of a comparison, in the seed paper's style (Figs. 4-7).
+
+Optical angle dashed, inertial angle solid, their difference (inertial - optical) in grey,
+against time in s on the inertial clock; the unscored start (the calibration still
+period) is shaded and task starts are marked. One PNG per angle and one overview with all
+angles stacked, 150 dpi.
+
+matplotlib is imported inside the functions and each figure is drawn on its own
+``Figure`` with the Agg canvas: no global backend is selected, nothing happens at import,
+and a notebook's pyplot backend is left alone.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import TYPE_CHECKING, Any
+
+from ..io.atomic import atomic_path
+from .tables import angle_label
+
+if TYPE_CHECKING:  # pragma: no cover
+    from ..compare import CompareResult
+
+DPI = 150
+OPTICAL_STYLE = {"color": "black", "linestyle": "--", "linewidth": 1.3, "label": "optical"}
+INERTIAL_STYLE = {"color": "tab:blue", "linestyle": "-", "linewidth": 1.3, "label": "inertial"}
+ERROR_STYLE = {"color": "0.55", "linestyle": "-", "linewidth": 1.1, "label": "error"}
+
+
+def _new_figure(width_in: float, height_in: float) -> Any:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width_in, height_in), layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _title(result: CompareResult, column: str) -> str:
+    m = result.angles[column]
+    if math.isfinite(m.rmse):
+        r = f"{m.r:.3f}" if math.isfinite(m.r) else "–"
+        return f"{angle_label(column)}: RMSE {m.rmse:.2f}°, r {r}, peak error {m.peak:.2f}°"
+    return f"{angle_label(column)}: too few samples ({m.n})"
+
+
+def _draw(ax: Any, result: CompareResult, column: str) -> None:
+    t = result.time_s
+    t_first = float(t[0]) if t.size else 0.0
+    w0 = result.window_s[0]
+    if w0 > t_first:
+        ax.axvspan(t_first, w0, color="0.93", zorder=0, label="not scored")
+    ax.axhline(0.0, color="0.8", linewidth=0.6, zorder=1)
+    ax.plot(t, result.optical_deg[column], zorder=3, **OPTICAL_STYLE)
+    ax.plot(t, result.inertial_deg[column], zorder=2, **INERTIAL_STYLE)
+    ax.plot(t, result.error_deg[column], zorder=4, **ERROR_STYLE)
+    for task in result.tasks:
+        ax.axvline(task.start_s, color="tab:orange", linestyle=":", linewidth=1.0, zorder=1)
+        ax.annotate(task.name, (task.start_s, 1.0), xycoords=("data", "axes fraction"),
+                    xytext=(2, -2), textcoords="offset points", va="top", fontsize=7,
+                    color="tab:orange")
+    if t.size:
+        ax.set_xlim(t_first, float(t[-1]))
+    ax.set_ylabel("angle (deg)")
+    ax.grid(True, alpha=0.3)
+    ax.set_title(_title(result, column), fontsize=10)
+
+
+def _save(fig: Any, path: str | os.PathLike) -> None:
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=DPI)
+
+
+def plot_angle(result: CompareResult, column: str, path: str | os.PathLike) -> None:
+    """One angle's figure (optical dashed, inertial solid, error grey), written atomically."""
+    fig = _new_figure(10.0, 4.0)
+    ax = fig.add_subplot()
+    _draw(ax, result, column)
+    ax.set_xlabel("time (s)")
+    ax.legend(loc="upper right", fontsize=8, ncol=4, framealpha=0.9)
+    _save(fig, path)
+
+
+def plot_overview(result: CompareResult, path: str | os.PathLike) -> None:
+    """All compared angles in stacked panels sharing the time axis, written atomically."""
+    cols = result.columns
+    fig = _new_figure(10.0, 2.3 * len(cols) + 0.9)
+    axes = fig.subplots(len(cols), 1, sharex=True, squeeze=False)[:, 0]
+    for ax, c in zip(axes, cols, strict=True):
+        _draw(ax, result, c)
+    axes[-1].set_xlabel("time (s)")
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=4, fontsize=9)
+    fig.suptitle("Inertial vs optical joint angles", fontsize=11)
+    _save(fig, path)

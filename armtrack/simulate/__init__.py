@@ -1,0 +1,415 @@
+"""Synthetic recordings with known truth: how armtrack validates itself.
+
+    from armtrack.config import default_config
+    from armtrack.simulate import SensorErrors, simulate, write_simulation
+
+    sim = simulate("planar", default_config(), joint="elbow", speed_dps=180, seed=1,
+                   errors=SensorErrors.realistic())
+    write_simulation(sim, "out/elbow")     # out/elbow.h5, .truth.csv, .optical.csv, .toml, ...
+
+A named motion (:mod:`armtrack.simulate.motions`, analytic q, dq, ddq) drives the true arm
+(the nominal config perturbed by the geometry errors); perfect sensors on it read
+``ArmModel(true_config).measure(q, dq, ddq)`` (plus soft-tissue wobble when enabled) and the
+sensor errors of :mod:`armtrack.simulate.sensors` are added. One seed fixes everything:
+the same seed gives bit-identical arrays. See ``docs/simulate.md``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..config import ANGLE_COLUMNS, Config, default_config
+from ..errors import UsageError
+from .motions import MOTION_PARAMS, MOTIONS, Phase, Trajectory, make_motion, resolve_params
+from .sensors import STERNUM_MOUNTING, SensorErrors, SoftTissue
+
+__all__ = ["MOTIONS", "MOTION_PARAMS", "SensorErrors", "Simulation", "SoftTissue", "simulate",
+           "write_simulation", "START_TIME_US", "SENSOR_IDS", "STERNUM_LABEL"]
+
+START_TIME_US = 1_600_000_000_000_000
+"""µs since the Unix epoch of the first sample (2020-09-13T12:26:40Z)."""
+SENSOR_IDS = ("XI-000101", "XI-000102", "XI-000103")  # upper arm, forearm, sternum
+STERNUM_LABEL = "Sternum"
+OPTICAL_FS = 60.0  # Hz
+OPTICAL_NOISE_DEG = 0.3  # deg, white noise sd of each optical angle
+
+_DEG = math.pi / 180.0
+# Independent random streams, spawned from the seed in this order (never reorder: it would
+# change every simulation of a given seed).
+_STREAMS = ("motion", "geometry", "bias", "walk", "noise", "optical")
+
+
+def _streams(seed: int) -> dict[str, np.random.Generator]:
+    children = np.random.SeedSequence(seed).spawn(len(_STREAMS))
+    return {name: np.random.default_rng(c) for name, c in zip(_STREAMS, children, strict=True)}
+
+
+@dataclass
+class Simulation:
+    """A simulated recording and its truth. Time is the first axis of every array.
+
+    time_us:  (N,) uint64 µs since the Unix epoch, sample k at START_TIME_US + round(k 1e6/fs)
+    time_s:   (N,) s since the first time stamp (the file's clock; all sensors share it)
+    q, dq, ddq: (N, 5) rad, rad/s, rad/s^2, the true angles (contract order) at time_s
+    imu:      (N, 12) readings with errors (upper-arm gyro rad/s, acc m/s^2, forearm gyro,
+              acc; sensor frames)
+    imu_ideal: (N, 12) the readings of perfect sensors on the true arm (before additive errors)
+    mag:      (N, 6) µT, upper-arm and forearm magnetometers (sensor frames)
+    sternum:  {"gyro", "acc", "mag"}: (N, 3) each, the still sternum sensor
+    config:   the TRUE config (perturbed geometry); nominal_config: what a user would give
+              ``armtrack track`` (the input config with the simulation's still period and
+              initial pose as its calibration section)
+    perturbations: JSON-able record of everything drawn (geometry, biases, clipping, wobble)
+    wobble:   per sensor soft-tissue motion (see sensors.soft_tissue_motion) or None
+    """
+
+    motion: str
+    motion_params: dict[str, Any]
+    trajectory: Trajectory
+    fs: float
+    seed: int
+    errors: SensorErrors
+    time_us: np.ndarray
+    time_s: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    ddq: np.ndarray
+    imu: np.ndarray
+    imu_ideal: np.ndarray
+    mag: np.ndarray
+    sternum: dict[str, np.ndarray]
+    config: Config
+    nominal_config: Config
+    perturbations: dict[str, Any]
+    wobble: dict[str, dict[str, np.ndarray]] | None = None
+    still_s: float = 3.0
+    initial_pose_deg: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.time_us.shape[0])
+
+    @property
+    def duration_s(self) -> float:
+        """s, time of the last sample."""
+        return float(self.time_s[-1])
+
+    @property
+    def phases(self) -> tuple[Phase, ...]:
+        return self.trajectory.phases
+
+    @property
+    def angles_deg(self) -> np.ndarray:
+        """(N, 5) deg, the true angles."""
+        return self.q / _DEG
+
+    def truth_frame(self):
+        """DataFrame: time_s and the five angle columns (deg) at the sensor rate."""
+        import pandas as pd
+
+        df = pd.DataFrame(self.angles_deg, columns=list(ANGLE_COLUMNS))
+        df.insert(0, "time_s", self.time_s)
+        return df
+
+    def optical(self, fs: float = OPTICAL_FS, noise_deg: float = OPTICAL_NOISE_DEG,
+                gaps: str | None | Sequence[tuple[float, int, Sequence[str]]] = "auto"):
+        """An optical reference: DataFrame with time_s (M,) s and the five angles (M,) deg.
+
+        Frames at j/fs (same clock as the IMU, j = 0.. up to the last IMU sample), the true
+        trajectory evaluated exactly there plus white noise N(0, noise_deg^2). gaps: "auto"
+        (occlusions drawn from the seed, see :func:`optical_gaps`), None (no gaps) or a list of
+        (start_s, n_frames, columns) set to NaN. Deterministic for the simulation's seed.
+        """
+        import pandas as pd
+
+        if not (isinstance(fs, (int, float)) and math.isfinite(fs) and fs > 0):
+            raise UsageError(f"optical fs must be a positive number, got {fs!r}")
+        if not (isinstance(noise_deg, (int, float)) and math.isfinite(noise_deg)
+                and noise_deg >= 0):
+            raise UsageError(f"optical noise_deg must be a number >= 0, got {noise_deg!r}")
+        rng = _streams(self.seed)["optical"]
+        n = int(math.floor(self.duration_s * fs + 1e-9)) + 1
+        t = np.arange(n) / fs
+        q, _, _ = self.trajectory.evaluate(t)
+        noise = rng.standard_normal(size=(n, 5))
+        angles = q / _DEG + noise_deg * noise
+        if gaps == "auto":
+            gap_list = optical_gaps(self.duration_s, self.still_s, fs, rng)
+        elif gaps is None:
+            gap_list = []
+        else:
+            gap_list = list(gaps)
+        for start_s, n_frames, cols in gap_list:
+            i0 = int(round(start_s * fs))
+            idx = [ANGLE_COLUMNS.index(c) for c in cols]
+            angles[i0: i0 + int(n_frames), idx] = np.nan
+        df = pd.DataFrame(angles, columns=list(ANGLE_COLUMNS))
+        df.insert(0, "time_s", t)
+        df.attrs["gaps"] = [(float(s), int(k), list(c)) for s, k, c in gap_list]
+        return df
+
+    def raw_sensors(self):
+        """The three sensors as :class:`armtrack.io.opal.RawSensor` (upper arm, forearm,
+        sternum), labels from the nominal config."""
+        from ..io.opal import RawSensor
+
+        cfg = self.nominal_config.sensors
+        out = []
+        for k, (sid, label) in enumerate(zip(SENSOR_IDS[:2], (cfg.upper_arm.label,
+                                                             cfg.forearm.label), strict=True)):
+            out.append(RawSensor(sid, label, float(self.fs), self.time_us,
+                                 acc=self.imu[:, 6 * k + 3: 6 * k + 6].copy(),
+                                 gyro=self.imu[:, 6 * k: 6 * k + 3].copy(),
+                                 mag=self.mag[:, 3 * k: 3 * k + 3].copy()))
+        out.append(RawSensor(SENSOR_IDS[2], STERNUM_LABEL, float(self.fs), self.time_us,
+                             acc=self.sternum["acc"], gyro=self.sternum["gyro"],
+                             mag=self.sternum["mag"]))
+        return out
+
+    def recording(self):
+        """The arm sensors as an in-memory :class:`armtrack.recording.Recording`."""
+        from ..recording import Recording, SensorData
+
+        ua, fa, _ = self.raw_sensors()
+        return Recording(
+            time_s=self.time_s.copy(), fs=float(self.fs),
+            upper_arm=SensorData(ua.label, ua.sensor_id, ua.acc, ua.gyro, ua.mag),
+            forearm=SensorData(fa.label, fa.sensor_id, fa.acc, fa.gyro, fa.mag),
+            dt=float(np.mean(np.diff(self.time_s))) if len(self) > 1 else 1.0 / self.fs,
+            source=f"<simulate {self.motion} seed {self.seed}>",
+            annotations=tuple((p.start_s, p.end_s, f"{p.kind}: {p.label}".rstrip(": "))
+                              for p in self.phases))
+
+    def metadata(self) -> dict[str, Any]:
+        """JSON-able description: parameters, seed, errors and every perturbation drawn."""
+        from .. import __version__
+
+        return {
+            "generator": f"armtrack {__version__} simulate",
+            "motion": self.motion,
+            "motion_params": _jsonable(self.motion_params),
+            "still_s": self.still_s,
+            "initial_pose_deg": list(self.initial_pose_deg),
+            "fs": self.fs,
+            "seed": self.seed,
+            "n_samples": len(self),
+            "duration_s": self.duration_s,
+            "start_time_us": int(self.time_us[0]),
+            "sensor_ids": {"upper_arm": SENSOR_IDS[0], "forearm": SENSOR_IDS[1],
+                           "sternum": SENSOR_IDS[2]},
+            "errors": _jsonable(self.errors.as_dict()),
+            "perturbations": _jsonable(self.perturbations),
+            "true_config": self.config.to_dict(),
+            "nominal_config": self.nominal_config.to_dict(),
+            "phases": [p.as_dict() for p in self.phases],
+            **({"extra": _jsonable(self.extra)} if self.extra else {}),
+        }
+
+
+def _jsonable(o: Any) -> Any:
+    if isinstance(o, dict):
+        return {str(k): _jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    return o
+
+
+def optical_gaps(duration_s: float, still_s: float, fs: float, rng: np.random.Generator
+                 ) -> list[tuple[float, int, list[str]]]:
+    """Occlusion gaps of an optical recording: (start_s, n_frames, columns) each.
+
+    max(3, duration/20 s) short gaps of 1..6 frames and max(2, duration/60 s) long gaps of
+    0.3..1.5 s (at most a tenth of the moving part), placed after the still period without
+    overlapping. A gap hides either the upper-arm marker cluster (all five angles) or the
+    forearm cluster (elbow flexion and pronation), with equal probability.
+    """
+    moving = max(duration_s - still_s, 0.0)
+    n_short = max(3, int(round(duration_s / 20.0)))
+    n_long = max(2, int(round(duration_s / 60.0)))
+    total_frames = int(math.floor(duration_s * fs + 1e-9)) + 1
+    first = int(math.ceil(still_s * fs)) + 1
+    lengths = [int(rng.integers(1, 7)) for _ in range(n_short)]
+    long_max = max(0.3, min(1.5, 0.1 * moving))
+    lengths += [max(7, int(round(rng.uniform(0.3, long_max) * fs))) for _ in range(n_long)]
+    groups = [list(ANGLE_COLUMNS), [ANGLE_COLUMNS[3], ANGLE_COLUMNS[4]]]
+    taken = np.zeros(total_frames, dtype=bool)
+    out = []
+    for length in lengths:
+        cols = groups[int(rng.integers(0, 2))]
+        for _ in range(50):  # rejection sampling of a free spot, 2 frames apart from others
+            hi = total_frames - 1 - length
+            if hi <= first:
+                break
+            i0 = int(rng.integers(first, hi))
+            if not taken[max(i0 - 2, 0): i0 + length + 2].any():
+                taken[i0: i0 + length] = True
+                out.append((i0 / fs, length, cols))
+                break
+    out.sort(key=lambda g: g[0])
+    return out
+
+
+def _check_fs(fs: Any) -> float:
+    if isinstance(fs, bool) or not isinstance(fs, (int, float)) or not math.isfinite(fs) \
+            or not 10.0 <= fs <= 10000.0:
+        raise UsageError(f"fs must be a sample rate between 10 and 10000 Hz, got {fs!r}")
+    return float(fs)
+
+
+def _check_seed(seed: Any) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise UsageError(f"seed must be an integer >= 0, got {seed!r}")
+    return int(seed)
+
+
+def simulate(motion: str | Trajectory, config: Config | None = None, *, fs: float = 128.0,
+             seed: int = 0, errors: SensorErrors = SensorErrors(),
+             still_s: float | None = None, initial_pose_deg: Sequence[float] | None = None,
+             **motion_params: Any) -> Simulation:
+    """Simulate a recording of a named motion (or a ready :class:`Trajectory`).
+
+    motion: one of ``planar``, ``touch-nose``, ``doorknob``, ``daily``, ``still``
+    (parameters: :data:`~armtrack.simulate.motions.MOTION_PARAMS`, e.g. ``joint``,
+    ``amplitude_deg``, ``speed_dps``, ``repetitions``, ``duration_s``); config: the NOMINAL
+    config (default: the built-in right arm); fs: Hz; seed: fixes every random draw;
+    errors: :class:`SensorErrors` (default: the paper's white noise only); still_s and
+    initial_pose_deg: the still period at the start (default: the config's calibration
+    section, 3 s in the zero pose). Raises :class:`~armtrack.errors.UsageError`.
+    """
+    from .sensors import add_errors, ideal_readings, perturb_geometry, sternum_ideal
+
+    config = default_config("right") if config is None else config
+    fs = _check_fs(fs)
+    seed = _check_seed(seed)
+    if not isinstance(errors, SensorErrors):
+        raise UsageError(f"errors must be a SensorErrors, got {type(errors).__name__}")
+    cal = config.calibration
+    still_s = float(cal.duration_s if still_s is None else still_s)
+    pose = tuple(float(x) for x in (cal.initial_pose_deg if initial_pose_deg is None
+                                    else initial_pose_deg))
+    rngs = _streams(seed)
+    if isinstance(motion, Trajectory):
+        if motion_params:
+            raise UsageError("motion parameters are given by the Trajectory itself")
+        traj, name, params = motion, type(motion).__name__, {}
+    else:
+        name = str(motion)
+        params = resolve_params(name, motion_params)
+        traj = make_motion(name, still_s=still_s, initial_pose_deg=pose, rng=rngs["motion"],
+                           **motion_params)
+    n = int(math.floor(traj.duration_s * fs + 1e-9)) + 1
+    offsets = np.round(np.arange(n, dtype=np.float64) * (1e6 / fs)).astype(np.uint64)
+    time_us = np.uint64(START_TIME_US) + offsets
+    time_s = offsets.astype(np.float64) / 1e6
+    q, dq, ddq = traj.evaluate(time_s)
+
+    if errors.geometry_is_nominal:
+        true_cfg, geom = config, perturb_geometry(config, errors, rngs["geometry"])[1]
+    else:
+        true_cfg, geom = perturb_geometry(config, errors, rngs["geometry"])
+    imu_ideal, mag_ideal, wobble = ideal_readings(true_cfg, q, dq, ddq, time_s,
+                                                  errors.soft_tissue)
+    st_g, st_a, st_m = sternum_ideal(n)
+    gyro = [imu_ideal[:, 0:3], imu_ideal[:, 6:9], st_g]
+    acc = [imu_ideal[:, 3:6], imu_ideal[:, 9:12], st_a]
+    mags = [mag_ideal[:, 0:3], mag_ideal[:, 3:6], st_m]
+    g_out, a_out, m_out, rec = add_errors(gyro, acc, mags, time_s, errors, rngs["bias"],
+                                          rngs["walk"], rngs["noise"])
+    imu = np.hstack([g_out[0], a_out[0], g_out[1], a_out[1]])
+    names = ("upper_arm", "forearm", "sternum")
+    perturb: dict[str, Any] = {"geometry": geom}
+    for key, values in rec.items():
+        perturb[key] = dict(zip(names, values, strict=True))
+    if wobble is not None:
+        perturb["soft_tissue"] = {
+            s: {"max_rotation_deg": float(np.linalg.norm(w["theta"], axis=1).max() / _DEG),
+                "max_translation_mm": float(np.linalg.norm(w["d"], axis=1).max() * 1e3),
+                "rms_rotation_deg": float(np.sqrt(np.mean(np.sum(w["theta"]**2, 1))) / _DEG),
+                "rms_translation_mm": float(np.sqrt(np.mean(np.sum(w["d"]**2, 1))) * 1e3)}
+            for s, w in wobble.items()}
+    nominal = config.replace(calibration=dataclasses.replace(
+        cal, duration_s=still_s, initial_pose_deg=pose))
+    if true_cfg is config:
+        true_cfg = nominal
+    else:
+        true_cfg = true_cfg.replace(calibration=nominal.calibration)
+    return Simulation(
+        motion=name, motion_params=params, trajectory=traj, fs=fs, seed=seed, errors=errors,
+        time_us=time_us, time_s=time_s, q=q, dq=dq, ddq=ddq, imu=imu, imu_ideal=imu_ideal,
+        mag=np.hstack([m_out[0], m_out[1]]),
+        sternum={"gyro": g_out[2], "acc": a_out[2], "mag": m_out[2]},
+        config=true_cfg, nominal_config=nominal, perturbations=perturb, wobble=wobble,
+        still_s=still_s, initial_pose_deg=pose)
+
+
+# ---------------------------------------------------------------------------------------
+# files
+
+
+def output_paths(out_stem: str | Path) -> dict[str, Path]:
+    """The files :func:`write_simulation` writes for a stem (a trailing ``.h5`` is dropped)."""
+    stem = Path(out_stem)
+    if stem.suffix.lower() == ".h5":
+        stem = stem.with_suffix("")
+    if not stem.name or stem.name in (".", ".."):
+        raise UsageError(f"output stem {str(out_stem)!r} has no file name")
+    base = str(stem)
+    return {"recording": Path(base + ".h5"), "truth": Path(base + ".truth.csv"),
+            "optical": Path(base + ".optical.csv"), "config": Path(base + ".toml"),
+            "metadata": Path(base + ".sim.json")}
+
+
+def config_toml(config: Config) -> str:
+    """The TOML text of a config (:func:`armtrack.io.configfile.dump_config_toml`)."""
+    from ..io.configfile import dump_config_toml
+
+    return dump_config_toml(config)
+
+
+def write_simulation(sim: Simulation, out_stem: str | Path, *, optical_fs: float = OPTICAL_FS,
+                     optical_noise_deg: float = OPTICAL_NOISE_DEG,
+                     optical_gaps: str | None = "auto") -> dict[str, Path]:
+    """Write ``<stem>.h5`` (Opal v5), ``.truth.csv``, ``.optical.csv``, ``.toml`` (the
+    nominal config) and ``.sim.json`` (parameters, seed, perturbations).
+
+    All or nothing: every file is written to a temporary name first and renamed only when all
+    five are complete. Returns {"recording" | "truth" | "optical" | "config" | "metadata": path}.
+    """
+    from ..io.atomic import atomic_path
+    from ..io.csvfiles import write_truth_csv
+    from ..io.opal import write_opal
+
+    paths = output_paths(out_stem)
+    optical = sim.optical(fs=optical_fs, noise_deg=optical_noise_deg, gaps=optical_gaps)
+    meta = sim.metadata()
+    meta["optical"] = {"fs": optical_fs, "noise_deg": optical_noise_deg,
+                       "gaps": optical.attrs.get("gaps", [])}
+    meta["files"] = {k: p.name for k, p in paths.items()}
+    toml_text = ("# Nominal configuration of a simulated recording (armtrack simulate): what a "
+                 "user would give\n# armtrack track. The true geometry is in the .sim.json "
+                 "file.\n" + config_toml(sim.nominal_config))
+    annotations = [(int(sim.time_us[0]) + int(round(p.start_s * 1e6)),
+                    f"{p.kind}: {p.label}" if p.label else p.kind)
+                   for p in sim.phases if p.kind != "hold"]
+    with contextlib.ExitStack() as stack:
+        tmp = {k: stack.enter_context(atomic_path(p)) for k, p in paths.items()}
+        write_opal(tmp["recording"], sim.raw_sensors(), version=5, annotations=annotations)
+        write_truth_csv(tmp["truth"], sim.time_s, sim.angles_deg)
+        optical.to_csv(tmp["optical"], index=False, float_format="%.6f", na_rep="",
+                       lineterminator="\n")
+        tmp["config"].write_text(toml_text, encoding="utf-8")
+        tmp["metadata"].write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
+    return paths

@@ -1,0 +1,491 @@
+"""A hand-written unscented Kalman filter for the arm (no filter library).
+
+State x (n = 15, or 21 with gyro-bias states), in this order:
+
+    x[0:5]   q     joint angles, rad (contract order)
+    x[5:10]  dq    joint angular velocities, rad/s
+    x[10:15] ddq   joint angular accelerations, rad/s^2
+    x[15:21] b     gyro biases, rad/s: upper-arm sensor (3), forearm sensor (3)  [optional]
+
+Textbook names, used once and for all: x the state mean, P its covariance,
+F the (linear) process matrix, Q the process noise covariance, R the
+measurement noise covariance (diagonal here), z the measurement (12 IMU
+readings, :mod:`armtrack.model` column order), K the Kalman gain, S the
+innovation covariance.
+
+Process model (seed paper eqs. 3-5, constant acceleration with an AR(1)
+acceleration): q+ = q + T dq + T^2/2 ddq, dq+ = dq + T ddq, ddq+ = alpha ddq + u,
+b+ = b + w. It is linear, so the prediction is the exact x = F x, P = F P F^T + Q
+(no sigma points needed). The measurement model is nonlinear; the update uses
+2n+1 sigma points x +- c L[:, i] with L the lower Cholesky factor of P and
+c = sqrt(n + lambda). Because of the state order and L's triangular shape, the
+sigma points of columns 5..n-1 keep the mean q: the kernel computes the
+q-dependent poses only 11 times per sample instead of 2n+1 (see ``_update``).
+
+Robustness: P is symmetrised after each update; if its Cholesky factor fails
+(never seen in tests, kept for hours-long runs) a small diagonal load is added.
+Measurements that are NaN are left out of the update (a whole NaN row = predict
+only). With ``gate > 0`` an innovation beyond ``gate`` standard deviations has
+its R entry inflated so that it counts as exactly ``gate`` sigma (Huber-type
+robust update), which absorbs violent movement onsets and sensor spikes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from .model import chain_measure, chain_poses
+
+N_BASE = 15
+
+
+@dataclass(frozen=True)
+class UKFParams:
+    """Derived constants of one filter run (built by :func:`make_params`).
+
+    F: (n, n) process matrix; Q: (n, n) process noise covariance; F_hold: (n, n) the process
+    matrix used after a sample without any measurement (see :func:`hold_matrix`); R: (12,) measurement
+    noise variances; Wm, Wc: (2n+1,) sigma-point weights; c: sigma-point spread;
+    gate: robust-update threshold in sigma (0 = off).
+    """
+
+    F: np.ndarray
+    Q: np.ndarray
+    F_hold: np.ndarray
+    R: np.ndarray
+    Wm: np.ndarray
+    Wc: np.ndarray
+    c: float
+    gate: float
+
+    @property
+    def n(self) -> int:
+        return int(self.F.shape[0])
+
+
+def process_matrices(dt: float, alpha: float, accel_var: float, n_bias: int = 0,
+                     bias_walk_var: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """F (n, n) and Q (n, n) for sample period ``dt`` s.
+
+    accel_var: (rad/s^2)^2 variance of u per sample; bias_walk_var: (rad/s)^2 per second
+    of the bias random walk (per sample: bias_walk_var * dt).
+    """
+    n = N_BASE + n_bias
+    F = np.eye(n)
+    eye5 = np.eye(5)
+    F[0:5, 5:10] = dt * eye5
+    F[0:5, 10:15] = 0.5 * dt * dt * eye5
+    F[5:10, 10:15] = dt * eye5
+    F[10:15, 10:15] = alpha * eye5
+    Q = np.zeros((n, n))
+    Q[10:15, 10:15] = accel_var * eye5
+    if n_bias:
+        Q[15:, 15:] = bias_walk_var * dt * np.eye(n_bias)
+    return F, Q
+
+
+HOLD_TIME_CONSTANT_S = 0.25
+
+
+def hold_matrix(dt: float, n_bias: int = 0) -> np.ndarray:
+    """(n, n) process matrix for data gaps: the arm is assumed to come to rest.
+
+    Extrapolating a constant acceleration through a gap of seconds throws the angles
+    around by whole turns; instead the acceleration is dropped and the velocity decays
+    with a time constant of HOLD_TIME_CONSTANT_S, while P still grows by Q each sample.
+    """
+    n = N_BASE + n_bias
+    F = np.eye(n)
+    decay = np.exp(-dt / HOLD_TIME_CONSTANT_S)
+    eye5 = np.eye(5)
+    F[0:5, 5:10] = dt * eye5
+    F[5:10, 5:10] = decay * eye5
+    F[10:15, 10:15] = 0.0 * eye5
+    return F
+
+
+def sigma_weights(n: int, alpha: float = 1.0, beta: float = 2.0,
+                  kappa: float = 0.0) -> tuple[np.ndarray, np.ndarray, float]:
+    """Scaled unscented transform weights (Wan & van der Merwe): Wm, Wc (2n+1,), spread c.
+
+    The defaults (alpha 1, kappa 0) give lambda = 0: the central point has zero mean
+    weight, every other point 1/(2n), and spread c = sqrt(n).
+    """
+    lam = alpha * alpha * (n + kappa) - n
+    Wm = np.full(2 * n + 1, 0.5 / (n + lam))
+    Wc = Wm.copy()
+    Wm[0] = lam / (n + lam)
+    Wc[0] = lam / (n + lam) + (1.0 - alpha * alpha + beta)
+    return Wm, Wc, float(np.sqrt(n + lam))
+
+
+def make_params(dt: float, alpha: float, accel_var: float, gyro_var: float, acc_var: float,
+                gate: float = 0.0, n_bias: int = 0, bias_walk_var: float = 0.0) -> UKFParams:
+    """All derived constants of a filter run from the physical parameters (units as above)."""
+    F, Q = process_matrices(dt, alpha, accel_var, n_bias, bias_walk_var)
+    R = np.array([gyro_var] * 3 + [acc_var] * 3 + [gyro_var] * 3 + [acc_var] * 3)
+    Wm, Wc, c = sigma_weights(N_BASE + n_bias)
+    return UKFParams(F=F, Q=Q, F_hold=hold_matrix(dt, n_bias), R=R, Wm=Wm, Wc=Wc, c=c,
+                     gate=float(gate))
+
+
+# ---------------------------------------------------------------------------------------
+# Compiled pieces, shared by both engines.
+# ---------------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _predict(x, P, F, Q):
+    """Exact linear prediction: returns F x, F P F^T + Q."""
+    x2 = F @ x
+    P2 = F @ P @ F.T + Q
+    return x2, 0.5 * (P2 + P2.T)
+
+
+@njit(cache=True)
+def _safe_cholesky(P):
+    """Lower Cholesky factor of P; adds a growing diagonal load if P lost definiteness."""
+    n = P.shape[0]
+    load = 0.0
+    scale = 0.0
+    for i in range(n):
+        scale = max(scale, abs(P[i, i]))
+    for _ in range(12):
+        A = P.copy()
+        if load > 0.0:
+            for i in range(n):
+                A[i, i] += load
+        ok = True
+        L = np.zeros_like(A)
+        for j in range(n):
+            s = A[j, j]
+            for k in range(j):
+                s -= L[j, k] * L[j, k]
+            if not (s > 0.0):
+                ok = False
+                break
+            L[j, j] = np.sqrt(s)
+            inv = 1.0 / L[j, j]
+            for i in range(j + 1, n):
+                t = A[i, j]
+                for k in range(j):
+                    t -= L[i, k] * L[j, k]
+                L[i, j] = t * inv
+        if ok:
+            return L
+        load = max(load * 10.0, 1e-12 * max(scale, 1e-300))
+    return L
+
+
+@njit(cache=True)
+def sigma_points(x, P, c):
+    """(2n+1, n) sigma points x, x + c L_i, x - c L_i (L lower Cholesky factor of P)."""
+    n = x.shape[0]
+    L = _safe_cholesky(P)
+    X = np.empty((2 * n + 1, n))
+    X[0] = x
+    for i in range(n):
+        for r in range(n):
+            X[1 + i, r] = x[r] + c * L[r, i]
+            X[1 + n + i, r] = x[r] - c * L[r, i]
+    return X
+
+
+@njit(cache=True)
+def _chol_inplace(A, m):
+    """Lower Cholesky factor of A[:m, :m] in place (upper part left as is). False if not PD."""
+    for j in range(m):
+        s = A[j, j]
+        for k in range(j):
+            s -= A[j, k] * A[j, k]
+        if not (s > 0.0):
+            return False
+        d = np.sqrt(s)
+        A[j, j] = d
+        inv = 1.0 / d
+        for i in range(j + 1, m):
+            t = A[i, j]
+            for k in range(j):
+                t -= A[i, k] * A[j, k]
+            A[i, j] = t * inv
+    return True
+
+
+@njit(cache=True)
+def unscented_update(x, P, X, Zs, z, R, Wm, Wc, gate):
+    """Measurement update from sigma points X (2n+1, n) and their predictions Zs (2n+1, 12).
+
+    Rows of z that are NaN are left out. Returns (x, P, n_used, n_gated). Plain loops:
+    the matrices are 12 x 12 and 15 x 12, too small for BLAS calls to pay.
+    """
+    n = x.shape[0]
+    m_all = z.shape[0]
+    idx = np.empty(m_all, dtype=np.int64)
+    m = 0
+    for i in range(m_all):
+        if np.isfinite(z[i]):
+            idx[m] = i
+            m += 1
+    if m == 0:
+        return x, P, 0, 0
+    ns = X.shape[0]
+    zbar = np.zeros(m)
+    for s in range(ns):
+        w = Wm[s]
+        for i in range(m):
+            zbar[i] += w * Zs[s, idx[i]]
+    dZ = np.empty((ns, m))  # weighted deviations Wc * (Z - zbar)
+    dZw = np.empty((ns, m))
+    dX = np.empty((ns, n))
+    for s in range(ns):
+        for i in range(m):
+            d = Zs[s, idx[i]] - zbar[i]
+            dZ[s, i] = d
+            dZw[s, i] = Wc[s] * d
+        for r in range(n):
+            dX[s, r] = X[s, r] - x[r]
+    S = np.zeros((m, m))  # innovation covariance Pzz + R
+    Pxz = np.zeros((n, m))
+    for s in range(ns):
+        for i in range(m):
+            wd = dZw[s, i]
+            for j in range(i + 1):
+                S[i, j] += wd * dZ[s, j]
+            for r in range(n):
+                Pxz[r, i] += dX[s, r] * wd
+    for i in range(m):
+        for j in range(i):
+            S[j, i] = S[i, j]
+    nu = np.empty(m)
+    for i in range(m):
+        nu[i] = z[idx[i]] - zbar[i]
+    n_gated = 0
+    for i in range(m):
+        Ri = R[idx[i]]
+        if gate > 0.0:
+            a = abs(nu[i])
+            lim = gate * np.sqrt(S[i, i] + Ri)
+            if a > lim:
+                # inflate R so that this innovation sits exactly at `gate` sigma
+                Ri = (a / gate) ** 2 - S[i, i]
+                n_gated += 1
+        S[i, i] += Ri
+    # K = Pxz S^-1 by Cholesky: S = L L^T; solve L Y = Pxz^T, L^T K^T = Y
+    L = S.copy()
+    if not _chol_inplace(L, m):
+        return x, P, 0, n_gated
+    Kt = np.empty((m, n))
+    for r in range(n):
+        for i in range(m):  # forward substitution
+            t = Pxz[r, i]
+            for k in range(i):
+                t -= L[i, k] * Kt[k, r]
+            Kt[i, r] = t / L[i, i]
+        for i in range(m - 1, -1, -1):  # back substitution
+            t = Kt[i, r]
+            for k in range(i + 1, m):
+                t -= L[k, i] * Kt[k, r]
+            Kt[i, r] = t / L[i, i]
+    x2 = x.copy()
+    for r in range(n):
+        t = 0.0
+        for i in range(m):
+            t += Kt[i, r] * nu[i]
+        x2[r] += t
+    # P - K S K^T = P - K Pxz^T (K S = Pxz); symmetric by construction, kept exactly so
+    P2 = P.copy()
+    for r in range(n):
+        for c in range(r + 1):
+            t = 0.0
+            for i in range(m):
+                t += Kt[i, r] * Pxz[c, i]
+            v = P2[r, c] - t
+            P2[r, c] = v
+            P2[c, r] = v
+    return x2, P2, m, n_gated
+
+
+@njit(cache=True)
+def _measure_sigma(X, joint_R, joint_p, axis, sensor_R, sensor_p, sensor_joint, gravity,
+                   Zs, Rj, rj, ej, Rj0, rj0, ej0, kin, qv):
+    """IMU predictions Zs (2n+1, 12) of all sigma points X with the compiled kernel.
+
+    Sigma points 1+i and 1+n+i for i >= 5 share the mean q (triangular L): their
+    q-dependent poses are computed once. The other arguments are scratch space.
+    """
+    ns, n = X.shape
+    for j in range(5):
+        qv[j] = X[0, j]
+    chain_poses(qv, joint_R, joint_p, axis, Rj0, rj0, ej0)
+    for s in range(ns):
+        i = (s - 1) % n if s > 0 else -1
+        if s == 0 or i >= 5:
+            chain_measure(X, s, Rj0, rj0, ej0, sensor_R, sensor_p, sensor_joint, gravity, kin,
+                          Zs)
+        else:
+            for j in range(5):
+                qv[j] = X[s, j]
+            chain_poses(qv, joint_R, joint_p, axis, Rj, rj, ej)
+            chain_measure(X, s, Rj, rj, ej, sensor_R, sensor_p, sensor_joint, gravity, kin, Zs)
+        if n > 15:
+            for k in range(3):
+                Zs[s, k] += X[s, 15 + k]
+                Zs[s, 6 + k] += X[s, 18 + k]
+
+
+@njit(cache=True)
+def _run_compiled(Z, x0, P0, F, Q, F_hold, R, Wm, Wc, c, gate, still, still_var, used0,
+                  joint_R, joint_p, axis, sensor_R, sensor_p, sensor_joint, gravity):
+    N = Z.shape[0]
+    n = x0.shape[0]
+    ns = 2 * n + 1
+    xs = np.empty((N, n))
+    sds = np.empty((N, n))
+    x = x0.copy()
+    P = P0.copy()
+    n_gated = 0
+    n_skipped = 0
+    Zs = np.empty((ns, 12))
+    Rj = np.empty((5, 3, 3))
+    rj = np.empty((5, 3))
+    ej = np.empty((5, 3))
+    Rj0 = np.empty((5, 3, 3))
+    rj0 = np.empty((5, 3))
+    ej0 = np.empty((5, 3))
+    kin = np.empty((5, 9))
+    qv = np.empty(5)
+    used = used0
+    for k in range(N):
+        if k > 0:
+            x, P = _predict(x, P, F if used > 0 else F_hold, Q)
+        X = sigma_points(x, P, c)
+        _measure_sigma(X, joint_R, joint_p, axis, sensor_R, sensor_p, sensor_joint, gravity,
+                       Zs, Rj, rj, ej, Rj0, rj0, ej0, kin, qv)
+        x, P, used, g = unscented_update(x, P, X, Zs, Z[k], R, Wm, Wc, gate)
+        _wrap_angles(x)
+        n_gated += g
+        if used == 0:
+            n_skipped += 1
+        if still[k] and still_var > 0.0:
+            x, P = _zero_rate_update(x, P, still_var)
+        xs[k] = x
+        for i in range(n):
+            sds[k, i] = np.sqrt(max(P[i, i], 0.0))
+    return xs, sds, x, P, n_gated, n_skipped, used
+
+
+@njit(cache=True)
+def _wrap_angles(x):
+    """Keep the five angles in (-pi, pi]: q and q + 2 pi are the same pose."""
+    for i in range(5):
+        if x[i] > np.pi or x[i] <= -np.pi:
+            x[i] = x[i] - 2.0 * np.pi * np.floor((x[i] + np.pi) / (2.0 * np.pi))
+            if x[i] <= -np.pi:
+                x[i] += 2.0 * np.pi
+
+
+@njit(cache=True)
+def _zero_rate_update(x, P, var):
+    """Linear pseudo-measurement dq = 0, ddq = 0 (the arm is at rest), variance ``var``."""
+    n = x.shape[0]
+    H = np.zeros((10, n))
+    for i in range(10):
+        H[i, 5 + i] = 1.0
+    S = H @ P @ H.T
+    for i in range(10):
+        S[i, i] += var if i < 5 else var * 100.0
+    K = np.linalg.solve(S, H @ P).T
+    nu = -(H @ x)
+    x2 = x + K @ nu
+    IKH = np.eye(n) - K @ H
+    Rm = np.zeros((10, 10))
+    for i in range(10):
+        Rm[i, i] = var if i < 5 else var * 100.0
+    P2 = IKH @ P @ IKH.T + K @ Rm @ K.T  # Joseph form
+    return x2, 0.5 * (P2 + P2.T)
+
+
+@dataclass
+class FilterResult:
+    """Output of one filter run.
+
+    x: (N, n) state means; sd: (N, n) one-sigma of each state; x_end (n,), P_end (n, n)
+    the state after the last sample (hand it to the next chunk); n_gated: measurements
+    whose R was inflated by the robust gate; n_skipped: samples with no usable measurement;
+    last_used: measurements used at the last sample (hand it to the next chunk too).
+    """
+
+    x: np.ndarray
+    sd: np.ndarray
+    x_end: np.ndarray
+    P_end: np.ndarray
+    n_gated: int
+    n_skipped: int
+    last_used: int = 1
+
+
+def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams, model,
+               engine: str = "compiled", still: np.ndarray | None = None,
+               still_var: float = 0.0, first_is_prior: bool = True,
+               last_used: int = 1) -> FilterResult:
+    """Filter a block of measurements.
+
+    Z: (N, 12) IMU readings (NaN = missing), model column order, bias-corrected or not;
+    x0: (n,) and P0: (n, n) the state before the first sample's update (the first sample is
+    updated without a prediction when ``first_is_prior``; a chunk that continues a run passes
+    the previous ``x_end, P_end`` with ``first_is_prior=False`` so that it is predicted first,
+    and ``last_used`` = the previous result's ``last_used``).
+    model: an :class:`armtrack.model.ArmModel`; engine: "compiled" (numba kernel) or
+    "pinocchio" (Pinocchio forward kinematics per sigma point, slow, reference).
+    still: (N,) bool, samples known to be at rest (zero-rate pseudo-measurement, variance
+    ``still_var`` (rad/s)^2; 0 = off).
+    """
+    Z = np.ascontiguousarray(Z, dtype=float)
+    N = Z.shape[0]
+    x0 = np.asarray(x0, dtype=float).copy()
+    P0 = np.asarray(P0, dtype=float).copy()
+    if still is None:
+        still = np.zeros(N, dtype=np.bool_)
+    still = np.ascontiguousarray(still, dtype=np.bool_)
+    if N == 0:
+        return FilterResult(np.empty((0, x0.size)), np.empty((0, x0.size)), x0, P0, 0, 0,
+                            last_used)
+    if not first_is_prior:
+        x0, P0 = _predict(x0, P0, params.F if last_used > 0 else params.F_hold, params.Q)
+    kc = model.constants.as_tuple()
+    if engine == "compiled":
+        xs, sds, x, P, ng, nsk, used = _run_compiled(
+            Z, x0, P0, params.F, params.Q, params.F_hold, params.R, params.Wm, params.Wc,
+            params.c, params.gate, still, still_var, 1, *kc)
+        return FilterResult(xs, sds, x, P, int(ng), int(nsk), int(used))
+    if engine != "pinocchio":
+        raise ValueError(f"unknown engine {engine!r}")
+    n = x0.size
+    xs = np.empty((N, n))
+    sds = np.empty((N, n))
+    x, P = x0, P0
+    ng = nsk = 0
+    used = 1
+    for k in range(N):
+        if k > 0:
+            x, P = _predict(x, P, params.F if used > 0 else params.F_hold, params.Q)
+        X = sigma_points(x, P, params.c)
+        Zs = np.empty((X.shape[0], 12))
+        for s in range(X.shape[0]):
+            Zs[s] = model.measure_pinocchio(X[s, 0:5], X[s, 5:10], X[s, 10:15])
+            if n > 15:
+                Zs[s, 0:3] += X[s, 15:18]
+                Zs[s, 6:9] += X[s, 18:21]
+        x, P, used, g = unscented_update(x, P, X, Zs, Z[k], params.R, params.Wm, params.Wc,
+                                         params.gate)
+        _wrap_angles(x)
+        ng += g
+        nsk += used == 0
+        if still[k] and still_var > 0.0:
+            x, P = _zero_rate_update(x, P, still_var)
+        xs[k] = x
+        sds[k] = np.sqrt(np.maximum(np.diag(P), 0.0))
+    return FilterResult(xs, sds, x, P, int(ng), int(nsk), int(used))

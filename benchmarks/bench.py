@@ -1,0 +1,119 @@
+"""armtrack benchmarks (`make bench`): prints figures, asserts nothing.
+
+1. Reading: a generated 10-minute, 128 Hz two-sensor Opal file -> Recording.
+2. Measurement model: one evaluation of the 12 IMU readings, Pinocchio vs compiled kernel.
+3. Tracking: the whole 10-minute recording with the UKF (compiled engine), one core;
+   microseconds per sample and the real-time factor (target >= 200x, <= 39 us/sample).
+4. The Pinocchio engine on the first 20 s, for comparison.
+
+Run pinned to one core (taskset) with single-threaded BLAS, as the target asks.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from armtrack.config import default_config  # noqa: E402
+from armtrack.io.opal import RawSensor, read_recording, write_opal  # noqa: E402
+from armtrack.model import ArmModel  # noqa: E402
+from armtrack.tracker import track_recording  # noqa: E402
+
+FS = 128.0
+MINUTES = 10.0
+
+
+def synthetic_motion(n: int, fs: float, seed: int = 0):
+    """Smooth multi-sine joint motion after a 3 s rest: q (n, 5) rad, dq, ddq (analytic)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / fs
+    tm = np.maximum(t - 3.0, 0.0)[:, None]
+    ramp = (t > 3.0)[:, None]
+    amp = np.deg2rad([40, 20, 25, 50, 40])
+    mid = np.deg2rad([40, 25, 10, 60, 10])
+    freqs = rng.uniform(0.1, 0.8, size=(3, 5))
+    phase = rng.uniform(0, 2 * np.pi, size=(3, 5))
+    q = np.zeros((n, 5))
+    dq = np.zeros((n, 5))
+    ddq = np.zeros((n, 5))
+    for f, p in zip(freqs, phase, strict=True):
+        w = 2 * np.pi * f
+        q += amp / 3 * (np.cos(p) - np.cos(w * tm + p))
+        dq += amp / 3 * w * np.sin(w * tm + p) * ramp
+        ddq += amp / 3 * w * w * np.cos(w * tm + p) * ramp
+    return mid + q, dq, ddq
+
+
+def make_recording(path: Path, cfg) -> int:
+    n = int(MINUTES * 60 * FS)
+    q, dq, ddq = synthetic_motion(n, FS)
+    z = ArmModel(cfg).measure(q, dq, ddq)
+    rng = np.random.default_rng(1)
+    z += rng.normal(size=z.shape) * np.sqrt(np.tile(np.r_[[0.001] * 3, [0.01] * 3], 2))
+    t_us = (1_600_000_000_000_000 + np.round(np.arange(n) * 1e6 / FS)).astype(np.uint64)
+    s = cfg.sensors
+    write_opal(path, [RawSensor("XI-000101", s.upper_arm.label, FS, t_us, z[:, 3:6], z[:, 0:3],
+                                None),
+                      RawSensor("XI-000102", s.forearm.label, FS, t_us, z[:, 9:12], z[:, 6:9],
+                                None)])
+    return n
+
+
+def main() -> int:
+    cfg = default_config()
+    print(f"armtrack benchmark: {MINUTES:g} min at {FS:g} Hz, python {sys.version.split()[0]}, "
+          f"cpu affinity {len(os.sched_getaffinity(0))} core(s)")
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "bench.h5"
+        t0 = time.perf_counter()
+        n = make_recording(path, cfg)
+        print(f"  generate + write     {time.perf_counter() - t0:8.2f} s  ({n} samples)")
+        t0 = time.perf_counter()
+        rec = read_recording(path, cfg.sensors.upper_arm.label, cfg.sensors.forearm.label)
+        t_read = time.perf_counter() - t0
+        print(f"  read + align         {t_read:8.3f} s  ({t_read / n * 1e6:.2f} us/sample)")
+
+    model = ArmModel(cfg)
+    rng = np.random.default_rng(2)
+    q, dq, ddq = rng.normal(size=(3, 2000, 5))
+    model.measure(q[:10], dq[:10], ddq[:10])  # compile / load cache
+    t0 = time.perf_counter()
+    for a, b, c in zip(q, dq, ddq, strict=True):
+        model.measure_pinocchio(a, b, c)
+    t_pin = (time.perf_counter() - t0) / len(q)
+    t0 = time.perf_counter()
+    for _ in range(50):
+        model.measure(q, dq, ddq)
+    t_k = (time.perf_counter() - t0) / (50 * len(q))
+    print(f"  measurement model    pinocchio {t_pin * 1e6:7.2f} us, compiled {t_k * 1e6:6.3f} us "
+          f"per evaluation ({t_pin / t_k:.0f}x)")
+
+    track_recording(rec.slice(0, 1000), cfg)  # warm-up: load the compiled filter
+    t0 = time.perf_counter()
+    track_recording(rec, cfg)
+    t_trk = time.perf_counter() - t0
+    us = t_trk / n * 1e6
+    rt = n / FS / t_trk
+    print(f"  track (compiled)     {t_trk:8.2f} s  {us:6.1f} us/sample  {rt:6.0f}x real time  "
+          f"(target: <= 39 us/sample, >= 200x)")
+    m = int(20 * FS)
+    t0 = time.perf_counter()
+    track_recording(rec.slice(0, m), cfg, engine="pinocchio")
+    t_p = time.perf_counter() - t0
+    print(f"  track (pinocchio)    {t_p:8.2f} s  {t_p / m * 1e6:6.1f} us/sample  "
+          f"{m / FS / t_p:6.1f}x real time (first 20 s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,260 @@
+"""`armtrack compare` and `armtrack summarize` through click: exit codes, text, files."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import types
+
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from armtrack.cli import main
+from armtrack.config import ANGLE_COLUMNS
+from armtrack.io.csvfiles import write_angles_csv
+
+FS = 60.0  # Hz, optical
+A = 30.0  # deg
+W = 2 * np.pi * 0.5  # rad/s: 0.5 Hz, 120 optical samples per period
+ENV = {"NO_COLOR": "1", "COLUMNS": "120"}
+
+
+def run(*args: str):
+    return CliRunner(env=ENV).invoke(main, [str(a) for a in args], catch_exceptions=False)
+
+
+def write_pair(tmp_path, phi=0.5, offset=0.0, shift_s=0.0, n=780, name="rec"):
+    """angles.csv (128 Hz, A sin(w(t - shift) + phi) + offset) and optical.csv (60 Hz,
+    A sin(wt)) with all five angles; returns their paths. The inertial record runs from 0
+    to 13.0 s (1664 samples), past the last optical sample at 779/60 s."""
+    t_opt = np.arange(n) / FS
+    t_in = np.arange(1664) / 128.0
+    ang = A * np.sin(W * (t_in - shift_s) + phi) + offset
+    a_path = tmp_path / f"{name}.angles.csv"
+    write_angles_csv(a_path, t_in, np.repeat(ang[:, None], 5, 1))
+    o_path = tmp_path / f"{name}.optical.csv"
+    opt = pd.DataFrame({"time_s": t_opt, **{c: A * np.sin(W * t_opt) for c in ANGLE_COLUMNS}})
+    opt.to_csv(o_path, index=False, float_format="%.6f")
+    return a_path, o_path
+
+
+def one_error_line(result) -> str:
+    assert result.exit_code == 2, result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("armtrack: error: "), result.stderr
+    assert "Traceback" not in result.output
+    return lines[0]
+
+
+# --------------------------------------------------------------------------- success
+
+
+def test_compare_writes_report_tables_and_readable_figures(tmp_path):
+    from matplotlib.image import imread
+
+    a, o = write_pair(tmp_path, phi=0.5)
+    out = tmp_path / "report"
+    res = run("compare", a, o, "-o", out)
+    assert res.exit_code == 0, res.output
+    # the terminal table (plain text: not a terminal) and the summary lines
+    assert "Shoulder flexion" in res.stdout and "RMSE (deg)" in res.stdout
+    assert "clock offset: 0 s" in res.stdout and "excluded: 0.00 %" in res.stdout
+    names = {p.name for p in out.iterdir()}
+    assert names == {"report.json", "report.md", "overview.png",
+                     *(f"{c}.png" for c in ANGLE_COLUMNS)}
+    rep = json.loads((out / "report.json").read_text())
+    expected = A * math.sqrt(1 - math.cos(0.5))
+    # 128 Hz -> 60 Hz linear interpolation errs by <= h^2 A w^2 / 8 ~ 2.3e-3 deg, and the CSVs'
+    # %.6f rounding adds <= 5e-7 deg
+    assert rep["angles"][ANGLE_COLUMNS[0]]["rmse"] == pytest.approx(expected, abs=3e-3)
+    assert rep["angles"][ANGLE_COLUMNS[0]]["n"] == 600
+    md = (out / "report.md").read_text()
+    assert "| Angle | r | RMSE (°) | Peak error (°) | Bias (°) | MAE (°) | n |" in md
+    assert f"| Shoulder flexion | 0.878 | {expected:.2f} |" in md  # r = cos(0.5)
+    for png in [out / "overview.png", *(out / f"{c}.png" for c in ANGLE_COLUMNS)]:
+        data = png.read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n"
+        assert len(data) > 10_000
+        img = imread(png)
+        assert img.ndim == 3 and img[..., :3].std() > 0.01  # not blank
+    h, w = imread(out / f"{ANGLE_COLUMNS[0]}.png").shape[:2]
+    assert (w, h) == (1500, 600)  # 10 x 4 in at 150 dpi
+
+
+def test_compare_without_output_writes_nothing(tmp_path):
+    a, o = write_pair(tmp_path)
+    before = set(tmp_path.iterdir())
+    res = run("compare", a, o)
+    assert res.exit_code == 0 and "Elbow flexion" in res.stdout
+    assert set(tmp_path.iterdir()) == before
+
+
+def test_align_and_remove_offset_are_reported(tmp_path):
+    a, o = write_pair(tmp_path, phi=0.0, offset=6.0, shift_s=0.25)
+    out = tmp_path / "r"
+    res = run("compare", a, o, "-o", out, "--align", "--remove-offset", "--no-figures")
+    assert res.exit_code == 0, res.output
+    rep = json.loads((out / "report.json").read_text())
+    # a sine is periodic, but +-2 s covers one period only at the edges: the true lag wins
+    assert rep["clock_offset_s"] == pytest.approx(0.25, abs=0.1 / FS)
+    assert rep["offsets_deg"] == pytest.approx(dict.fromkeys(ANGLE_COLUMNS, 6.0), abs=1e-2)
+    assert rep["angles"][ANGLE_COLUMNS[0]]["rmse"] < 1e-2  # only interpolation error left
+    assert "clock offset: +0.25" in res.stdout and "offsets removed" in res.stdout
+    assert sorted(p.name for p in out.iterdir()) == ["report.json", "report.md"]
+
+
+def test_ref_ok_excludes_flagged_rows(tmp_path):
+    a, o = write_pair(tmp_path)
+    t = pd.read_csv(o)["time_s"]
+    ok = np.ones(len(t), int)
+    ok[300:330] = 0  # 30 rows inside the scored window (rows 180-779)
+    extra = tmp_path / "rec.optical_extra.csv"
+    pd.DataFrame({"time_s": t, "ref_ok": ok}).to_csv(extra, index=False, float_format="%.6f")
+    out = tmp_path / "r"
+    res = run("compare", a, o, "--ref-ok", extra, "-o", out, "--no-figures")
+    assert res.exit_code == 0, res.output
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["excluded_invalid_fraction"] == 30 / 600  # same rows in every angle
+    assert rep["excluded_fraction"] == 30 / 600
+    assert rep["angles"][ANGLE_COLUMNS[0]]["n"] == 570
+
+
+def test_segments_give_per_task_metrics(tmp_path):
+    a, o = write_pair(tmp_path)
+    seg = tmp_path / "segments.csv"
+    seg.write_text("start_s,end_s,name\n3,8,reach\n8,13,touch nose\n")
+    out = tmp_path / "r"
+    res = run("compare", a, o, "--segments", seg, "-o", out, "--no-figures")
+    assert res.exit_code == 0, res.output
+    tasks = json.loads((out / "report.json").read_text())["tasks"]
+    assert [t["name"] for t in tasks] == ["reach", "touch nose"]
+    assert tasks[0]["angles"][ANGLE_COLUMNS[0]]["n"] == 300  # 5 s at 60 Hz
+    assert "### reach (3.00–8.00 s)" in (out / "report.md").read_text()
+    assert "RMSE (deg) per task" in res.stdout and "touch nose" in res.stdout
+
+
+def test_recording_annotations_are_tasks(tmp_path, monkeypatch):
+    fake = types.ModuleType("armtrack.io.opal")
+    fake.read_annotations = lambda path: [(3.0, "reach"), (8.0, "touch nose")]
+    monkeypatch.setitem(sys.modules, "armtrack.io.opal", fake)
+    a, o = write_pair(tmp_path)
+    out = tmp_path / "r"
+    res = run("compare", a, o, "--recording", tmp_path / "rec.h5", "-o", out, "--no-figures")
+    assert res.exit_code == 0, res.output
+    tasks = json.loads((out / "report.json").read_text())["tasks"]
+    assert [(t["name"], t["start_s"]) for t in tasks] == [("reach", 3.0), ("touch nose", 8.0)]
+    assert tasks[1]["end_s"] == pytest.approx(13.0)  # to the end of the last inertial sample
+
+
+def test_recording_without_the_opal_reader_is_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "armtrack.io.opal", None)  # makes the import fail
+    a, o = write_pair(tmp_path)
+    line = one_error_line(run("compare", a, o, "--recording", tmp_path / "rec.h5"))
+    assert "--segments" in line
+
+
+# --------------------------------------------------------------------------- errors
+
+
+def test_wrong_header_names_the_expected_columns_and_leaves_nothing(tmp_path):
+    a, o = write_pair(tmp_path)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,flex\n0,1\n")
+    out = tmp_path / "r"
+    line = one_error_line(run("compare", bad, o, "-o", out))
+    assert str(bad) in line
+    assert "expected the first columns to be time_s," + ",".join(ANGLE_COLUMNS) in line
+    assert "found t,flex" in line
+    assert not out.exists()
+
+
+def test_no_overlap_error(tmp_path):
+    a, o = write_pair(tmp_path)
+    df = pd.read_csv(o)
+    df["time_s"] += 1000.0
+    df.to_csv(o, index=False, float_format="%.6f")
+    out = tmp_path / "r"
+    line = one_error_line(run("compare", a, o, "-o", out))
+    assert "no overlapping time range" in line and str(a) in line and str(o) in line
+    assert not out.exists()
+
+
+def test_no_common_angle_error(tmp_path):
+    """An angles CSV always has all five angles, so from the command line "no common angle"
+    means an optical CSV without any angle column; the reader says what it expected."""
+    a, _ = write_pair(tmp_path)
+    o = tmp_path / "other.csv"
+    o.write_text("time_s,knee_deg\n0,1\n")
+    line = one_error_line(run("compare", a, o))
+    assert str(o) in line
+    assert "expected time_s and at least one of " + ",".join(ANGLE_COLUMNS) in line
+    assert "found time_s,knee_deg" in line
+    assert "file not found" in one_error_line(run("compare", a, tmp_path / "missing.csv"))
+
+
+def test_too_few_samples_error(tmp_path):
+    a, o = write_pair(tmp_path)
+    out = tmp_path / "r"
+    line = one_error_line(run("compare", a, o, "--skip-s", "100", "-o", out))
+    assert "too few samples" in line and "--skip-s 100" in line
+    assert not out.exists()
+
+
+def test_failure_while_writing_leaves_no_partial_report(tmp_path, monkeypatch):
+    import armtrack.reporting.figures as figures
+
+    def boom(*args, **kwargs):
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(figures, "plot_overview", boom)
+    a, o = write_pair(tmp_path)
+    out = tmp_path / "r"
+    with pytest.raises(RuntimeError):
+        run("compare", a, o, "-o", out)
+    assert not out.exists()  # the per-angle figures already written were removed again
+
+
+# --------------------------------------------------------------------------- summarize
+
+
+def test_summarize_means_and_spreads(tmp_path):
+    dirs = []
+    for i, phi in enumerate((0.2, 0.4, 0.6)):
+        a, o = write_pair(tmp_path, phi=phi, name=f"rec{i}")
+        seg = tmp_path / f"seg{i}.csv"
+        seg.write_text("start_s,end_s,name\n3,8,reach\n")
+        d = tmp_path / f"report{i}"
+        assert run("compare", a, o, "-o", d, "--no-figures", "--segments", seg).exit_code == 0
+        dirs.append(d)
+    out = tmp_path / "summary"
+    res = run("summarize", *dirs, "-o", out)
+    assert res.exit_code == 0, res.output
+    assert "| Angle | Recordings | r | RMSE (°) |" in res.stdout
+    csv = pd.read_csv(out / "summary.csv")
+    row = csv[(csv["task"] == "(all)") & (csv["angle"] == ANGLE_COLUMNS[0])].iloc[0]
+    rmses = [json.loads((d / "report.json").read_text())["angles"][ANGLE_COLUMNS[0]]["rmse"]
+             for d in dirs]
+    assert row["n_recordings"] == 3
+    # summary.csv holds %.6f values
+    assert row["rmse_mean"] == pytest.approx(np.mean(rmses), abs=1e-6)
+    assert row["rmse_sd"] == pytest.approx(np.std(rmses, ddof=1), abs=1e-6)
+    assert row["r_mean"] == pytest.approx(np.mean(np.cos([0.2, 0.4, 0.6])), abs=1e-3)
+    assert set(csv["task"]) == {"(all)", "reach"}
+    md = (out / "summary.md").read_text()
+    assert md == res.stdout.split("wrote summary")[0]
+    assert f"{np.mean(rmses):.2f} ± {np.std(rmses, ddof=1):.2f}" in md
+    assert "## Per task" in md and "## RMSE (°) per recording" in md
+
+
+def test_summarize_errors(tmp_path):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    line = one_error_line(run("summarize", empty))
+    assert "no report.json" in line and str(empty) in line
+    (empty / "report.json").write_text("{not json")
+    assert "not valid JSON" in one_error_line(run("summarize", empty))
+    (empty / "report.json").write_text('{"angles": {}}')
+    assert "missing clock_offset_s" in one_error_line(run("summarize", empty))
