@@ -49,6 +49,8 @@ MAX_GAP_FRAMES = 6  # optical frames bridged by interpolation (seed paper: "six 
 MIN_SAMPLES = 10  # fewest scored samples for which an angle's metrics are computed
 TIME_EPS_S = 1e-6  # s, tolerance of time comparisons: the CSVs hold time with %.6f
 METRIC_KEYS = ("rmse", "r", "peak", "bias", "mae", "n")
+_COARSE_SAMPLES = 4000  # samples per angle in the clock-offset grid search
+_LOCAL_STEPS = 4  # grid steps either side of the coarse peak searched with every sample
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
@@ -319,7 +321,9 @@ def estimate_clock_offset(
     cross-correlation of the mean-removed signals). The same optical samples are used at
     every lag: those whose shifted time stays inside the inertial record for all |d| <=
     max_lag_s. Grid search with a step of ``step_s`` (default: the median optical sample
-    period), then bounded scalar refinement within one step of the best grid lag.
+    period; on long records first on every k-th sample, then on all samples within a few
+    steps of that peak), then bounded scalar refinement within one step of the best grid
+    lag, to 1/1000 of a step.
     Returns a :class:`ClockOffset`: **t_inertial = t_optical + offset_s**.
     """
     from scipy.optimize import minimize_scalar
@@ -348,26 +352,33 @@ def estimate_clock_offset(
             "cannot estimate the clock offset: no common angle varies in both recordings"
         )
 
-    def score(d: float) -> float:
+    series = [(to[masks[k]], Y[masks[k], k], X[:, k]) for k in usable]
+
+    def score(d: float, stride: int = 1) -> float:
         rs = []
-        for k in usable:
-            m = masks[k]
-            xi = resample(to[m] + d, ti, X[:, k])
+        for tk, yk, xk in series:
+            xi = resample(tk[::stride] + d, ti, xk)
             ok = np.isfinite(xi)
-            r = pearson_r(xi[ok], Y[m, k][ok])
+            r = pearson_r(xi[ok], yk[::stride][ok])
             rs.append(0.0 if math.isnan(r) else r)
         return float(np.mean(rs))
 
     n_steps = int(math.floor(max_lag_s / step + 1e-9))
     lags = np.arange(-n_steps, n_steps + 1) * step
-    scores = np.array([score(d) for d in lags])
-    i = int(np.argmax(scores))
+    # coarse: every lag of the grid on at most ~_COARSE_SAMPLES samples per angle (the score
+    # of smooth movement hardly changes by thinning); then every sample, near the best lag
+    stride = max(1, max(len(tk) for tk, _, _ in series) // _COARSE_SAMPLES)
+    i = int(np.argmax([score(d, stride) for d in lags]))
+    if stride > 1:
+        near = np.arange(max(i - _LOCAL_STEPS, 0), min(i + _LOCAL_STEPS, len(lags) - 1) + 1)
+        i = int(near[np.argmax([score(lags[j]) for j in near])])
+    grid_score = score(lags[i])
     lo = max(lags[i] - step, -max_lag_s)
     hi = min(lags[i] + step, max_lag_s)
     res = minimize_scalar(lambda d: -score(d), bounds=(lo, hi), method="bounded",
-                          options={"xatol": step * 1e-4})
-    best, best_score = (float(res.x), -float(res.fun)) if -res.fun >= scores[i] else (
-        float(lags[i]), float(scores[i]))
+                          options={"xatol": step * 1e-3})
+    best, best_score = (float(res.x), -float(res.fun)) if -res.fun >= grid_score else (
+        float(lags[i]), grid_score)
     at_edge = i in (0, len(lags) - 1)
     return ClockOffset(offset_s=best, score=best_score, max_lag_s=float(max_lag_s),
                        at_edge=at_edge, n_angles=len(usable))
@@ -495,7 +506,7 @@ def compare(
 
     t0 = float(t_in[0])
     window_start = t0 + skip_s
-    window_end = float(min(t_in[-1], tau[-1]))
+    window_end = float(tau[-1])  # tau is inside the inertial record
     in_window = tau >= window_start - TIME_EPS_S
     n_window = int(in_window.sum())
     if n_window < min_samples:

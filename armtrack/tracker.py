@@ -87,6 +87,69 @@ def initial_state(config: Config, pose_deg: np.ndarray,
     return x0, np.diag(sd ** 2)
 
 
+class StreamingTracker:
+    """The filter as a stream: feed IMU blocks in time order, get angles back.
+
+    Memory does not grow with the recording: only the state (x, P) is carried from one
+    block to the next, so tracking block by block gives exactly the whole-run result.
+
+    config: nominal geometry (the calibration's refined mountings are applied here);
+    calibration: biases and mountings; dt: s, sample period; initial_pose_deg: (5,) deg
+    (default: the calibration's); still_samples: how many first samples are known to be at
+    rest (zero-rate pseudo-measurements; the recording's own still period), 0 = none.
+    """
+
+    def __init__(self, config: Config, calibration: Calibration, dt: float, *,
+                 initial_pose_deg: np.ndarray | None = None, still_samples: int = 0,
+                 engine: str = "compiled"):
+        self.calibration = calibration
+        self.config = calibration.apply_to_config(config)
+        self.model = ArmModel(self.config)
+        self.params = filter_params(self.config, dt)
+        pose = np.asarray(calibration.initial_pose_deg if initial_pose_deg is None
+                          else initial_pose_deg, dtype=float)
+        self.initial_pose_deg = pose
+        self.x, self.P = initial_state(self.config, pose, calibration.n_samples)
+        self.bias = np.r_[calibration.upper_arm.gyro_bias, calibration.forearm.gyro_bias]
+        self.still_samples = int(still_samples)
+        self.engine = engine
+        self.n_done = 0
+        self.last_used = 1
+        self.n_gated = 0
+        self.n_skipped = 0
+
+    def process(self, imu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Filter the next block.
+
+        imu: (n, 12) raw readings (model column order: gyro rad/s and acc m/s^2 of the upper
+        arm, then of the forearm; NaN = missing). Returns angles_deg (n, 5) and sd_deg (n, 5).
+        """
+        Z = np.array(imu, dtype=float, copy=True)
+        Z[:, 0:3] -= self.bias[0:3]
+        Z[:, 6:9] -= self.bias[3:6]
+        n = Z.shape[0]
+        idx = np.arange(self.n_done, self.n_done + n)
+        still = idx < self.still_samples
+        res: FilterResult = run_filter(Z, self.x, self.P, self.params, self.model,
+                                       engine=self.engine, still=still,
+                                       still_var=STILL_RATE_SD ** 2,
+                                       first_is_prior=self.n_done == 0,
+                                       last_used=self.last_used)
+        if n:
+            self.x, self.P, self.last_used = res.x_end, res.P_end, res.last_used
+        self.n_done += n
+        self.n_gated += res.n_gated
+        self.n_skipped += res.n_skipped
+        return np.rad2deg(res.x[:, 0:5]), np.rad2deg(res.sd[:, 0:5])
+
+    def stats(self) -> dict[str, Any]:
+        return {"n_samples": self.n_done, "n_gated_measurements": self.n_gated,
+                "n_predict_only_samples": self.n_skipped, "engine": self.engine,
+                "gyro_bias_states": self.config.filter.gyro_bias_states,
+                "residual_gyro_bias_deg_s": (np.rad2deg(self.x[15:21]).tolist()
+                                             if self.x.size > 15 else None)}
+
+
 def track_recording(recording: Recording, config: Config,
                     calibration: Calibration | None = None, *,
                     initial_pose_deg: np.ndarray | None = None, engine: str = "compiled",
@@ -106,38 +169,20 @@ def track_recording(recording: Recording, config: Config,
     own_calibration = calibration is None
     if own_calibration:
         calibration = calibrate(recording, config, initial_pose_deg)
-    pose = np.asarray(calibration.initial_pose_deg if initial_pose_deg is None
-                      else initial_pose_deg, dtype=float)
-    cfg = calibration.apply_to_config(config)
-    model = ArmModel(cfg)
+    tracker = StreamingTracker(config, calibration, recording.dt,
+                               initial_pose_deg=initial_pose_deg,
+                               still_samples=calibration.n_samples if own_calibration else 0,
+                               engine=engine)
     Z = recording.imu_matrix()
-    Z[:, 0:3] -= calibration.upper_arm.gyro_bias
-    Z[:, 6:9] -= calibration.forearm.gyro_bias
-    still = np.zeros(len(recording), dtype=bool)
-    if own_calibration:
-        still[: calibration.n_samples] = True
-    params = filter_params(cfg, recording.dt)
-    x, P = initial_state(cfg, pose, calibration.n_samples)
     N = len(recording)
     angles = np.empty((N, 5))
     sd = np.empty((N, 5))
-    n_gated = n_skipped = 0
-    last_used = 1
     for start in range(0, N, chunk_size):
         stop = min(N, start + chunk_size)
-        res: FilterResult = run_filter(Z[start:stop], x, P, params, model, engine=engine,
-                                       still=still[start:stop],
-                                       still_var=STILL_RATE_SD ** 2,
-                                       first_is_prior=start == 0, last_used=last_used)
-        angles[start:stop] = np.rad2deg(res.x[:, 0:5])
-        sd[start:stop] = np.rad2deg(res.sd[:, 0:5])
-        x, P, last_used = res.x_end, res.P_end, res.last_used
-        n_gated += res.n_gated
-        n_skipped += res.n_skipped
+        angles[start:stop], sd[start:stop] = tracker.process(Z[start:stop])
         if progress is not None:
             progress(stop, N)
-    stats = {"n_samples": N, "n_gated_measurements": n_gated,
-             "n_predict_only_samples": n_skipped, "engine": engine,
-             "sample_period_s": recording.dt}
+    stats = tracker.stats()
+    stats["sample_period_s"] = recording.dt
     return TrackResult(time_s=recording.time_s.copy(), angles_deg=angles, sd_deg=sd,
                        calibration=calibration, stats=stats)

@@ -247,6 +247,9 @@ def test_summarize_means_and_spreads(tmp_path):
     assert md == res.stdout.split("wrote summary")[0]
     assert f"{np.mean(rmses):.2f} ± {np.std(rmses, ddof=1):.2f}" in md
     assert "## Per task" in md and "## RMSE (°) per recording" in md
+    for block in md.split("\n\n"):  # every Markdown table is rectangular
+        rows = [ln for ln in block.splitlines() if ln.startswith("|")]
+        assert len({ln.count("|") for ln in rows}) <= 1, block
 
 
 def test_summarize_errors(tmp_path):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import functools
 from pathlib import Path
 
 import click
@@ -156,7 +157,10 @@ def _print_summary(result: CompareResult) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    from ..reporting.tables import angle_label, fmt
+    from ..reporting import tables
+
+    angle_label = tables.angle_label
+    fmt = functools.partial(tables.fmt, missing="-")  # plain ASCII on stdout
 
     console = Console(highlight=False, soft_wrap=True)
     plain = not console.is_terminal

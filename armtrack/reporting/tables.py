@@ -28,10 +28,10 @@ def angle_label(column: str) -> str:
     return base.replace("_", " ").capitalize()
 
 
-def fmt(x: Any, digits: int = 2) -> str:
-    """A number with ``digits`` decimals; None/NaN as an en dash."""
+def fmt(x: Any, digits: int = 2, missing: str = "–") -> str:
+    """A number with ``digits`` decimals; None/NaN as ``missing`` (an en dash)."""
     if x is None or (isinstance(x, float) and not math.isfinite(x)):
-        return "–"
+        return missing
     text = f"{float(x):.{digits}f}"
     return text[1:] if text.startswith("-") and float(text) == 0.0 else text  # no "-0.00"
 
@@ -169,7 +169,7 @@ def _mean_sd(row: Mapping[str, Any], k: str) -> str:
     if not math.isfinite(mean):
         return "–"
     d = _DIGITS[k]
-    return f"{mean:.{d}f} ± {sd:.{d}f}" if math.isfinite(sd) else f"{mean:.{d}f}"
+    return f"{fmt(mean, d)} ± {fmt(sd, d)}" if math.isfinite(sd) else fmt(mean, d)
 
 
 def summary_markdown(summary: pd.DataFrame, labels: Sequence[str] = (),
@@ -192,7 +192,7 @@ def summary_markdown(summary: pd.DataFrame, labels: Sequence[str] = (),
         rows = [[str(r["task"]), angle_label(r["angle"]), str(r["n_recordings"])]
                 + [_mean_sd(r, k) for k in _ORDER] for _, r in tasks.iterrows()]
         lines.append(_markdown(["Task", "Angle", "Recordings", *metric_head], rows,
-                               align=["l", "l"] + ["r"] * (2 + len(metric_head))))
+                               align=["l", "l"] + ["r"] * (1 + len(metric_head))))
     if labels and reports:
         cols = list(dict.fromkeys(c for rep in reports for c in rep["angles"]))
         lines += ["", "## RMSE (°) per recording", ""]

@@ -30,10 +30,10 @@ import numpy as np
 from ..config import ANGLE_COLUMNS, Config, default_config
 from ..errors import UsageError
 from .motions import MOTION_PARAMS, MOTIONS, Phase, Trajectory, make_motion, resolve_params
-from .sensors import STERNUM_MOUNTING, SensorErrors, SoftTissue
+from .sensors import SensorErrors, SoftTissue
 
 __all__ = ["MOTIONS", "MOTION_PARAMS", "SensorErrors", "Simulation", "SoftTissue", "simulate",
-           "write_simulation", "START_TIME_US", "SENSOR_IDS", "STERNUM_LABEL"]
+           "write_simulation", "START_TIME_US", "SENSOR_IDS", "STERNUM_LABEL", "NOISE_ONLY"]
 
 START_TIME_US = 1_600_000_000_000_000
 """µs since the Unix epoch of the first sample (2020-09-13T12:26:40Z)."""
@@ -41,6 +41,9 @@ SENSOR_IDS = ("XI-000101", "XI-000102", "XI-000103")  # upper arm, forearm, ster
 STERNUM_LABEL = "Sternum"
 OPTICAL_FS = 60.0  # Hz
 OPTICAL_NOISE_DEG = 0.3  # deg, white noise sd of each optical angle
+
+NOISE_ONLY = SensorErrors()
+"""The default errors: the paper's white noise (gyro 0.001 (rad/s)^2, acc 0.01 (m/s^2)^2)."""
 
 _DEG = math.pi / 180.0
 # Independent random streams, spawned from the seed in this order (never reorder: it would
@@ -157,9 +160,10 @@ class Simulation:
         df.attrs["gaps"] = [(float(s), int(k), list(c)) for s, k, c in gap_list]
         return df
 
-    def raw_sensors(self):
-        """The three sensors as :class:`armtrack.io.opal.RawSensor` (upper arm, forearm,
-        sternum), labels from the nominal config."""
+    def raw_sensors(self, *, sternum: bool = True, magnetometer: bool = True):
+        """The sensors as :class:`armtrack.io.opal.RawSensor`: upper arm, forearm and (with
+        ``sternum``) the still sternum sensor; labels from the nominal config; mag None
+        without ``magnetometer``."""
         from ..io.opal import RawSensor
 
         cfg = self.nominal_config.sensors
@@ -169,17 +173,19 @@ class Simulation:
             out.append(RawSensor(sid, label, float(self.fs), self.time_us,
                                  acc=self.imu[:, 6 * k + 3: 6 * k + 6].copy(),
                                  gyro=self.imu[:, 6 * k: 6 * k + 3].copy(),
-                                 mag=self.mag[:, 3 * k: 3 * k + 3].copy()))
-        out.append(RawSensor(SENSOR_IDS[2], STERNUM_LABEL, float(self.fs), self.time_us,
-                             acc=self.sternum["acc"], gyro=self.sternum["gyro"],
-                             mag=self.sternum["mag"]))
+                                 mag=self.mag[:, 3 * k: 3 * k + 3].copy() if magnetometer
+                                 else None))
+        if sternum:
+            out.append(RawSensor(SENSOR_IDS[2], STERNUM_LABEL, float(self.fs), self.time_us,
+                                 acc=self.sternum["acc"], gyro=self.sternum["gyro"],
+                                 mag=self.sternum["mag"] if magnetometer else None))
         return out
 
     def recording(self):
         """The arm sensors as an in-memory :class:`armtrack.recording.Recording`."""
         from ..recording import Recording, SensorData
 
-        ua, fa, _ = self.raw_sensors()
+        ua, fa = self.raw_sensors(sternum=False)
         return Recording(
             time_s=self.time_s.copy(), fs=float(self.fs),
             upper_arm=SensorData(ua.label, ua.sensor_id, ua.acc, ua.gyro, ua.mag),
@@ -276,7 +282,7 @@ def _check_seed(seed: Any) -> int:
 
 
 def simulate(motion: str | Trajectory, config: Config | None = None, *, fs: float = 128.0,
-             seed: int = 0, errors: SensorErrors = SensorErrors(),
+             seed: int = 0, errors: SensorErrors = NOISE_ONLY,
              still_s: float | None = None, initial_pose_deg: Sequence[float] | None = None,
              **motion_params: Any) -> Simulation:
     """Simulate a recording of a named motion (or a ready :class:`Trajectory`).
@@ -381,9 +387,15 @@ def config_toml(config: Config) -> str:
 
 def write_simulation(sim: Simulation, out_stem: str | Path, *, optical_fs: float = OPTICAL_FS,
                      optical_noise_deg: float = OPTICAL_NOISE_DEG,
-                     optical_gaps: str | None = "auto") -> dict[str, Path]:
+                     optical_gaps: str | None = "auto", sternum: bool = True,
+                     magnetometer: bool = True) -> dict[str, Path]:
     """Write ``<stem>.h5`` (Opal v5), ``.truth.csv``, ``.optical.csv``, ``.toml`` (the
     nominal config) and ``.sim.json`` (parameters, seed, perturbations).
+
+    The recording holds the two arm sensors (ids XI-000101, XI-000102, labels from the
+    config) and, with ``sternum``, a still sternum sensor (XI-000103, "Sternum"); each with a
+    magnetometer unless ``magnetometer`` is False (smaller files). The phases of the motion
+    are written as annotations.
 
     All or nothing: every file is written to a temporary name first and renamed only when all
     five are complete. Returns {"recording" | "truth" | "optical" | "config" | "metadata": path}.
@@ -398,6 +410,7 @@ def write_simulation(sim: Simulation, out_stem: str | Path, *, optical_fs: float
     meta["optical"] = {"fs": optical_fs, "noise_deg": optical_noise_deg,
                        "gaps": optical.attrs.get("gaps", [])}
     meta["files"] = {k: p.name for k, p in paths.items()}
+    meta["recording"] = {"sternum": sternum, "magnetometer": magnetometer}
     toml_text = ("# Nominal configuration of a simulated recording (armtrack simulate): what a "
                  "user would give\n# armtrack track. The true geometry is in the .sim.json "
                  "file.\n" + config_toml(sim.nominal_config))
@@ -406,7 +419,8 @@ def write_simulation(sim: Simulation, out_stem: str | Path, *, optical_fs: float
                    for p in sim.phases if p.kind != "hold"]
     with contextlib.ExitStack() as stack:
         tmp = {k: stack.enter_context(atomic_path(p)) for k, p in paths.items()}
-        write_opal(tmp["recording"], sim.raw_sensors(), version=5, annotations=annotations)
+        write_opal(tmp["recording"], sim.raw_sensors(sternum=sternum, magnetometer=magnetometer),
+                   version=5, annotations=annotations)
         write_truth_csv(tmp["truth"], sim.time_s, sim.angles_deg)
         optical.to_csv(tmp["optical"], index=False, float_format="%.6f", na_rep="",
                        lineterminator="\n")

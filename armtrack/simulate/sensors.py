@@ -75,13 +75,15 @@ class SoftTissue:
     acceleration (sensor axes), z = (0, 0, 1) the sensor's skin normal and
     L = rocking_length_m (the sensor rocks on the tissue under tangential acceleration;
     0 switches it off); w = 2 pi f. A gain of 1 is the seismic-mass model; the quasi-static
-    response is -drive/w^2: 2.5 mm at 10 m/s^2 for 10 Hz; 1.0 deg at 100 rad/s^2 of angular
-    acceleration, or at 15 m/s^2 of tangential acceleration, for 12 Hz and L = 0.15 m.
+    response is -drive/w^2: 0.8 mm at 10 m/s^2 for 18 Hz; 0.65 deg at 100 rad/s^2 of angular
+    acceleration, or at 15 m/s^2 of tangential acceleration, for 15 Hz and L = 0.15 m. Typical
+    maxima (forearm): 0.3-0.7 deg and 0.7 mm in daily life and tasks at 120-180 deg/s, a few
+    deg and ~1 cm in 420 deg/s planar swings (their onsets excite the resonance).
     """
 
-    translation_hz: float = 10.0
-    rotation_hz: float = 12.0
-    damping: float = 0.4  # zeta, fraction of critical damping
+    translation_hz: float = 18.0
+    rotation_hz: float = 15.0
+    damping: float = 0.5  # zeta, fraction of critical damping
     translation_gain: float = 1.0
     rotation_gain: float = 1.0
     rocking_length_m: float = 0.15
