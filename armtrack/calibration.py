@@ -53,6 +53,7 @@ class SensorCalibration:
     gyro_std: np.ndarray
     acc_std: np.ndarray
     acc_norm: float
+    mag_mean: np.ndarray | None = None  # (3,) uT, mean magnetometer reading, sensor frame
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -62,6 +63,8 @@ class SensorCalibration:
             "gyro_std_rad_s": [float(v) for v in self.gyro_std],
             "acc_std_m_s2": [float(v) for v in self.acc_std],
             "acc_norm_m_s2": float(self.acc_norm),
+            "mag_mean_ut": (None if self.mag_mean is None
+                            else [float(v) for v in self.mag_mean]),
         }
 
     @classmethod
@@ -73,6 +76,8 @@ class SensorCalibration:
             gyro_std=np.asarray(d["gyro_std_rad_s"], dtype=float).reshape(3),
             acc_std=np.asarray(d["acc_std_m_s2"], dtype=float).reshape(3),
             acc_norm=float(d["acc_norm_m_s2"]),
+            mag_mean=(None if d.get("mag_mean_ut") is None
+                      else np.asarray(d["mag_mean_ut"], dtype=float).reshape(3)),
         )
 
 
@@ -220,9 +225,15 @@ def calibrate(recording: Recording, config: Config,
         R_corr = rotation_between(a_mean, up_pred)  # R_corr @ measured = predicted
         mounting = sc.R @ R_corr
         tilt = float(np.rad2deg(np.arccos(np.clip((np.trace(R_corr) - 1) / 2, -1, 1))))
+        mag_mean = None
+        if s.mag is not None:
+            m = s.mag[win]
+            m = m[np.isfinite(m).all(axis=1)]
+            if m.shape[0] >= max(10, 0.8 * n_need) and np.linalg.norm(m.mean(axis=0)) > 1.0:
+                mag_mean = m.mean(axis=0)
         sensors[name] = SensorCalibration(gyro_bias=bias, mounting=mounting,
                                           tilt_correction_deg=tilt, gyro_std=g_std,
-                                          acc_std=a_std, acc_norm=a_norm)
+                                          acc_std=a_std, acc_norm=a_norm, mag_mean=mag_mean)
     return Calibration(upper_arm=sensors["upper_arm"], forearm=sensors["forearm"],
                        initial_pose_deg=tuple(float(v) for v in pose),
                        start_s=float(recording.time_s[win.start]), duration_s=cal.duration_s,

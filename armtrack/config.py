@@ -9,7 +9,8 @@ this module only turns nested dicts into validated objects.
 Keys beyond the contract (all optional, documented in the README):
 ``[filter]``: ``initial_angle_sd_deg``, ``initial_rate_sd_deg_s``,
 ``initial_accel_sd_deg_s2``, ``gate_sigma``, ``gyro_bias_states``, ``bias_walk_var``,
-``initial_bias_sd_deg_s``;
+``initial_bias_sd_deg_s``, ``mounting_states``, ``mounting_sd_deg``, ``use_magnetometer``,
+``mag_noise_var``, ``mag_gate_sigma``, ``mag_norm_tolerance``;
 ``[calibration]``: ``gyro_still_std``, ``accel_still_std``, ``gravity_tolerance``.
 """
 
@@ -69,10 +70,16 @@ def default_dict(side: str = "right") -> dict[str, Any]:
             "initial_angle_sd_deg": 2.0,
             "initial_rate_sd_deg_s": 5.0,
             "initial_accel_sd_deg_s2": 50.0,
-            "gate_sigma": 0.0,
+            "gate_sigma": 2.0,
             "gyro_bias_states": True,
             "bias_walk_var": 1e-8,
             "initial_bias_sd_deg_s": 0.0,
+            "mounting_states": False,
+            "mounting_sd_deg": 3.0,
+            "use_magnetometer": True,
+            "mag_noise_var": 4.0,
+            "mag_gate_sigma": 3.0,
+            "mag_norm_tolerance": 0.15,
         },
         "calibration": {
             "duration_s": 3.0,
@@ -133,6 +140,13 @@ class FilterConfig:
     bias_walk_var: float  # (rad/s)^2 per s, random walk of the gyro biases
     initial_bias_sd_deg_s: float  # one sigma of the residual bias after calibration (0 = from
     # the calibration's own statistics: gyro noise sd / sqrt(still samples))
+    mounting_states: bool  # estimate each sensor's residual mounting rotation from movement
+    mounting_sd_deg: float  # one sigma of the residual mounting rotation about each axis
+    use_magnetometer: bool  # bound heading drift with the magnetometers where the file has them
+    mag_noise_var: float  # uT^2, magnetometer variance (noise plus indoor disturbance)
+    mag_gate_sigma: float  # robust update of the magnetometer rows (0 = off)
+    mag_norm_tolerance: float  # fraction: samples whose |m| differs more from the still
+    # period's are taken as disturbed and left out
 
 
 @dataclass(frozen=True)
@@ -294,6 +308,12 @@ def config_from_dict(user: dict[str, Any] | None = None, source: str = "<default
         bias_walk_var=_number(f, "bias_walk_var", "filter", source, nonneg=True),
         initial_bias_sd_deg_s=_number(f, "initial_bias_sd_deg_s", "filter", source,
                                       nonneg=True),
+        mounting_states=_boolean(f, "mounting_states", "filter", source),
+        mounting_sd_deg=_number(f, "mounting_sd_deg", "filter", source, positive=True),
+        use_magnetometer=_boolean(f, "use_magnetometer", "filter", source),
+        mag_noise_var=_number(f, "mag_noise_var", "filter", source, positive=True),
+        mag_gate_sigma=_number(f, "mag_gate_sigma", "filter", source, nonneg=True),
+        mag_norm_tolerance=_number(f, "mag_norm_tolerance", "filter", source, positive=True),
     )
     c = d["calibration"]
     cal = CalibrationConfig(

@@ -324,6 +324,26 @@ def chain_measure(X, s, Rj, rj, ej, sensor_R, sensor_p, sensor_joint, gravity, k
 
 
 @njit(cache=True)
+def chain_mag(s, Rj, sensor_R, sensor_joint, mag_ref, out):
+    """Magnetometer readings of state row ``s`` into ``out[s, 12:18]`` (given chain_poses).
+
+    mag_ref: (2, 3) uT, the field each sensor sees, written in T (constant while the
+    trunk is still); reading = R_T_sensor^T mag_ref.
+    """
+    for k in range(2):
+        j = sensor_joint[k]
+        m0, m1, m2 = mag_ref[k, 0], mag_ref[k, 1], mag_ref[k, 2]
+        for i in range(3):
+            g0 = Rj[j, 0, 0] * sensor_R[k, 0, i] + Rj[j, 0, 1] * sensor_R[k, 1, i] \
+                + Rj[j, 0, 2] * sensor_R[k, 2, i]
+            g1 = Rj[j, 1, 0] * sensor_R[k, 0, i] + Rj[j, 1, 1] * sensor_R[k, 1, i] \
+                + Rj[j, 1, 2] * sensor_R[k, 2, i]
+            g2 = Rj[j, 2, 0] * sensor_R[k, 0, i] + Rj[j, 2, 1] * sensor_R[k, 1, i] \
+                + Rj[j, 2, 2] * sensor_R[k, 2, i]
+            out[s, 12 + 3 * k + i] = g0 * m0 + g1 * m1 + g2 * m2
+
+
+@njit(cache=True)
 def measure_kernel_batch(q, dq, ddq, joint_R, joint_p, axis, sensor_R, sensor_p, sensor_joint,
                          gravity, out):
     """(N, 5) rad, rad/s, rad/s^2 -> out (N, 12), one full kernel evaluation per row."""

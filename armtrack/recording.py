@@ -79,6 +79,12 @@ class Recording:
         return np.hstack([self.upper_arm.gyro, self.upper_arm.acc,
                           self.forearm.gyro, self.forearm.acc]).astype(float)
 
+    def mag_matrix(self) -> np.ndarray | None:
+        """(N, 6) uT, upper-arm then forearm magnetometer in sensor frames; None if absent."""
+        if self.upper_arm.mag is None or self.forearm.mag is None:
+            return None
+        return np.hstack([self.upper_arm.mag, self.forearm.mag]).astype(float)
+
     def slice(self, start: int, stop: int) -> Recording:
         """Samples [start, stop) as a new Recording (views, no copy)."""
         def cut(s: SensorData) -> SensorData:

@@ -24,6 +24,7 @@ from .ukf import FilterResult, make_params, run_filter
 
 PAPER_FS = 128.0  # Hz, the rate at which the paper's process noise variance was set
 STILL_RATE_SD = 0.005  # rad/s, zero-rate pseudo-measurement during the calibration period
+MOUNT_WALK_VAR = 1e-10  # rad^2/s: mountings are constant; a trace of noise keeps P regular
 
 
 @dataclass
@@ -61,7 +62,9 @@ def filter_params(config: Config, dt: float):
     accel_var = f.process_noise_var * dt * PAPER_FS
     return make_params(dt, f.alpha, accel_var, f.gyro_noise_var, f.accel_noise_var,
                        gate=f.gate_sigma, n_bias=6 if f.gyro_bias_states else 0,
-                       bias_walk_var=f.bias_walk_var)
+                       bias_walk_var=f.bias_walk_var,
+                       n_mount=6 if f.mounting_states else 0, mount_walk_var=MOUNT_WALK_VAR,
+                       mag_var=f.mag_noise_var, mag_gate=f.mag_gate_sigma)
 
 
 def initial_state(config: Config, pose_deg: np.ndarray,
@@ -81,10 +84,41 @@ def initial_state(config: Config, pose_deg: np.ndarray,
         else:
             b = max(np.sqrt(f.gyro_noise_var / max(n_still, 1)), np.deg2rad(0.02))
         sd += [b] * 6
+    if f.mounting_states:
+        sd += [np.deg2rad(f.mounting_sd_deg)] * 6
     sd = np.asarray(sd)
     x0 = np.zeros(sd.size)
     x0[0:5] = np.deg2rad(pose_deg)
-    return x0, np.diag(sd ** 2)
+    P0 = np.diag(sd ** 2)
+    # Heading (a rotation of the whole arm about the thorax vertical) is unobservable; the
+    # thorax-relative heading is *defined* by the initial pose. Leaving it the same prior
+    # variance as the tilts gives the filter a free direction in which it parks every
+    # transient error for good (see PHYSICS-NOTES.md item 1), so its variance is set apart.
+    n = heading_direction(config, x0[0:5])
+    A = np.eye(5) - np.outer(n, n)
+    P0[0:5, 0:5] = A @ P0[0:5, 0:5] @ A.T + np.deg2rad(HEADING_SD_DEG) ** 2 * np.outer(n, n)
+    return x0, P0
+
+
+HEADING_SD_DEG = 0.1  # one sigma of the initial heading (defined by the initial pose)
+
+
+def heading_direction(config: Config, q: np.ndarray) -> np.ndarray:
+    """(5,) unit joint-space direction that turns the whole arm about the thorax vertical.
+
+    Solves J_s dq_s = y_T for the three shoulder rates (J_s: shoulder joint axes in T at
+    q (5,) rad); elbow and pronation do not change. Near gimbal lock J_s is singular and a
+    least-squares solution is used.
+    """
+    from .model import chain_poses
+
+    k = ArmModel(config).constants
+    Rj, rj, ej = np.empty((5, 3, 3)), np.empty((5, 3)), np.empty((5, 3))
+    chain_poses(np.ascontiguousarray(q, dtype=float), k.joint_R, k.joint_p, k.axis, Rj, rj, ej)
+    J = ej[0:3].T  # columns: shoulder joint axes in T
+    dq = np.linalg.lstsq(J, np.array([0.0, 1.0, 0.0]), rcond=1e-6)[0]
+    n = np.r_[dq, 0.0, 0.0]
+    return n / np.linalg.norm(n)
 
 
 class StreamingTracker:
@@ -112,21 +146,56 @@ class StreamingTracker:
         self.x, self.P = initial_state(self.config, pose, calibration.n_samples)
         self.bias = np.r_[calibration.upper_arm.gyro_bias, calibration.forearm.gyro_bias]
         self.still_samples = int(still_samples)
+        self.mag_ref = self._mag_reference(pose)
         self.engine = engine
         self.n_done = 0
         self.last_used = 1
         self.n_gated = 0
         self.n_skipped = 0
+        self.n_mag_rejected = 0
 
-    def process(self, imu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _mag_reference(self, pose_deg: np.ndarray) -> np.ndarray | None:
+        """(2, 3) uT: each sensor's still-period field written in T, or None (not used).
+
+        The field's horizontal direction in T is *defined* by the initial pose, like the
+        heading; the magnetometers then hold the heading there instead of letting it drift.
+        """
+        cal = self.calibration
+        if not self.config.filter.use_magnetometer or cal.upper_arm.mag_mean is None \
+                or cal.forearm.mag_mean is None:
+            return None
+        q0 = np.deg2rad(pose_deg)
+        ref = np.empty((2, 3))
+        for k, name in enumerate(("upper_arm", "forearm")):
+            oMf = self.model.frame_pose(q0, name)
+            ref[k] = oMf.rotation @ cal.sensor(name).mag_mean
+        return ref
+
+    @property
+    def uses_magnetometer(self) -> bool:
+        return self.mag_ref is not None
+
+    def process(self, imu: np.ndarray, mag: np.ndarray | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
         """Filter the next block.
 
         imu: (n, 12) raw readings (model column order: gyro rad/s and acc m/s^2 of the upper
-        arm, then of the forearm; NaN = missing). Returns angles_deg (n, 5) and sd_deg (n, 5).
+        arm, then of the forearm; NaN = missing); mag: (n, 6) uT, upper-arm then forearm
+        magnetometer, or None. Returns angles_deg (n, 5) and sd_deg (n, 5).
         """
         Z = np.array(imu, dtype=float, copy=True)
         Z[:, 0:3] -= self.bias[0:3]
         Z[:, 6:9] -= self.bias[3:6]
+        if self.mag_ref is not None and mag is not None:
+            M = np.array(mag, dtype=float, copy=True)
+            tol = self.config.filter.mag_norm_tolerance
+            for k in range(2):
+                ref = np.linalg.norm(self.mag_ref[k])
+                norm = np.linalg.norm(M[:, 3 * k:3 * k + 3], axis=1)
+                disturbed = ~(np.abs(norm - ref) <= tol * ref)  # NaN counts as disturbed
+                M[disturbed, 3 * k:3 * k + 3] = np.nan
+                self.n_mag_rejected += int(disturbed.sum())
+            Z = np.hstack([Z, M])
         n = Z.shape[0]
         idx = np.arange(self.n_done, self.n_done + n)
         still = idx < self.still_samples
@@ -134,7 +203,7 @@ class StreamingTracker:
                                        engine=self.engine, still=still,
                                        still_var=STILL_RATE_SD ** 2,
                                        first_is_prior=self.n_done == 0,
-                                       last_used=self.last_used)
+                                       last_used=self.last_used, mag_ref=self.mag_ref)
         if n:
             self.x, self.P, self.last_used = res.x_end, res.P_end, res.last_used
         self.n_done += n
@@ -146,6 +215,8 @@ class StreamingTracker:
         return {"n_samples": self.n_done, "n_gated_measurements": self.n_gated,
                 "n_predict_only_samples": self.n_skipped, "engine": self.engine,
                 "gyro_bias_states": self.config.filter.gyro_bias_states,
+                "magnetometer_used": self.uses_magnetometer,
+                "magnetometer_samples_rejected": self.n_mag_rejected,
                 "residual_gyro_bias_deg_s": (np.rad2deg(self.x[15:21]).tolist()
                                              if self.x.size > 15 else None)}
 
@@ -174,12 +245,14 @@ def track_recording(recording: Recording, config: Config,
                                still_samples=calibration.n_samples if own_calibration else 0,
                                engine=engine)
     Z = recording.imu_matrix()
+    M = recording.mag_matrix()
     N = len(recording)
     angles = np.empty((N, 5))
     sd = np.empty((N, 5))
     for start in range(0, N, chunk_size):
         stop = min(N, start + chunk_size)
-        angles[start:stop], sd[start:stop] = tracker.process(Z[start:stop])
+        angles[start:stop], sd[start:stop] = tracker.process(
+            Z[start:stop], None if M is None else M[start:stop])
         if progress is not None:
             progress(stop, N)
     stats = tracker.stats()

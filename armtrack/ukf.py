@@ -1,11 +1,13 @@
 """A hand-written unscented Kalman filter for the arm (no filter library).
 
-State x (n = 15, or 21 with gyro-bias states), in this order:
+State x (n = 15, 21 or 27 with gyro-bias and mounting states), in this order:
 
     x[0:5]   q     joint angles, rad (contract order)
     x[5:10]  dq    joint angular velocities, rad/s
     x[10:15] ddq   joint angular accelerations, rad/s^2
     x[15:21] b     gyro biases, rad/s: upper-arm sensor (3), forearm sensor (3)  [optional]
+    next 6   m     mounting errors, rad: rotation vector per sensor, sensor frame, with
+                   R_segment_sensor(true) = R_model Exp(m)  [optional]
 
 Textbook names, used once and for all: x the state mean, P its covariance,
 F the (linear) process matrix, Q the process noise covariance, R the
@@ -37,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .model import chain_measure, chain_poses
+from .model import chain_mag, chain_measure, chain_poses
 
 N_BASE = 15
 
@@ -46,10 +48,12 @@ N_BASE = 15
 class UKFParams:
     """Derived constants of one filter run (built by :func:`make_params`).
 
-    F: (n, n) process matrix; Q: (n, n) process noise covariance; F_hold: (n, n) the process
-    matrix used after a sample without any measurement (see :func:`hold_matrix`); R: (12,) measurement
-    noise variances; Wm, Wc: (2n+1,) sigma-point weights; c: sigma-point spread;
-    gate: robust-update threshold in sigma (0 = off).
+    F: (n, n) process matrix; Q: (n, n) process noise covariance; F_hold: (n, n) the
+    process matrix used after a sample without any measurement (see :func:`hold_matrix`);
+    R: (18,) measurement noise variances (IMU rows 0:12, magnetometer rows 12:18); Wm, Wc: (2n+1,) sigma-point weights; c: sigma-point spread;
+    gate: (18,) robust-update threshold in sigma per measurement (0 = off); the config's
+    ``gate_sigma`` applies to the accelerometer rows only: a gyro innovation at a movement
+    onset is information about the onset, an accelerometer one mostly model error.
     """
 
     F: np.ndarray
@@ -59,7 +63,9 @@ class UKFParams:
     Wm: np.ndarray
     Wc: np.ndarray
     c: float
-    gate: float
+    gate: np.ndarray
+    bias_off: int = -1  # index of the first gyro-bias state, -1 = none
+    mount_off: int = -1  # index of the first mounting-error state, -1 = none
 
     @property
     def n(self) -> int:
@@ -67,13 +73,15 @@ class UKFParams:
 
 
 def process_matrices(dt: float, alpha: float, accel_var: float, n_bias: int = 0,
-                     bias_walk_var: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+                     bias_walk_var: float = 0.0, n_mount: int = 0,
+                     mount_walk_var: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """F (n, n) and Q (n, n) for sample period ``dt`` s.
 
     accel_var: (rad/s^2)^2 variance of u per sample; bias_walk_var: (rad/s)^2 per second
-    of the bias random walk (per sample: bias_walk_var * dt).
+    of the bias random walk (per sample: bias_walk_var * dt); mount_walk_var: rad^2 per
+    second of the mounting-error random walk.
     """
-    n = N_BASE + n_bias
+    n = N_BASE + n_bias + n_mount
     F = np.eye(n)
     eye5 = np.eye(5)
     F[0:5, 5:10] = dt * eye5
@@ -83,21 +91,23 @@ def process_matrices(dt: float, alpha: float, accel_var: float, n_bias: int = 0,
     Q = np.zeros((n, n))
     Q[10:15, 10:15] = accel_var * eye5
     if n_bias:
-        Q[15:, 15:] = bias_walk_var * dt * np.eye(n_bias)
+        Q[15:15 + n_bias, 15:15 + n_bias] = bias_walk_var * dt * np.eye(n_bias)
+    if n_mount:
+        Q[15 + n_bias:, 15 + n_bias:] = mount_walk_var * dt * np.eye(n_mount)
     return F, Q
 
 
 HOLD_TIME_CONSTANT_S = 0.25
 
 
-def hold_matrix(dt: float, n_bias: int = 0) -> np.ndarray:
+def hold_matrix(dt: float, n_extra: int = 0) -> np.ndarray:
     """(n, n) process matrix for data gaps: the arm is assumed to come to rest.
 
     Extrapolating a constant acceleration through a gap of seconds throws the angles
     around by whole turns; instead the acceleration is dropped and the velocity decays
     with a time constant of HOLD_TIME_CONSTANT_S, while P still grows by Q each sample.
     """
-    n = N_BASE + n_bias
+    n = N_BASE + n_extra
     F = np.eye(n)
     decay = np.exp(-dt / HOLD_TIME_CONSTANT_S)
     eye5 = np.eye(5)
@@ -123,13 +133,27 @@ def sigma_weights(n: int, alpha: float = 1.0, beta: float = 2.0,
 
 
 def make_params(dt: float, alpha: float, accel_var: float, gyro_var: float, acc_var: float,
-                gate: float = 0.0, n_bias: int = 0, bias_walk_var: float = 0.0) -> UKFParams:
-    """All derived constants of a filter run from the physical parameters (units as above)."""
-    F, Q = process_matrices(dt, alpha, accel_var, n_bias, bias_walk_var)
-    R = np.array([gyro_var] * 3 + [acc_var] * 3 + [gyro_var] * 3 + [acc_var] * 3)
-    Wm, Wc, c = sigma_weights(N_BASE + n_bias)
-    return UKFParams(F=F, Q=Q, F_hold=hold_matrix(dt, n_bias), R=R, Wm=Wm, Wc=Wc, c=c,
-                     gate=float(gate))
+                gate: float = 0.0, n_bias: int = 0, bias_walk_var: float = 0.0,
+                n_mount: int = 0, mount_walk_var: float = 0.0, mag_var: float = 1.0,
+                mag_gate: float = 3.0) -> UKFParams:
+    """All derived constants of a filter run from the physical parameters (units as above).
+
+    n_bias: 0 or 6 gyro-bias states; n_mount: 0 or 6 mounting-error states (a small
+    rotation vector per sensor, rad, sensor frame: R_true = R_model Exp(m)); mag_var: uT^2
+    and mag_gate: sigma, of the magnetometer rows 12:18 (used when Z has 18 columns).
+    """
+    if n_bias not in (0, 6) or n_mount not in (0, 6):
+        raise ValueError("n_bias and n_mount must be 0 or 6")
+    F, Q = process_matrices(dt, alpha, accel_var, n_bias, bias_walk_var, n_mount,
+                            mount_walk_var)
+    n = N_BASE + n_bias + n_mount
+    R = np.array([gyro_var] * 3 + [acc_var] * 3 + [gyro_var] * 3 + [acc_var] * 3
+                 + [mag_var] * 6)
+    Wm, Wc, c = sigma_weights(n)
+    gates = np.array(([0.0] * 3 + [float(gate)] * 3) * 2 + [float(mag_gate)] * 6)
+    return UKFParams(F=F, Q=Q, F_hold=hold_matrix(dt, n_bias + n_mount), R=R, Wm=Wm, Wc=Wc,
+                     c=c, gate=gates, bias_off=15 if n_bias else -1,
+                     mount_off=15 + n_bias if n_mount else -1)
 
 
 # ---------------------------------------------------------------------------------------
@@ -218,7 +242,8 @@ def _chol_inplace(A, m):
 def unscented_update(x, P, X, Zs, z, R, Wm, Wc, gate):
     """Measurement update from sigma points X (2n+1, n) and their predictions Zs (2n+1, 12).
 
-    Rows of z that are NaN are left out. Returns (x, P, n_used, n_gated). Plain loops:
+    Rows of z that are NaN are left out; gate: (12,) per-row robust threshold in sigma
+    (0 = off). Returns (x, P, n_used, n_gated). Plain loops:
     the matrices are 12 x 12 and 15 x 12, too small for BLAS calls to pay.
     """
     n = x.shape[0]
@@ -265,12 +290,13 @@ def unscented_update(x, P, X, Zs, z, R, Wm, Wc, gate):
     n_gated = 0
     for i in range(m):
         Ri = R[idx[i]]
-        if gate > 0.0:
+        g = gate[idx[i]]
+        if g > 0.0:
             a = abs(nu[i])
-            lim = gate * np.sqrt(S[i, i] + Ri)
+            lim = g * np.sqrt(S[i, i] + Ri)
             if a > lim:
-                # inflate R so that this innovation sits exactly at `gate` sigma
-                Ri = (a / gate) ** 2 - S[i, i]
+                # inflate R so that this innovation sits exactly at `g` sigma
+                Ri = (a / g) ** 2 - S[i, i]
                 n_gated += 1
         S[i, i] += Ri
     # K = Pxz S^-1 by Cholesky: S = L L^T; solve L Y = Pxz^T, L^T K^T = Y
@@ -309,35 +335,87 @@ def unscented_update(x, P, X, Zs, z, R, Wm, Wc, gate):
 
 
 @njit(cache=True)
+def apply_sensor_states(Zs, X, s, bias_off, mount_off):
+    """Turn model readings (nominal sensor frames) of sigma point s into the true frames.
+
+    With mounting states m (rotation vector, rad): v_true = Exp(m)^T v_nominal for each
+    sensor's gyro and accelerometer; with bias states b (rad/s): gyro += b.
+    """
+    if mount_off >= 0:
+        for k in range(2):
+            a0 = X[s, mount_off + 3 * k]
+            a1 = X[s, mount_off + 3 * k + 1]
+            a2 = X[s, mount_off + 3 * k + 2]
+            th = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+            if th > 1e-12:
+                u0, u1, u2 = a0 / th, a1 / th, a2 / th
+                c = np.cos(th)
+                sn = np.sin(th)
+                C = 1.0 - c
+                # R = Exp(m); reading_true = R^T reading_nominal
+                r00 = c + u0 * u0 * C
+                r01 = u0 * u1 * C - u2 * sn
+                r02 = u0 * u2 * C + u1 * sn
+                r10 = u1 * u0 * C + u2 * sn
+                r11 = c + u1 * u1 * C
+                r12 = u1 * u2 * C - u0 * sn
+                r20 = u2 * u0 * C - u1 * sn
+                r21 = u2 * u1 * C + u0 * sn
+                r22 = c + u2 * u2 * C
+                nb = 3 if Zs.shape[1] >= 18 else 2
+                for b in range(nb):
+                    o = 6 * k + 3 * b if b < 2 else 12 + 3 * k
+                    v0, v1, v2 = Zs[s, o], Zs[s, o + 1], Zs[s, o + 2]
+                    Zs[s, o] = r00 * v0 + r10 * v1 + r20 * v2
+                    Zs[s, o + 1] = r01 * v0 + r11 * v1 + r21 * v2
+                    Zs[s, o + 2] = r02 * v0 + r12 * v1 + r22 * v2
+    if bias_off >= 0:
+        for k in range(3):
+            Zs[s, k] += X[s, bias_off + k]
+            Zs[s, 6 + k] += X[s, bias_off + 3 + k]
+
+
+@njit(cache=True)
 def _measure_sigma(X, joint_R, joint_p, axis, sensor_R, sensor_p, sensor_joint, gravity,
-                   Zs, Rj, rj, ej, Rj0, rj0, ej0, kin, qv):
+                   mag_ref, bias_off, mount_off, Zs, Zk0, Rj, rj, ej, Rj0, rj0, ej0, kin, qv):
     """IMU predictions Zs (2n+1, 12) of all sigma points X with the compiled kernel.
 
     Sigma points 1+i and 1+n+i for i >= 5 share the mean q (triangular L): their
-    q-dependent poses are computed once. The other arguments are scratch space.
+    q-dependent poses are computed once; for i >= 15 (bias and mounting states) they share
+    the mean's whole kinematics, which is computed once too (Zk0). The other arguments are
+    scratch space.
     """
     ns, n = X.shape
     for j in range(5):
         qv[j] = X[0, j]
     chain_poses(qv, joint_R, joint_p, axis, Rj0, rj0, ej0)
+    chain_measure(X, 0, Rj0, rj0, ej0, sensor_R, sensor_p, sensor_joint, gravity, kin, Zk0)
+    width = Zs.shape[1]
+    if width >= 18:
+        chain_mag(0, Rj0, sensor_R, sensor_joint, mag_ref, Zk0)
     for s in range(ns):
         i = (s - 1) % n if s > 0 else -1
-        if s == 0 or i >= 5:
+        if s == 0 or i >= 15:
+            for r in range(width):
+                Zs[s, r] = Zk0[0, r]
+        elif i >= 5:
             chain_measure(X, s, Rj0, rj0, ej0, sensor_R, sensor_p, sensor_joint, gravity, kin,
                           Zs)
+            for r in range(12, width):
+                Zs[s, r] = Zk0[0, r]
         else:
             for j in range(5):
                 qv[j] = X[s, j]
             chain_poses(qv, joint_R, joint_p, axis, Rj, rj, ej)
             chain_measure(X, s, Rj, rj, ej, sensor_R, sensor_p, sensor_joint, gravity, kin, Zs)
-        if n > 15:
-            for k in range(3):
-                Zs[s, k] += X[s, 15 + k]
-                Zs[s, 6 + k] += X[s, 18 + k]
+            if width >= 18:
+                chain_mag(s, Rj, sensor_R, sensor_joint, mag_ref, Zs)
+        apply_sensor_states(Zs, X, s, bias_off, mount_off)
 
 
 @njit(cache=True)
 def _run_compiled(Z, x0, P0, F, Q, F_hold, R, Wm, Wc, c, gate, still, still_var, used0,
+                  mag_ref, bias_off, mount_off,
                   joint_R, joint_p, axis, sensor_R, sensor_p, sensor_joint, gravity):
     N = Z.shape[0]
     n = x0.shape[0]
@@ -348,7 +426,9 @@ def _run_compiled(Z, x0, P0, F, Q, F_hold, R, Wm, Wc, c, gate, still, still_var,
     P = P0.copy()
     n_gated = 0
     n_skipped = 0
-    Zs = np.empty((ns, 12))
+    width = Z.shape[1]
+    Zs = np.empty((ns, width))
+    Zk0 = np.empty((1, width))
     Rj = np.empty((5, 3, 3))
     rj = np.empty((5, 3))
     ej = np.empty((5, 3))
@@ -363,7 +443,8 @@ def _run_compiled(Z, x0, P0, F, Q, F_hold, R, Wm, Wc, c, gate, still, still_var,
             x, P = _predict(x, P, F if used > 0 else F_hold, Q)
         X = sigma_points(x, P, c)
         _measure_sigma(X, joint_R, joint_p, axis, sensor_R, sensor_p, sensor_joint, gravity,
-                       Zs, Rj, rj, ej, Rj0, rj0, ej0, kin, qv)
+                       mag_ref, bias_off, mount_off, Zs, Zk0, Rj, rj, ej, Rj0, rj0, ej0, kin,
+                       qv)
         x, P, used, g = unscented_update(x, P, X, Zs, Z[k], R, Wm, Wc, gate)
         _wrap_angles(x)
         n_gated += g
@@ -430,7 +511,7 @@ class FilterResult:
 def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams, model,
                engine: str = "compiled", still: np.ndarray | None = None,
                still_var: float = 0.0, first_is_prior: bool = True,
-               last_used: int = 1) -> FilterResult:
+               last_used: int = 1, mag_ref: np.ndarray | None = None) -> FilterResult:
     """Filter a block of measurements.
 
     Z: (N, 12) IMU readings (NaN = missing), model column order, bias-corrected or not;
@@ -456,10 +537,16 @@ def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams,
     if not first_is_prior:
         x0, P0 = _predict(x0, P0, params.F if last_used > 0 else params.F_hold, params.Q)
     kc = model.constants.as_tuple()
+    width = Z.shape[1]
+    if width not in (12, 18):
+        raise ValueError("Z must have 12 columns (IMU) or 18 (IMU + magnetometers)")
+    mag_ref = np.zeros((2, 3)) if mag_ref is None else np.ascontiguousarray(mag_ref, float)
+    R_all = params.R[:width]
     if engine == "compiled":
         xs, sds, x, P, ng, nsk, used = _run_compiled(
-            Z, x0, P0, params.F, params.Q, params.F_hold, params.R, params.Wm, params.Wc,
-            params.c, params.gate, still, still_var, 1, *kc)
+            Z, x0, P0, params.F, params.Q, params.F_hold, R_all, params.Wm, params.Wc,
+            params.c, params.gate[:width], still, still_var, 1, mag_ref, params.bias_off,
+            params.mount_off, *kc)
         return FilterResult(xs, sds, x, P, int(ng), int(nsk), int(used))
     if engine != "pinocchio":
         raise ValueError(f"unknown engine {engine!r}")
@@ -473,14 +560,16 @@ def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams,
         if k > 0:
             x, P = _predict(x, P, params.F if used > 0 else params.F_hold, params.Q)
         X = sigma_points(x, P, params.c)
-        Zs = np.empty((X.shape[0], 12))
+        Zs = np.empty((X.shape[0], width))
         for s in range(X.shape[0]):
-            Zs[s] = model.measure_pinocchio(X[s, 0:5], X[s, 5:10], X[s, 10:15])
-            if n > 15:
-                Zs[s, 0:3] += X[s, 15:18]
-                Zs[s, 6:9] += X[s, 18:21]
-        x, P, used, g = unscented_update(x, P, X, Zs, Z[k], params.R, params.Wm, params.Wc,
-                                         params.gate)
+            Zs[s, 0:12] = model.measure_pinocchio(X[s, 0:5], X[s, 5:10], X[s, 10:15])
+            if width == 18:
+                for k2, name in enumerate(("upper_arm", "forearm")):
+                    oRf = model.data.oMf[model.frame_ids[name]].rotation
+                    Zs[s, 12 + 3 * k2: 15 + 3 * k2] = oRf.T @ mag_ref[k2]
+            apply_sensor_states(Zs, X, s, params.bias_off, params.mount_off)
+        x, P, used, g = unscented_update(x, P, X, Zs, Z[k], R_all, params.Wm, params.Wc,
+                                         params.gate[:width])
         _wrap_angles(x)
         ng += g
         nsk += used == 0

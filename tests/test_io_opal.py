@@ -479,17 +479,24 @@ def test_missing_and_non_hdf5_files(tmp_path):
     assert str(text) in message(exc)
 
 
-def test_unreadable_file(tmp_path):
+def test_unreadable_file(tmp_path, monkeypatch):
+    """A file the process may not read. Permission bits do not stop root (CI runs as root),
+    so the refusal of the operating system is simulated at open()."""
+    import builtins
+
     path = tmp_path / "rec.h5"
     write_opal(path, three(20))
-    path.chmod(0)
-    try:
-        if os.access(path, os.R_OK):
-            pytest.skip("running with permissions that read any file (root)")
-        with pytest.raises(InputError, match="cannot read"):
-            read_recording(path, UA, FA)
-    finally:
-        path.chmod(0o644)
+    real_open = builtins.open
+
+    def refusing_open(file, *args, **kwargs):
+        if str(file) == str(path):
+            raise PermissionError(13, "Permission denied", str(file))
+        return real_open(file, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "open", refusing_open)
+    with pytest.raises(InputError, match="cannot read") as exc:
+        read_recording(path, UA, FA)
+    assert str(path) in message(exc) and "permission" in message(exc).lower()
 
 
 @pytest.mark.parametrize("keep", [0.5, 0.9])

@@ -7,8 +7,14 @@ from pathlib import Path
 import click
 
 from .. import __version__
-from .common import add_options, config_option, default_output, load_config_option, \
-    pose_options, resolve_pose
+from .common import (
+    add_options,
+    config_option,
+    default_output,
+    load_config_option,
+    pose_options,
+    resolve_pose,
+)
 
 
 @click.command()

@@ -10,8 +10,15 @@ from pathlib import Path
 import click
 
 from .. import __version__
-from .common import add_options, config_option, default_output, load_config_option, \
-    pose_options, progress_bar, resolve_pose
+from .common import (
+    add_options,
+    config_option,
+    default_output,
+    load_config_option,
+    pose_options,
+    progress_bar,
+    resolve_pose,
+)
 
 
 @click.command()

@@ -61,7 +61,8 @@ class Simulation:
     """A simulated recording and its truth. Time is the first axis of every array.
 
     time_us:  (N,) uint64 µs since the Unix epoch, sample k at START_TIME_US + round(k 1e6/fs)
-    time_s:   (N,) s since the first time stamp (the file's clock; all sensors share it)
+    time_s:   (N,) s, k/fs: the instant of sample k on the file's clock (0 = the first time
+              stamp; all sensors share it); the stamps are these instants rounded to the µs
     q, dq, ddq: (N, 5) rad, rad/s, rad/s^2, the true angles (contract order) at time_s
     imu:      (N, 12) readings with errors (upper-arm gyro rad/s, acc m/s^2, forearm gyro,
               acc; sensor frames)
@@ -317,9 +318,10 @@ def simulate(motion: str | Trajectory, config: Config | None = None, *, fs: floa
         traj = make_motion(name, still_s=still_s, initial_pose_deg=pose, rng=rngs["motion"],
                            **motion_params)
     n = int(math.floor(traj.duration_s * fs + 1e-9)) + 1
+    # Sample k is taken at exactly k/fs; its time stamp is that instant rounded to the µs.
+    time_s = np.arange(n, dtype=np.float64) / fs
     offsets = np.round(np.arange(n, dtype=np.float64) * (1e6 / fs)).astype(np.uint64)
     time_us = np.uint64(START_TIME_US) + offsets
-    time_s = offsets.astype(np.float64) / 1e6
     q, dq, ddq = traj.evaluate(time_s)
 
     if errors.geometry_is_nominal:
@@ -378,11 +380,45 @@ def output_paths(out_stem: str | Path) -> dict[str, Path]:
             "metadata": Path(base + ".sim.json")}
 
 
-def config_toml(config: Config) -> str:
-    """The TOML text of a config (:func:`armtrack.io.configfile.dump_config_toml`)."""
-    from ..io.configfile import dump_config_toml
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)  # shortest round-trip form
+    if isinstance(v, str):
+        return json.dumps(v, ensure_ascii=False)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} as TOML")
 
-    return dump_config_toml(config)
+
+def config_toml(config: Config) -> str:
+    """TOML text of the nominal config as a user would write it for ``armtrack track``.
+
+    Always the arm, both sensors and the still period (``calibration.duration_s`` and
+    ``initial_pose_deg``); any other key only where it differs from the built-in defaults of
+    that side (so the file stays valid while the defaults grow). ``load_config`` reads it
+    back to ``config``.
+    """
+    d = config.to_dict()
+    base = default_config(config.arm.side).to_dict()
+    out: dict[str, dict[str, Any]] = {"arm": d["arm"]}
+    for name in ("upper_arm", "forearm"):
+        out[f"sensors.{name}"] = d["sensors"][name]
+    for section, values in d.items():
+        if section in ("arm", "sensors"):
+            continue
+        always = ("duration_s", "initial_pose_deg") if section == "calibration" else ()
+        kept = {k: v for k, v in values.items()
+                if k in always or v != base.get(section, {}).get(k)}
+        if kept:
+            out[section] = kept
+    lines = []
+    for table, values in out.items():
+        lines.append(f"[{table}]")
+        lines += [f"{k} = {_toml_value(v)}" for k, v in values.items()]
+        lines.append("")
+    return "\n".join(lines)
 
 
 def write_simulation(sim: Simulation, out_stem: str | Path, *, optical_fs: float = OPTICAL_FS,
@@ -412,8 +448,8 @@ def write_simulation(sim: Simulation, out_stem: str | Path, *, optical_fs: float
     meta["files"] = {k: p.name for k, p in paths.items()}
     meta["recording"] = {"sternum": sternum, "magnetometer": magnetometer}
     toml_text = ("# Nominal configuration of a simulated recording (armtrack simulate): what a "
-                 "user would give\n# armtrack track. The true geometry is in the .sim.json "
-                 "file.\n" + config_toml(sim.nominal_config))
+                 "user would give\n# armtrack track (other keys: the defaults). The true "
+                 "geometry is in the .sim.json file.\n\n" + config_toml(sim.nominal_config))
     annotations = [(int(sim.time_us[0]) + int(round(p.start_s * 1e6)),
                     f"{p.kind}: {p.label}" if p.label else p.kind)
                    for p in sim.phases if p.kind != "hold"]

@@ -31,6 +31,7 @@ import numpy as np
 from numba import njit
 
 from ..config import GRAVITY, Config, config_from_dict
+from ..errors import UsageError
 
 _DEG = math.pi / 180.0
 STANDARD_GRAVITY = 9.80665  # m/s^2, the unit "g" of sensor ranges
@@ -122,8 +123,6 @@ class SensorErrors:
     accel_range: float | None = ACCEL_RANGE
 
     def __post_init__(self) -> None:
-        from ..errors import UsageError
-
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if f.name == "soft_tissue":
@@ -353,10 +352,6 @@ def damped_response(u: np.ndarray, time_s: np.ndarray, freq_hz: float, damping: 
     return x, v, acc
 
 
-def _skew_apply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.cross(a, b)
-
-
 def so3_exp(theta: np.ndarray) -> np.ndarray:
     """(N, 3) rotation vectors (rad) -> (N, 3, 3) rotation matrices (Rodrigues)."""
     phi = np.linalg.norm(theta, axis=1)
@@ -381,8 +376,8 @@ def so3_right_jacobian_apply(theta: np.ndarray, dtheta: np.ndarray) -> np.ndarra
     p = np.where(small, 1.0, phi)
     b = np.where(small, 0.5 - phi**2 / 24.0, (1.0 - np.cos(p)) / p**2)
     c = np.where(small, 1.0 / 6.0 - phi**2 / 120.0, (p - np.sin(p)) / p**3)
-    t1 = _skew_apply(theta, dtheta)
-    t2 = _skew_apply(theta, t1)
+    t1 = np.cross(theta, dtheta)  # [theta]x theta'
+    t2 = np.cross(theta, t1)  # [theta]x^2 theta'
     return dtheta - b[:, None] * t1 + c[:, None] * t2
 
 
