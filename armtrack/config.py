@@ -9,7 +9,8 @@ this module only turns nested dicts into validated objects.
 Keys beyond the contract (all optional, documented in the README):
 ``[filter]``: ``initial_angle_sd_deg``, ``initial_rate_sd_deg_s``,
 ``initial_accel_sd_deg_s2``, ``gate_sigma``, ``gyro_bias_states``, ``bias_walk_var``,
-``initial_bias_sd_deg_s``, ``mounting_states``, ``mounting_sd_deg``, ``use_magnetometer``,
+``initial_bias_sd_deg_s``, ``mounting_states``, ``mounting_sd_deg``, ``rest_detection``, ``rest_window_s``,
+``use_magnetometer``,
 ``mag_noise_var``, ``mag_gate_sigma``, ``mag_norm_tolerance``;
 ``[calibration]``: ``gyro_still_std``, ``accel_still_std``, ``gravity_tolerance``.
 """
@@ -76,6 +77,8 @@ def default_dict(side: str = "right") -> dict[str, Any]:
             "initial_bias_sd_deg_s": 0.0,
             "mounting_states": False,
             "mounting_sd_deg": 3.0,
+            "rest_detection": True,
+            "rest_window_s": 0.4,
             "use_magnetometer": True,
             "mag_noise_var": 4.0,
             "mag_gate_sigma": 3.0,
@@ -142,6 +145,8 @@ class FilterConfig:
     # the calibration's own statistics: gyro noise sd / sqrt(still samples))
     mounting_states: bool  # estimate each sensor's residual mounting rotation from movement
     mounting_sd_deg: float  # one sigma of the residual mounting rotation about each axis
+    rest_detection: bool  # zero-rate updates wherever both sensors are detected at rest
+    rest_window_s: float  # s, trailing window of the rest detector
     use_magnetometer: bool  # bound heading drift with the magnetometers where the file has them
     mag_noise_var: float  # uT^2, magnetometer variance (noise plus indoor disturbance)
     mag_gate_sigma: float  # robust update of the magnetometer rows (0 = off)
@@ -310,6 +315,8 @@ def config_from_dict(user: dict[str, Any] | None = None, source: str = "<default
                                       nonneg=True),
         mounting_states=_boolean(f, "mounting_states", "filter", source),
         mounting_sd_deg=_number(f, "mounting_sd_deg", "filter", source, positive=True),
+        rest_detection=_boolean(f, "rest_detection", "filter", source),
+        rest_window_s=_number(f, "rest_window_s", "filter", source, positive=True),
         use_magnetometer=_boolean(f, "use_magnetometer", "filter", source),
         mag_noise_var=_number(f, "mag_noise_var", "filter", source, positive=True),
         mag_gate_sigma=_number(f, "mag_gate_sigma", "filter", source, nonneg=True),

@@ -146,6 +146,10 @@ class StreamingTracker:
         self.x, self.P = initial_state(self.config, pose, calibration.n_samples)
         self.bias = np.r_[calibration.upper_arm.gyro_bias, calibration.forearm.gyro_bias]
         self.still_samples = int(still_samples)
+        f = self.config.filter
+        self.rest_window = max(2, int(round(f.rest_window_s / dt))) if f.rest_detection else 0
+        self.history = np.full((max(self.rest_window - 1, 0), 12), np.nan)
+        self.n_rest = 0
         self.mag_ref = self._mag_reference(pose)
         self.engine = engine
         self.n_done = 0
@@ -199,6 +203,13 @@ class StreamingTracker:
         n = Z.shape[0]
         idx = np.arange(self.n_done, self.n_done + n)
         still = idx < self.still_samples
+        if self.rest_window:
+            f = self.config.filter
+            buf = np.vstack([self.history, Z[:, 0:12]])
+            rest = detect_rest(buf, self.rest_window, f.gyro_noise_var, f.accel_noise_var)
+            self.n_rest += int((rest & ~still).sum())
+            still = still | rest
+            self.history = buf[buf.shape[0] - (self.rest_window - 1):]
         res: FilterResult = run_filter(Z, self.x, self.P, self.params, self.model,
                                        engine=self.engine, still=still,
                                        still_var=STILL_RATE_SD ** 2,
@@ -215,10 +226,45 @@ class StreamingTracker:
         return {"n_samples": self.n_done, "n_gated_measurements": self.n_gated,
                 "n_predict_only_samples": self.n_skipped, "engine": self.engine,
                 "gyro_bias_states": self.config.filter.gyro_bias_states,
+                "rest_samples": self.n_rest,
                 "magnetometer_used": self.uses_magnetometer,
                 "magnetometer_samples_rejected": self.n_mag_rejected,
                 "residual_gyro_bias_deg_s": (np.rad2deg(self.x[15:21]).tolist()
                                              if self.x.size > 15 else None)}
+
+
+def detect_rest(imu: np.ndarray, window: int, gyro_var: float, acc_var: float) -> np.ndarray:
+    """(n,) bool: samples at which both sensors have been at rest for ``window`` samples.
+
+    imu: (n + window - 1, 12) bias-corrected readings, the first window - 1 rows being the
+    history before the block (NaN rows count as not at rest). A sample is at rest when,
+    over the trailing window, every gyro axis has |mean| < 4 sd / sqrt(window) + 0.005 rad/s
+    (about 1 deg/s at 128 Hz and 0.4 s) and sd < 1.5 sd_noise, and every accelerometer axis
+    has sd < 2 sd_noise (+0.02 m/s^2): slow motion of a few deg/s is not taken for rest.
+    """
+    n = imu.shape[0] - window + 1
+    if n <= 0:
+        return np.zeros(0, dtype=bool)
+    # moving mean and sd from cumulative sums, centred on the block mean for precision
+    bad = ~np.isfinite(imu).all(axis=1)
+    if bad.all():
+        return np.zeros(n, dtype=bool)
+    centre = np.nanmean(imu[~bad], axis=0)
+    x = np.where(bad[:, None], 0.0, imu - centre)
+    c1 = np.vstack([np.zeros((1, 12)), np.cumsum(x, axis=0)])
+    c2 = np.vstack([np.zeros((1, 12)), np.cumsum(x * x, axis=0)])
+    cb = np.r_[0, np.cumsum(bad)]
+    mean_c = (c1[window:] - c1[:-window]) / window
+    sd = np.sqrt(np.maximum((c2[window:] - c2[:-window]) / window - mean_c ** 2, 0.0))
+    mean = mean_c + centre
+    g_sd, a_sd = np.sqrt(gyro_var), np.sqrt(acc_var)
+    gyro = np.r_[0:3, 6:9]
+    acc = np.r_[3:6, 9:12]
+    ok = (np.abs(mean[:, gyro]) < 4.0 * g_sd / np.sqrt(window) + 0.005).all(axis=1)
+    ok &= (sd[:, gyro] < 1.5 * g_sd).all(axis=1)
+    ok &= (sd[:, acc] < 2.0 * a_sd + 0.02).all(axis=1)
+    ok &= (cb[window:] - cb[:-window]) == 0  # a window that holds a gap is never rest
+    return ok
 
 
 def track_recording(recording: Recording, config: Config,

@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-import platform
-import sys
 import time
 from pathlib import Path
 
 import click
 
-from .. import __version__
 from .common import (
     add_options,
     config_option,
@@ -45,42 +42,28 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
 
     Writes the contract's CSV (time_s, five angles in degrees, one-sigma columns
     <angle>_sd_deg) and a sidecar JSON (config, calibration, version, input identity,
-    run time).
+    run time). The recording is read, filtered and written block by block, so memory does
+    not grow with its length; the CSV appears (renamed from a temporary file) only when
+    complete.
     """
-    from ..io.atomic import write_json
     from ..io.calibfile import read_calibration
-    from ..io.csvfiles import write_angles_csv
-    from ..io.opal import read_recording
-    from ..tracker import track_recording
+    from ..io.opal import open_recording
+    from ..pipeline import track_to_files
 
     t_start = time.perf_counter()
     cfg = load_config_option(config_path)
     cal = read_calibration(calibration_path) if calibration_path else None
-    rec = read_recording(recording, cfg.sensors.upper_arm.label, cfg.sensors.forearm.label)
-    pose = resolve_pose(cfg, initial_pose, initial_pose_from, float(rec.time_s[0]))
-    with progress_bar(f"tracking {recording.name}", progress) as cb:
-        res = track_recording(rec, cfg, cal, initial_pose_deg=pose, engine=engine,
-                              progress=cb)
     out = output or default_output(recording, ".angles.csv")
+    with open_recording(recording, cfg.sensors.upper_arm.label,
+                        cfg.sensors.forearm.label) as stream:
+        pose = resolve_pose(cfg, initial_pose, initial_pose_from,
+                            float(stream.time_s_block(0, 1)[0]))
+        with progress_bar(f"tracking {recording.name}", progress) as cb:
+            res = track_to_files(stream, cfg, out, calibration=cal,
+                                 calibration_source=str(calibration_path) if calibration_path
+                                 else None, initial_pose_deg=pose, engine=engine,
+                                 progress=cb, started=t_start)
     elapsed = time.perf_counter() - t_start
-    sidecar = {
-        "armtrack_version": __version__,
-        "command": "track",
-        "input": rec.identity,
-        "config_source": cfg.source,
-        "config": cfg.to_dict(),
-        "calibration": res.calibration.to_dict(),
-        "calibration_source": str(calibration_path) if calibration_path else "own still period",
-        "initial_pose_deg": [float(v) for v in (pose if pose is not None
-                                                else res.calibration.initial_pose_deg)],
-        "gaps": [g.__dict__ for g in rec.gaps],
-        "stats": res.stats,
-        "run_time_s": elapsed,
-        "python": platform.python_version(),
-        "argv": sys.argv,
-    }
-    write_angles_csv(out, res.time_s, res.angles_deg, res.sd_deg)
-    write_json(out.with_suffix(".json"), sidecar)
-    dur = len(rec) * rec.dt
-    click.echo(f"tracked {len(rec)} samples ({dur:.1f} s) in {elapsed:.2f} s "
+    dur = res.duration_s
+    click.echo(f"tracked {res.n_samples} samples ({dur:.1f} s) in {elapsed:.2f} s "
                f"({dur / max(elapsed, 1e-9):.0f}x real time); wrote {out}")

@@ -12,6 +12,7 @@ import math
 import os
 import re
 import tomllib
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +28,12 @@ def load_config(path: str | os.PathLike | None = None) -> Config:
     """
     if path is None:
         return default_config("right")
+    return config_from_dict(read_config_table(path), source=str(Path(path)))
+
+
+def read_config_table(path: str | os.PathLike) -> dict[str, Any]:
+    """The TOML file ``path`` as a nested dict, not validated; file problems (missing,
+    unreadable, not UTF-8, TOML syntax) raise :class:`ConfigError` naming the file."""
     p = Path(path)
     if not p.exists():
         raise ConfigError("config file not found; expected a TOML file: check the path", p)
@@ -44,12 +51,39 @@ def load_config(path: str | os.PathLike | None = None) -> Config:
         raise ConfigError(f"not UTF-8 text (bad byte at offset {exc.start}); expected a TOML "
                           "file saved as UTF-8", p) from exc
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         reason = " ".join(str(exc).split())
         raise ConfigError(f"TOML syntax error: {reason}; fix the file (see "
                           "configs/default.toml for the format)", p) from exc
-    return config_from_dict(data, source=str(p))
+
+
+def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _deep_merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def load_config_layers(paths: Sequence[str | os.PathLike]) -> Config:
+    """Several TOML files merged in order over the defaults: a key in a later file wins.
+
+    Used by ``armtrack batch``: the study's ``-c`` config, then a recording's own
+    ``NAME.toml`` (for example only ``[arm]`` lengths of that subject). Each file is first
+    validated on its own, so an error names the file that holds the bad key; the merged
+    config's ``source`` is the files joined by " + ". No files: the defaults.
+    """
+    if not paths:
+        return default_config("right")
+    merged: dict[str, Any] = {}
+    for path in paths:
+        table = read_config_table(path)
+        config_from_dict(table, source=str(Path(path)))
+        merged = _deep_merge(merged, table)
+    return config_from_dict(merged, source=" + ".join(str(Path(p)) for p in paths))
 
 
 _BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")

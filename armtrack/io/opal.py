@@ -9,14 +9,20 @@ Layouts (``CONTRACT.md`` section 4):
   ``Calibrated/{Accelerometers,Gyroscopes,Magnetometers}``.
 
 A missing ``FileFormatVersion`` is detected from the layout. Every problem a user can cause
-(missing, truncated or corrupt file, wrong layout, units, shapes, NaN, time stamps...) raises
-:class:`~armtrack.errors.InputError` naming the file, with one line saying what was found, what
-was expected and how to fix it; low-level h5py exceptions never escape.
+(missing, truncated or corrupt file, wrong layout, units, shapes, NaN, time stamps, a saturated
+gyroscope...) raises :class:`~armtrack.errors.InputError` naming the file, with one line saying
+what was found, what was expected and how to fix it; low-level h5py exceptions never escape.
 
 Sensors are aligned by time stamp, never by row index: the common time base covers the overlap
 of the two arm sensors, with the sample period measured from the stamps (not ``1/Sample Rate``,
 which drifts against a µs clock). Missing samples become :class:`~armtrack.recording.Gap`
 entries: short runs are bridged by linear interpolation, longer runs stay NaN.
+
+Streaming: :func:`open_recording` validates the file and returns a :class:`RecordingStream`
+that reads the common time base block by block (h5py dataset slicing), so memory does not grow
+with the recording's length; :func:`read_recording` is the same stream read in one block, so
+both give identical arrays. Every pass over a dataset is made in blocks of ``_SCAN`` samples,
+whatever block size a caller asks for, so no result depends on how a file is read.
 
 A sensor other than the two arm sensors (for example a sternum sensor) only contributes its
 earliest time stamp to the clock origin of ``time_s``; a content problem in it (NaN samples,
@@ -69,6 +75,18 @@ _MAX_TIME_US = 1 << 62  # µs; anything larger is not a time stamp (and would ov
 # Exceptions h5py/numpy raise on a truncated or corrupt file; translated into InputError.
 _LOW_LEVEL = (OSError, KeyError, ValueError, TypeError, RuntimeError, IndexError,
               AttributeError, OverflowError, MemoryError, LookupError)
+_SCAN = 1 << 20  # samples per block of every validation pass (fixed: see the module doc)
+_COARSE = 4096  # every _COARSE-th time stamp is kept in memory to locate blocks in the file
+
+# Gyroscope saturation (see :func:`find_saturation`): a run of at least this many consecutive
+# samples holding one and the same |value|, which is the largest |value| of that axis in the
+# whole recording, at or above SATURATION_MIN_RAD_S. 15 rad/s (860 deg/s) is above what arm
+# movements of daily life and the public Xsens DOT trials reach (< 10 rad/s; a test checks
+# them) and below the usual full scales (±1000, ±1500 and ±2000 deg/s = 17.5, 26.2 and
+# 34.9 rad/s); an unsaturated signal that fast cannot hold one value for 5 samples (its
+# curvature at a peak is ~ omega (2 pi f)^2, thousands of rad/s^3).
+SATURATION_MIN_RUN = 5  # samples
+SATURATION_MIN_RAD_S = 15.0  # rad/s
 
 
 @dataclass(frozen=True)
@@ -97,12 +115,47 @@ class _Problem(Exception):
 
 
 @dataclass
+class _Lazy:
+    """One sensor's datasets, checked but not read (usable while its file is open).
+
+    n: samples; first_us / last_us: its first and last time stamp (µs since the epoch,
+    strictly increasing in between); coarse: (ceil(n / _COARSE),) int64 µs, the stamps of
+    samples 0, _COARSE, 2 _COARSE, ...; factors: unit factor to SI per kind.
+    """
+
+    where: str
+    names: dict[str, str]
+    time: h5py.Dataset
+    data: dict[str, h5py.Dataset | None]
+    factors: dict[str, float]
+    n: int
+    first_us: int
+    last_us: int
+    coarse: np.ndarray
+    fs: float
+
+    def time_block(self, a: int, b: int) -> np.ndarray:
+        """(b - a,) int64 µs, the stamps of samples [a, b)."""
+        return np.asarray(self.time[a:b]).astype(np.int64)
+
+    def data_block(self, kind: str, a: int, b: int) -> np.ndarray:
+        """(b - a, 3) float64 in SI units, samples [a, b) of ``kind`` (acc, gyro or mag)."""
+        ds = self.data[kind]
+        assert ds is not None
+        with np.errstate(invalid="ignore", over="ignore"):  # NaN/inf are reported elsewhere
+            return np.asarray(ds[a:b]).astype(np.float64) * self.factors[kind]
+
+
+@dataclass
 class _Entry:
-    """A sensor as parsed: either ``sensor`` or ``error`` is set; ``first_us`` if known."""
+    """A sensor as parsed: ``lazy`` (its checked datasets) or ``error`` is set.
+
+    ``first_us``: its earliest time stamp when known (the clock origin of the file).
+    """
 
     sensor_id: str
     label: str
-    sensor: RawSensor | None
+    lazy: _Lazy | None
     error: InputError | None
     first_us: int | None
 
@@ -178,12 +231,11 @@ def _corrupt(path: Path, exc: BaseException) -> InputError:
                       "copy or export it again", path)
 
 
-@contextlib.contextmanager
-def _open_h5(path: Path) -> Iterator[h5py.File]:
-    """Open ``path`` read-only; every low-level error inside the block becomes InputError."""
+def _open_file(path: Path) -> h5py.File:
+    """Open ``path`` read-only, or raise InputError (missing, unreadable, not HDF5, corrupt)."""
     _check_readable(path)
     try:
-        f = h5py.File(path, "r")
+        return h5py.File(path, "r")
     except _LOW_LEVEL as exc:
         try:
             is_hdf5 = h5py.is_hdf5(path)
@@ -194,13 +246,25 @@ def _open_h5(path: Path) -> Iterator[h5py.File]:
                              "recording: check the file, or convert the data first "
                              "(armtrack import)", path) from exc
         raise _corrupt(path, exc) from exc
+
+
+@contextlib.contextmanager
+def _guard(path: Path) -> Iterator[None]:
+    """Every low-level error inside the block becomes the InputError of a corrupt file."""
     try:
-        with f:
-            yield f
+        yield
     except ArmtrackError:
         raise
     except _LOW_LEVEL as exc:
         raise _corrupt(path, exc) from exc
+
+
+@contextlib.contextmanager
+def _open_h5(path: Path) -> Iterator[h5py.File]:
+    """Open ``path`` read-only; every low-level error inside the block becomes InputError."""
+    f = _open_file(path)
+    with _guard(path), f:
+        yield f
 
 
 # --------------------------------------------------------------------------- parsing
@@ -258,8 +322,9 @@ def _units_factor(ds: h5py.Dataset, kind: str, ds_path: str) -> float:
     return factor
 
 
-def _read_array(group: h5py.Group, name: str, ds_path: str, file_size: int,
-                required: bool) -> tuple[np.ndarray, h5py.Dataset] | None:
+def _dataset(group: h5py.Group, name: str, ds_path: str, file_size: int,
+             required: bool) -> h5py.Dataset | None:
+    """The numeric dataset ``name`` of ``group``, checked but not read; None if absent."""
     if name not in group:
         if required:
             raise _Problem(f"has no {ds_path} dataset; expected it in an Opal recording: "
@@ -277,91 +342,160 @@ def _read_array(group: h5py.Group, name: str, ds_path: str, file_size: int,
                        "export the file again")
     nbytes = int(np.prod(ds.shape, dtype=np.float64)) * ds.dtype.itemsize
     if nbytes > max(1 << 28, 1000 * file_size):
-        # a corrupt header; translated by _open_h5 like any low-level error
+        # a corrupt header; translated by _guard like any low-level error
         raise OverflowError(f"{ds_path} claims shape {ds.shape} ({nbytes} bytes) in a "
                             f"{file_size}-byte file")
-    return np.asarray(ds[()]), ds
+    return ds
 
 
-def _time_array(t: np.ndarray, ds_path: str) -> np.ndarray:
-    """(N,) int64 µs from a Time dataset, or _Problem."""
-    if t.ndim != 1:
-        raise _Problem(f"{ds_path} has shape {t.shape}; expected (N,) time stamps")
-    if t.size == 0:
-        return t.astype(np.int64)
-    if t.dtype.kind == "f":
-        if not np.all(np.isfinite(t)) or np.any(t != np.round(t)):
+@dataclass
+class _TimeScan:
+    """What one pass over a Time dataset found (stamps as int64 µs)."""
+
+    n: int
+    first: int = 0
+    last: int = 0
+    minimum: int = 0
+    bad_step: tuple[int, int, int] | None = None  # (k, t[k-1], t[k]): the first step <= 0
+    coarse: np.ndarray | None = None
+
+
+def _scan_time(ds: h5py.Dataset, ds_path: str) -> _TimeScan:
+    """Check every stamp (integer, plausible µs), find the first non-increasing step, block-wise.
+
+    Raises _Problem for a wrong shape or implausible values.
+    """
+    if ds.ndim != 1:
+        raise _Problem(f"{ds_path} has shape {ds.shape}; expected (N,) time stamps")
+    n = int(ds.shape[0])
+    scan = _TimeScan(n)
+    if n == 0:
+        return scan
+    lo = hi = None
+    prev: int | None = None
+    coarse = []
+    for a in range(0, n, _SCAN):
+        raw = np.asarray(ds[a:a + _SCAN])
+        if raw.dtype.kind == "f" and (not np.all(np.isfinite(raw))
+                                      or np.any(raw != np.round(raw))):
             raise _Problem(f"{ds_path} holds non-integer or NaN time stamps; expected integer "
                            "µs since the Unix epoch (uint64)")
-    if t.min() < 0 or t.max() >= _MAX_TIME_US:
-        bad = t.min() if t.min() < 0 else t.max()
+        bmin, bmax = raw.min(), raw.max()
+        lo = bmin if lo is None or bmin < lo else lo
+        hi = bmax if hi is None or bmax > hi else hi
+        with np.errstate(invalid="ignore", over="ignore"):  # out-of-range values raise below
+            t = raw.astype(np.int64)
+        if scan.bad_step is None:
+            steps = np.diff(t)
+            if prev is not None and t[0] - prev <= 0:
+                scan.bad_step = (a, prev, int(t[0]))
+            elif np.any(steps <= 0):
+                k = int(np.argmax(steps <= 0)) + 1
+                scan.bad_step = (a + k, int(t[k - 1]), int(t[k]))
+        if a == 0:
+            scan.first = int(t[0])
+        prev = scan.last = int(t[-1])
+        coarse.append(t[::_COARSE])
+    if lo < 0 or hi >= _MAX_TIME_US:
+        bad = lo if lo < 0 else hi
         raise _Problem(f"{ds_path} holds the time stamp {bad}, not a plausible µs-since-epoch "
                        "value; expected uint64 µs since the Unix epoch")
-    return t.astype(np.int64)
+    scan.minimum = int(lo)
+    scan.coarse = np.concatenate(coarse)
+    return scan
 
 
 def _parse_sensor(path: Path, sensor_id: str, label: str, group: h5py.Group,
                   rate_attrs: Any, rate_name: str, rate_where: str, names: dict[str, str],
                   where: str, file_size: int) -> _Entry:
-    """Read one sensor; content problems are stored in the entry, not raised."""
+    """Check one sensor's layout and time stamps (one pass over Time, the data is not read).
+
+    Content problems are stored in the entry, not raised.
+    """
     who = _describe(sensor_id, label)
     first_us: int | None = None
     try:
-        t_raw, t_ds = cast(tuple[np.ndarray, h5py.Dataset],  # required: never None
-                           _read_array(group, names["time"], f"{where}/{names['time']}",
-                                       file_size, True))
-        t = _time_array(t_raw, f"{where}/{names['time']}")
-        _units_factor(t_ds, "time", f"{where}/{names['time']}")
-        n = t.shape[0]
+        t_path = f"{where}/{names['time']}"
+        t_ds = cast(h5py.Dataset, _dataset(group, names["time"], t_path, file_size, True))
+        scan = _scan_time(t_ds, t_path)
+        _units_factor(t_ds, "time", t_path)
+        n = scan.n
         if n == 0:
-            raise _Problem(f"{where}/{names['time']} is empty (0 samples); expected a "
-                           "recording: check that the sensor recorded")
-        first_us = int(t.min())
-        data: dict[str, np.ndarray | None] = {}
+            raise _Problem(f"{t_path} is empty (0 samples); expected a recording: check that "
+                           "the sensor recorded")
+        first_us = scan.minimum
+        data: dict[str, h5py.Dataset | None] = {}
+        factors: dict[str, float] = {}
         for kind in ("acc", "gyro", "mag"):
             ds_path = f"{where}/{names[kind]}"
-            read = _read_array(group, names[kind], ds_path, file_size, kind != "mag")
-            if read is None:
-                data[kind] = None
+            ds = _dataset(group, names[kind], ds_path, file_size, kind != "mag")
+            data[kind] = ds
+            if ds is None:
                 continue
-            arr, ds = read
-            if arr.ndim != 2 or arr.shape[1] != 3:
-                raise _Problem(f"{ds_path} has shape {arr.shape}; expected (N, 3) with N = "
+            if ds.ndim != 2 or ds.shape[1] != 3:
+                raise _Problem(f"{ds_path} has shape {ds.shape}; expected (N, 3) with N = "
                                f"{n} samples (one row per time stamp, columns x, y, z)")
-            if arr.shape[0] != n:
-                raise _Problem(f"{ds_path} has {arr.shape[0]} samples but "
-                               f"{where}/{names['time']} has {n}; expected the same length: "
-                               "the file is inconsistent, export it again")
-            factor = _units_factor(ds, kind, ds_path)
-            with np.errstate(invalid="ignore", over="ignore"):  # NaN/inf are reported below
-                data[kind] = arr.astype(np.float64) * factor
-        steps = np.diff(t)
-        bad = np.flatnonzero(steps <= 0)
-        if bad.size:
-            k = int(bad[0]) + 1
-            how = "repeats" if steps[bad[0]] == 0 else "goes backwards"
-            raise _Problem(f"the time stamp {how} at sample {k} ({t[k - 1]} -> {t[k]} µs) in "
-                           f"{where}/{names['time']}; expected strictly increasing time "
-                           "stamps: repair or export the file again")
-        for kind in ("acc", "gyro", "mag"):
-            arr = data[kind]
-            if arr is None:
-                continue
-            nonfinite = ~np.all(np.isfinite(arr), axis=1)
-            count = int(nonfinite.sum())
-            if count:
-                i = int(np.argmax(nonfinite))
-                raise _Problem(f"{where}/{names[kind]} has {count} NaN/inf sample(s), first at "
-                               f"sample {i} ({(t[i] - t[0]) / 1e6:.3f} s after the sensor's "
-                               f"first time stamp, {t[i]} µs); expected finite values: "
-                               "repair or drop those samples")
+            if ds.shape[0] != n:
+                raise _Problem(f"{ds_path} has {ds.shape[0]} samples but {t_path} has {n}; "
+                               "expected the same length: the file is inconsistent, export it "
+                               "again")
+            factors[kind] = _units_factor(ds, kind, ds_path)
+        if scan.bad_step is not None:
+            k, before, after = scan.bad_step
+            how = "repeats" if after == before else "goes backwards"
+            raise _Problem(f"the time stamp {how} at sample {k} ({before} -> {after} µs) in "
+                           f"{t_path}; expected strictly increasing time stamps: repair or "
+                           "export the file again")
         fs = _rate(rate_attrs, rate_name, rate_where)
-        acc = cast(np.ndarray, data["acc"])  # required datasets: never None here
-        gyro = cast(np.ndarray, data["gyro"])
-        sensor = RawSensor(sensor_id, label, fs, t.astype(np.uint64), acc, gyro, data["mag"])
-        return _Entry(sensor_id, label, sensor, None, first_us)
+        lazy = _Lazy(where, names, t_ds, data, factors, n, scan.first, scan.last,
+                     cast(np.ndarray, scan.coarse), fs)
+        return _Entry(sensor_id, label, lazy, None, first_us)
     except _Problem as problem:
         return _Entry(sensor_id, label, None, InputError(f"{who}: {problem}", path), first_us)
+
+
+def _check_content(path: Path, entry: _Entry, origin: int | None = None) -> None:
+    """Read every sample of a parsed sensor, block-wise: NaN/inf raise InputError.
+
+    With ``origin`` (µs, the file's clock origin) the gyroscope is also checked for
+    saturation (:class:`SaturationScan`).
+    """
+    lz = cast(_Lazy, entry.lazy)
+    who = _describe(entry.sensor_id, entry.label)
+    sat = SaturationScan() if origin is not None else None
+    for kind in ("acc", "gyro", "mag"):
+        if lz.data[kind] is None:
+            continue
+        count = 0
+        first_bad = 0
+        for a in range(0, lz.n, _SCAN):
+            arr = lz.data_block(kind, a, min(lz.n, a + _SCAN))
+            nonfinite = ~np.all(np.isfinite(arr), axis=1)
+            c = int(nonfinite.sum())
+            if c and not count:
+                first_bad = a + int(np.argmax(nonfinite))
+            count += c
+            if kind == "gyro" and sat is not None and not count:
+                sat.update(arr)
+        if count:
+            t_bad = int(lz.time_block(first_bad, first_bad + 1)[0])
+            raise InputError(f"{who}: {lz.where}/{lz.names[kind]} has {count} NaN/inf "
+                             f"sample(s), first at sample {first_bad} "
+                             f"({(t_bad - lz.first_us) / 1e6:.3f} s after the sensor's first "
+                             f"time stamp, {t_bad} µs); expected finite values: repair or drop "
+                             "those samples", path)
+    run = sat.result() if sat is not None else None
+    if run is not None:
+        t_run = (int(lz.time_block(run.start, run.start + 1)[0]) - cast(int, origin)) / 1e6
+        more = (f"; {run.n_runs} runs, {run.n_samples} samples in all, at that value"
+                if run.n_runs > 1 else "")
+        raise InputError(
+            f"gyroscope of {who} saturated at ±{run.value:.4g} rad/s "
+            f"(±{math.degrees(run.value):.0f} deg/s, its {'xyz'[run.axis]} axis) for "
+            f"{run.length} samples from t = {t_run:.3f} s{more}; the arm turned faster than "
+            "the gyroscope's range, so the angles would be wrong from there on: record with a "
+            "larger gyroscope range (e.g. ±2000 deg/s), or cut the recording before that time",
+            path)
 
 
 def _parse_v5(f: h5py.File, path: Path, file_size: int) -> list[_Entry]:
@@ -405,28 +539,136 @@ def _parse_v34(f: h5py.File, path: Path, file_size: int) -> list[_Entry]:
     return entries
 
 
-def _read_entries(path: str | os.PathLike) -> list[_Entry]:
-    """Every sensor of the file; file-level problems raise InputError."""
-    p = Path(path)
-    with _open_h5(p) as f:
-        file_size = p.stat().st_size
-        version = _format_version(f, p)
-        if version is None:
-            if "Sensors" in f:
-                version = 5
-            elif "CaseIdList" in f.attrs:
-                version = 4
-        if version == 5:
-            entries = _parse_v5(f, p, file_size)
-        elif version in (3, 4):
-            entries = _parse_v34(f, p, file_size)
-        else:
-            entries = []
-        if not entries:
-            raise InputError("no sensors found (neither /Sensors/<id> groups of format 5 nor a "
-                             "CaseIdList of formats 3/4); expected an Opal recording with at "
-                             "least the two arm sensors", p)
+def _parse_entries(f: h5py.File, path: Path) -> list[_Entry]:
+    """Every sensor of the open file ``f``; file-level problems raise InputError."""
+    file_size = path.stat().st_size
+    version = _format_version(f, path)
+    if version is None:
+        if "Sensors" in f:
+            version = 5
+        elif "CaseIdList" in f.attrs:
+            version = 4
+    if version == 5:
+        entries = _parse_v5(f, path, file_size)
+    elif version in (3, 4):
+        entries = _parse_v34(f, path, file_size)
+    else:
+        entries = []
+    if not entries:
+        raise InputError("no sensors found (neither /Sensors/<id> groups of format 5 nor a "
+                         "CaseIdList of formats 3/4); expected an Opal recording with at "
+                         "least the two arm sensors", path)
     return entries
+
+
+# --------------------------------------------------------------------------- saturation
+
+
+@dataclass(frozen=True)
+class SaturatedRun:
+    """The first run of a saturated gyroscope axis (see :class:`SaturationScan`).
+
+    axis: 0, 1, 2 (the sensor's x, y, z); start: sample index of the run's first sample;
+    length: samples in that run; value: rad/s, the |value| held (the axis' largest);
+    n_runs, n_samples: runs at that value on that axis, and their samples in all.
+    """
+
+    axis: int
+    start: int
+    length: int
+    value: float
+    n_runs: int
+    n_samples: int
+
+
+def equal_runs(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Runs of equal consecutive values in ``x`` (n,), n >= 1: (starts, lengths, values)."""
+    change = np.flatnonzero(x[1:] != x[:-1]) + 1
+    starts = np.concatenate([[0], change])
+    lengths = np.diff(np.concatenate([starts, [x.shape[0]]]))
+    return starts, lengths, x[starts]
+
+
+class SaturationScan:
+    """Find a saturated gyroscope, block by block (memory does not grow with the recording).
+
+    The rule: on one axis, a run of at least ``min_run`` consecutive samples holding one and
+    the same |value| >= ``min_abs`` rad/s, where that value is the largest |value| of the
+    axis over everything scanned. A clipped sensor repeats its full-scale value exactly; a
+    real, unclipped signal that fast never holds one value for several samples. Feed (n, 3)
+    rad/s blocks in time order to :meth:`update`, then call :meth:`result`; the answer does
+    not depend on the block sizes.
+    """
+
+    def __init__(self, min_run: int = SATURATION_MIN_RUN,
+                 min_abs: float = SATURATION_MIN_RAD_S):
+        self.min_run = int(min_run)
+        self.min_abs = float(min_abs)
+        self.offset = 0  # samples scanned so far
+        self.max_abs = np.zeros(3)  # rad/s, the largest |value| per axis so far
+        self._open: list[tuple[int, int, float] | None] = [None, None, None]
+        # per axis: [value, start, length, n_runs, n_samples] of closed runs at the best value
+        self._best: list[list | None] = [None, None, None]
+
+    def _close(self, axis: int, starts: np.ndarray, lengths: np.ndarray,
+               values: np.ndarray) -> None:
+        ok = (lengths >= self.min_run) & (values >= self.min_abs)
+        if not ok.any():
+            return
+        starts, lengths, values = starts[ok], lengths[ok], values[ok]
+        top = float(values.max())
+        at = values == top
+        first = int(np.argmax(at))
+        best = self._best[axis]
+        if best is None or top > best[0]:
+            self._best[axis] = [top, int(starts[first]), int(lengths[first]), int(at.sum()),
+                                int(lengths[at].sum())]
+        elif top == best[0]:
+            best[3] += int(at.sum())
+            best[4] += int(lengths[at].sum())
+
+    def update(self, gyro: np.ndarray) -> None:
+        """Scan the next block: gyro (n, 3) rad/s, finite."""
+        g = np.asarray(gyro, dtype=float)
+        if g.shape[0] == 0:
+            return
+        for axis in range(3):
+            x = np.abs(g[:, axis])
+            starts, lengths, values = equal_runs(x)
+            starts = starts + self.offset
+            held = self._open[axis]
+            if held is not None:
+                if values[0] == held[2]:
+                    starts[0] = held[0]
+                    lengths[0] += held[1]
+                else:
+                    self._close(axis, np.array([held[0]]), np.array([held[1]]),
+                                np.array([held[2]]))
+            self._close(axis, starts[:-1], lengths[:-1], values[:-1])
+            self._open[axis] = (int(starts[-1]), int(lengths[-1]), float(values[-1]))
+            self.max_abs[axis] = max(self.max_abs[axis], float(x.max()))
+        self.offset += g.shape[0]
+
+    def result(self) -> SaturatedRun | None:
+        """The earliest saturated run over the three axes, or None (closes open runs)."""
+        for axis in range(3):
+            held = self._open[axis]
+            if held is not None:
+                self._close(axis, np.array([held[0]]), np.array([held[1]]),
+                            np.array([held[2]]))
+                self._open[axis] = None
+        found = [SaturatedRun(axis, b[1], b[2], b[0], b[3], b[4])
+                 for axis, b in enumerate(self._best)
+                 if b is not None and b[0] == self.max_abs[axis]]
+        return min(found, key=lambda r: (r.start, r.axis)) if found else None
+
+
+def find_saturation(gyro: np.ndarray, min_run: int = SATURATION_MIN_RUN,
+                    min_abs: float = SATURATION_MIN_RAD_S) -> SaturatedRun | None:
+    """The saturated run of ``gyro`` (n, 3) rad/s by the rule of :class:`SaturationScan`."""
+    scan = SaturationScan(min_run, min_abs)
+    scan.update(gyro)
+    return scan.result()
 
 
 # --------------------------------------------------------------------------- public readers
@@ -437,11 +679,22 @@ def read_raw_sensors(path: str | os.PathLike) -> list[RawSensor]:
 
     Raises :class:`InputError` (naming ``path``) for any problem in any sensor.
     """
-    entries = _read_entries(path)
-    for e in entries:
-        if e.error is not None:
-            raise e.error
-    return [e.sensor for e in entries if e.sensor is not None]
+    p = Path(path)
+    with _open_h5(p) as f:
+        entries = _parse_entries(f, p)
+        for e in entries:
+            if e.error is not None:
+                raise e.error
+            _check_content(p, e)
+        out = []
+        for e in entries:
+            lz = cast(_Lazy, e.lazy)
+            t = lz.time_block(0, lz.n).astype(np.uint64)
+            data = {k: lz.data_block(k, 0, lz.n) if lz.data[k] is not None else None
+                    for k in ("acc", "gyro", "mag")}
+            out.append(RawSensor(e.sensor_id, e.label, lz.fs, t, cast(np.ndarray, data["acc"]),
+                                 cast(np.ndarray, data["gyro"]), data["mag"]))
+    return out
 
 
 def find_sensor(sensors: Sequence[RawSensor], key: str, *,
@@ -492,9 +745,9 @@ def read_annotations(path: str | os.PathLike) -> list[tuple[float, str]]:
     of any sensor in the file.
     """
     p = Path(path)
-    entries = _read_entries(p)
-    firsts = [e.first_us for e in entries if e.first_us is not None]
     with _open_h5(p) as f:
+        entries = _parse_entries(f, p)
+        firsts = [e.first_us for e in entries if e.first_us is not None]
         if "Annotations" not in f:
             return []
         ds = f["Annotations"]
@@ -520,73 +773,112 @@ def read_annotations(path: str | os.PathLike) -> list[tuple[float, str]]:
 # --------------------------------------------------------------------------- alignment
 
 
-def _sample_period_us(t: np.ndarray) -> float:
-    """µs per sample from (N,) int64 time stamps, N >= 2, robust to gaps.
+def _sample_period_us(lz: _Lazy) -> float:
+    """µs per sample of one sensor's stamps (N >= 2), robust to gaps; read block-wise.
 
-    A first estimate is the median of k-sample spans (k = min(100, N // 4)); it is refined by a
-    least-squares fit of the stamps against their sample indices (gaps skip indices), which
-    averages out clocks that alternate 7812/7813 µs.
+    A first estimate is the median of k-sample spans (k = min(100, N // 4)), found exactly from
+    the counts of the span values; it is refined by a least-squares fit of the stamps against
+    their sample indices (gaps skip indices), which averages out clocks that alternate
+    7812/7813 µs. Sums are taken per block of ``_SCAN`` samples and added exactly
+    (``math.fsum``), so the result does not depend on how the caller reads the file.
     """
-    n = t.shape[0]
+    n = lz.n
     k = max(1, min(100, n // 4))
-    dt0 = float(np.median(t[k:] - t[:-k])) / k
-    rel = (t - t[0]).astype(np.float64)
-    idx = np.rint(rel / dt0)
-    di = idx - idx.mean()
-    var = float(di @ di)
+    values = np.empty(0, np.int64)
+    counts = np.empty(0, np.int64)
+    for a in range(0, n - k, _SCAN):
+        b = min(n - k, a + _SCAN)
+        t = lz.time_block(a, b + k)
+        u, c = np.unique(t[k:] - t[:-k], return_counts=True)
+        values, inverse = np.unique(np.concatenate([values, u]), return_inverse=True)
+        counts = np.bincount(inverse, weights=np.concatenate([counts, c]).astype(np.float64),
+                             minlength=values.size).round().astype(np.int64)
+    m = n - k
+    cum = np.cumsum(counts)
+
+    def nth(i: int) -> float:  # the i-th smallest span (0-based)
+        return float(values[int(np.searchsorted(cum, i, side="right"))])
+
+    median = nth(m // 2) if m % 2 else (nth(m // 2 - 1) + nth(m // 2)) / 2.0
+    dt0 = median / k
+    t0 = lz.first_us
+    s_idx = s_rel = 0
+    for a in range(0, n, _SCAN):
+        rel_us = lz.time_block(a, min(n, a + _SCAN)) - t0
+        s_idx += int(np.rint(rel_us.astype(np.float64) / dt0).sum())
+        s_rel += int(rel_us.sum())
+    mean_idx, mean_rel = s_idx / n, s_rel / n
+    var_parts, cov_parts = [], []
+    for a in range(0, n, _SCAN):
+        rel = (lz.time_block(a, min(n, a + _SCAN)) - t0).astype(np.float64)
+        di = np.rint(rel / dt0) - mean_idx
+        var_parts.append(float(di @ di))
+        cov_parts.append(float(di @ (rel - mean_rel)))
+    var = math.fsum(var_parts)
     if var > 0:
-        slope = float(di @ (rel - rel.mean())) / var
+        slope = math.fsum(cov_parts) / var
         if math.isfinite(slope) and slope > 0 and abs(slope / dt0 - 1.0) < 0.01:
             return slope
     return dt0
 
 
-def _place(path: Path, s: RawSensor, name: str, first: int, origin: int, dt: float,
-           n: int) -> tuple[list[np.ndarray], np.ndarray]:
-    """The sensor's acc, gyro (and mag) on the grid t = first + k dt, k < n, and a missing mask.
+def _first_true(lz: _Lazy, pred) -> int:
+    """The smallest sample index i with pred(stamps)[i] True, or n; ``pred`` maps (m,) int64
+    µs to (m,) bool and must be monotone (False... then True) along the stamps. Reads at most
+    one block of _COARSE stamps, found from the coarse index."""
+    m = pred(lz.coarse)
+    c = int(np.argmax(m)) if m.any() else lz.coarse.size
+    if c == 0:
+        return 0
+    lo = (c - 1) * _COARSE + 1
+    hi = min(c * _COARSE, lz.n)  # pred holds at c * _COARSE (if that sample exists)
+    if lo >= hi:
+        return hi
+    mm = pred(lz.time_block(lo, hi))
+    return lo + (int(np.argmax(mm)) if mm.any() else hi - lo)
 
-    Samples within 0.25 sample of a grid point are placed exactly; otherwise the whole sensor
-    is linearly interpolated onto the grid, and grid points inside a hole of the sensor's own
-    time stamps (spacing > 1.5 samples) are missing.
-    """
-    arrays = [s.acc, s.gyro] + ([s.mag] if s.mag is not None else [])
-    t = s.time_us.astype(np.int64) - first  # µs relative to the grid start, exact
-    pos = t / dt
-    idx = np.rint(pos)
-    keep = (idx >= 0) & (idx < n)
-    resid = np.abs(pos - idx)[keep]
-    if resid.size and float(resid.max()) < 0.25:
+
+@dataclass
+class _Arm:
+    """One arm sensor on the grid: placed sample by sample (``exact``) or interpolated."""
+
+    name: str  # "upper_arm" | "forearm"
+    label: str
+    sensor_id: str
+    lazy: _Lazy
+    exact: bool
+
+
+def _placement_is_exact(path: Path, arm_name: str, label: str, lz: _Lazy, first: int,
+                        origin: int, dt: float, n: int) -> bool:
+    """True when every sample on the grid t = first + k dt (k < n) lies within 0.25 sample of
+    its slot (it is then placed there exactly, else the sensor is linearly interpolated onto
+    the grid). Raises InputError when two samples would share a slot."""
+    resid_max = -1.0
+    dup: int | None = None
+    prev: int | None = None
+    for a in range(0, lz.n, _SCAN):
+        pos = (lz.time_block(a, min(lz.n, a + _SCAN)) - first) / dt
+        idx = np.rint(pos)
+        keep = (idx >= 0) & (idx < n)
+        if not keep.any():
+            continue
+        resid_max = max(resid_max, float(np.abs(pos - idx)[keep].max()))
         slots = idx[keep].astype(np.int64)
-        dup = np.flatnonzero(np.diff(slots) == 0)
-        if dup.size:
-            k = int(slots[dup[0]])
-            at = ((first - origin) + k * dt) / 1e6
-            raise InputError(f"two samples of the {name} sensor '{s.label}' fall on one sample "
-                             f"slot at time_s {at:.6f} (time stamps repeated or irregular); "
-                             "expected one sample per period: repair the Time dataset", path)
-        out = []
-        for arr in arrays:
-            a = np.full((n, 3), np.nan)
-            a[slots] = arr[keep]
-            out.append(a)
-        missing = np.ones(n, dtype=bool)
-        missing[slots] = False
-        return out, missing
-    g = np.arange(n) * dt
-    tf = t.astype(np.float64)
-    last = tf.shape[0] - 1
-    j = np.searchsorted(tf, g, side="right")
-    lo = np.clip(j - 1, 0, last)
-    hi = np.clip(j, 0, last)
-    on_sample = np.minimum(np.abs(g - tf[lo]), np.abs(tf[hi] - g)) <= 1e-3 * dt
-    missing = ((tf[hi] - tf[lo] > 1.5 * dt) & ~on_sample) | (g < tf[0] - 0.5 * dt) \
-        | (g > tf[-1] + 0.5 * dt)
-    out = []
-    for arr in arrays:
-        a = np.column_stack([np.interp(g, tf, arr[:, c]) for c in range(3)])
-        a[missing] = np.nan
-        out.append(a)
-    return out, missing
+        if dup is None:
+            same = np.flatnonzero(np.diff(slots) == 0)
+            if prev is not None and int(slots[0]) == prev:
+                dup = prev
+            elif same.size:
+                dup = int(slots[same[0]])
+        prev = int(slots[-1])
+    exact = 0.0 <= resid_max < 0.25
+    if exact and dup is not None:
+        at = ((first - origin) + dup * dt) / 1e6
+        raise InputError(f"two samples of the {arm_name} sensor '{label}' fall on one sample "
+                         f"slot at time_s {at:.6f} (time stamps repeated or irregular); "
+                         "expected one sample per period: repair the Time dataset", path)
+    return exact
 
 
 def _fill_gaps(arrays: list[np.ndarray], missing: np.ndarray, time_s: np.ndarray, name: str,
@@ -608,23 +900,241 @@ def _fill_gaps(arrays: list[np.ndarray], missing: np.ndarray, time_s: np.ndarray
     return gaps
 
 
-def read_recording(path: str | os.PathLike, upper_arm_label: str, forearm_label: str, *,
-                   max_bridge_samples: int = 5) -> Recording:
-    """The two arm sensors of an Opal file on one common time base.
+class RecordingStream:
+    """An open Opal recording: the two arm sensors on one common time base, read in blocks.
 
-    The time base covers the overlap of the two sensors (later first stamp to earlier last
-    stamp) with the sample period measured from the time stamps; ``time_s`` (N,) counts
-    seconds from the earliest time stamp of any sensor in the file. Missing samples: runs of
-    at most ``max_bridge_samples`` are linearly interpolated, longer runs stay NaN; all are
-    listed in ``Recording.gaps``. Arrays are (N, 3), SI units (see :class:`RawSensor`).
+    Made by :func:`open_recording`, which has already checked the whole file (layout, time
+    stamps, NaN/inf, gyroscope saturation), so reading a block raises only for a file that
+    changes or breaks while open. Block ``[a, b)`` holds exactly the rows ``a:b`` of
+    :func:`read_recording` (gaps are bridged the same way, also across block edges); memory
+    is proportional to the block, not to the recording (a coarse index of every
+    ``_COARSE``-th time stamp locates blocks in the file).
+
+    n: samples on the common time base; fs: nominal sample rate, Hz; dt: s, the measured
+    sample period; source: the file name; identity: :func:`file_identity` (computed on first
+    use); gaps: every :class:`~armtrack.recording.Gap` of the recording. Use it as a context
+    manager (or call :meth:`close`).
     """
+
+    def __init__(self, path: Path, file: h5py.File, arms: tuple[_Arm, _Arm], origin: int,
+                 first: int, dt_us: float, n: int, fs: float, max_bridge: int,
+                 identity: dict[str, Any] | None = None):
+        self.path = path
+        self._file = file
+        self._arms = arms
+        self._origin = origin
+        self._first = first
+        self.dt_us = dt_us  # µs, the sample period of the common time base
+        self.n = n
+        self.fs = fs
+        self.dt = dt_us / 1e6
+        self.max_bridge = max_bridge
+        self.source = str(path)
+        self._identity = identity
+        self._gaps: list[tuple[int, int, Gap]] = self._scan_gaps()
+        self.gaps: tuple[Gap, ...] = tuple(g for _, _, g in self._gaps)
+
+    # -- context manager -----------------------------------------------------------------
+    def __enter__(self) -> RecordingStream:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Close the HDF5 file (blocks can no longer be read)."""
+        with contextlib.suppress(Exception):
+            self._file.close()
+
+    def __len__(self) -> int:
+        return self.n
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.n * self.dt)
+
+    @property
+    def identity(self) -> dict[str, Any]:
+        """{"path", "name", "size_bytes", "sha256"} of the file (hashed once, on first use)."""
+        if self._identity is None:
+            self._identity = file_identity(self.path)
+        return self._identity
+
+    @property
+    def labels(self) -> dict[str, tuple[str, str]]:
+        """{"upper_arm": (label, sensor id), "forearm": (label, sensor id)}."""
+        return {a.name: (a.label, a.sensor_id) for a in self._arms}
+
+    # -- reading -------------------------------------------------------------------------
+    def time_s_block(self, a: int, b: int) -> np.ndarray:
+        """(b - a,) s since the file's earliest time stamp, of the common samples [a, b)."""
+        return ((self._first - self._origin) + np.arange(a, b, dtype=np.float64)
+                * self.dt_us) / 1e6
+
+    def block(self, a: int, b: int) -> Recording:
+        """Samples [a, b) of the common time base as a :class:`Recording` (0 <= a <= b <= n).
+
+        ``gaps`` lists the recording's gaps that overlap the block (whole, as in
+        :func:`read_recording`).
+        """
+        a, b = int(a), int(b)
+        if not 0 <= a <= b <= self.n:
+            raise ValueError(f"block [{a}, {b}) is not within [0, {self.n})")
+        margin = self.max_bridge + 1  # a bridged gap needs its neighbours on both sides
+        wa, wb = max(0, a - margin), min(self.n, b + margin)
+        time_w = self.time_s_block(wa, wb)
+        cut = slice(a - wa, b - wa)
+        sensors = {}
+        with _guard(self.path):
+            for arm in self._arms:
+                arrays, missing = self._placed(arm, wa, wb, values=True)
+                _fill_gaps(arrays, missing, time_w, arm.name, self.max_bridge)
+                sensors[arm.name] = SensorData(arm.label, arm.sensor_id, arrays[0][cut],
+                                               arrays[1][cut],
+                                               arrays[2][cut] if len(arrays) > 2 else None)
+        gaps = tuple(g for s, e, g in self._gaps if s < b and e > a)
+        return Recording(time_s=time_w[cut], fs=self.fs, upper_arm=sensors["upper_arm"],
+                         forearm=sensors["forearm"], dt=self.dt, source=self.source,
+                         identity=self.identity, gaps=gaps)
+
+    def blocks(self, size: int, start: int = 0) -> Iterator[Recording]:
+        """Consecutive blocks of ``size`` samples (the last may be shorter), from ``start``."""
+        if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1:
+            raise UsageError(f"block size must be an integer >= 1, got {size!r}")
+        for a in range(int(start), self.n, int(size)):
+            yield self.block(a, min(self.n, a + int(size)))
+
+    def read(self) -> Recording:
+        """The whole recording in one block (what :func:`read_recording` returns)."""
+        return self.block(0, self.n)
+
+    # -- internals -----------------------------------------------------------------------
+    def _sample_range(self, arm: _Arm, a: int, b: int) -> tuple[int, int]:
+        """Indices [i0, i1) of the sensor's samples that make grid slots [a, b), a < b."""
+        lz, first, dt = arm.lazy, self._first, self.dt_us
+        if arm.exact:
+            def slot_at_least(k: int):
+                return lambda t: np.rint((t - first) / dt) >= k
+            return _first_true(lz, slot_at_least(a)), _first_true(lz, slot_at_least(b))
+        # interpolation: from the sample at or before the first grid time to the one after
+        # the last (np.interp then sees the same neighbours as over the whole file)
+        g_a = float(a) * dt
+        g_last = float(b - 1) * dt
+        ja = _first_true(lz, lambda t: (t - first).astype(np.float64) > g_a)
+        jl = _first_true(lz, lambda t: (t - first).astype(np.float64) > g_last)
+        return max(ja - 1, 0), min(jl, lz.n - 1) + 1
+
+    def _placed(self, arm: _Arm, a: int, b: int,
+                values: bool) -> tuple[list[np.ndarray], np.ndarray]:
+        """acc, gyro (and mag) of ``arm`` on grid slots [a, b), NaN where missing, and the
+        (b - a,) missing mask; gaps not bridged yet. ``values=False``: the mask only."""
+        m = b - a
+        lz = arm.lazy
+        kinds = ["acc", "gyro"] + (["mag"] if lz.data["mag"] is not None else [])
+        if m == 0:
+            return [np.empty((0, 3)) for _ in kinds], np.zeros(0, dtype=bool)
+        i0, i1 = self._sample_range(arm, a, b)
+        first, dt = self._first, self.dt_us
+        if arm.exact:
+            slots = np.rint((lz.time_block(i0, i1) - first) / dt).astype(np.int64) - a
+            missing = np.ones(m, dtype=bool)
+            missing[slots] = False
+            out = []
+            if values:
+                for kind in kinds:
+                    arr = np.full((m, 3), np.nan)
+                    arr[slots] = lz.data_block(kind, i0, i1)
+                    out.append(arr)
+            return out, missing
+        g = np.arange(a, b) * dt
+        tf = (lz.time_block(i0, i1) - first).astype(np.float64)
+        last = lz.n - 1
+        j = np.searchsorted(tf, g, side="right") + i0
+        lo = np.clip(j - 1, 0, last) - i0
+        hi = np.clip(j, 0, last) - i0
+        on_sample = np.minimum(np.abs(g - tf[lo]), np.abs(tf[hi] - g)) <= 1e-3 * dt
+        t_first = float(lz.first_us - first)
+        t_last = float(lz.last_us - first)
+        missing = ((tf[hi] - tf[lo] > 1.5 * dt) & ~on_sample) | (g < t_first - 0.5 * dt) \
+            | (g > t_last + 0.5 * dt)
+        out = []
+        if values:
+            for kind in kinds:
+                d = lz.data_block(kind, i0, i1)
+                arr = np.column_stack([np.interp(g, tf, d[:, c]) for c in range(3)])
+                arr[missing] = np.nan
+                out.append(arr)
+        return out, missing
+
+    def _scan_gaps(self) -> list[tuple[int, int, Gap]]:
+        """Every run of missing slots of both sensors, block-wise: (start, stop, Gap)."""
+        found = []
+        n = self.n
+        with _guard(self.path):
+            for arm in self._arms:
+                runs: list[tuple[int, int]] = []
+                open_start: int | None = None
+                for a in range(0, n, _SCAN):
+                    b = min(n, a + _SCAN)
+                    _, missing = self._placed(arm, a, b, values=False)
+                    edges = np.diff(np.concatenate([[0], missing.astype(np.int8), [0]]))
+                    starts = (np.flatnonzero(edges == 1) + a).tolist()
+                    stops = (np.flatnonzero(edges == -1) + a).tolist()
+                    if open_start is not None:
+                        if starts and starts[0] == a:
+                            starts[0] = open_start
+                        else:
+                            runs.append((open_start, a))
+                        open_start = None
+                    if stops and stops[-1] == b and b < n:
+                        open_start = starts.pop()
+                        stops.pop()
+                    runs += zip(starts, stops, strict=True)
+                for s, e in runs:
+                    length = e - s
+                    t = self.time_s_block(s, s + 1)[0], self.time_s_block(e - 1, e)[0]
+                    bridged = length <= self.max_bridge and s > 0 and e < n
+                    found.append((s, e, Gap(arm.name, float(t[0]), float(t[1]), length,
+                                            bridged)))
+        found.sort(key=lambda x: (x[2].start_s, x[2].sensor))
+        return found
+
+
+def _check_bridge(max_bridge_samples: Any) -> int:
     if isinstance(max_bridge_samples, bool) or not isinstance(max_bridge_samples,
                                                               (int, np.integer)) \
             or max_bridge_samples < 0:
         raise UsageError(f"max_bridge_samples must be an integer >= 0, got "
                          f"{max_bridge_samples!r}")
+    return int(max_bridge_samples)
+
+
+def open_recording(path: str | os.PathLike, upper_arm_label: str, forearm_label: str, *,
+                   max_bridge_samples: int = 5,
+                   identity: dict[str, Any] | None = None) -> RecordingStream:
+    """Check an Opal file and open its two arm sensors for block-wise reading.
+
+    The whole file is checked first, block by block (layout, units, time stamps, NaN/inf,
+    gyroscope saturation: every problem :func:`read_recording` reports), so a caller learns
+    of a bad file before it starts work; see :class:`RecordingStream` for the time base and
+    :func:`read_recording` for the alignment rules. ``identity``: a precomputed
+    :func:`file_identity` of the file (saves hashing it twice). Raises :class:`InputError`
+    naming the file.
+    """
+    bridge = _check_bridge(max_bridge_samples)
     p = Path(path)
-    entries = _read_entries(p)
+    f = _open_file(p)
+    try:
+        with _guard(p):
+            return _make_stream(p, f, upper_arm_label, forearm_label, bridge, identity)
+    except BaseException:
+        f.close()
+        raise
+
+
+def _make_stream(p: Path, f: h5py.File, upper_arm_label: str, forearm_label: str,
+                 bridge: int, identity: dict[str, Any] | None) -> RecordingStream:
+    entries = _parse_entries(f, p)
     ua_e = find_sensor(entries, upper_arm_label, path=p)  # type: ignore[arg-type]
     fa_e = find_sensor(entries, forearm_label, path=p)  # type: ignore[arg-type]
     if ua_e is fa_e:
@@ -634,29 +1144,29 @@ def read_recording(path: str | os.PathLike, upper_arm_label: str, forearm_label:
     for e in (ua_e, fa_e):
         if e.error is not None:
             raise e.error
-    ua = cast(RawSensor, ua_e.sensor)  # entries without an error carry a sensor
-    fa = cast(RawSensor, fa_e.sensor)
+        # a sensor without an error has a first stamp, so the clock origin is defined
+        origin = min(x.first_us for x in entries if x.first_us is not None)
+        _check_content(p, e, origin)
+    ua = cast(_Lazy, ua_e.lazy)  # entries without an error carry their datasets
+    fa = cast(_Lazy, fa_e.lazy)
     if not math.isclose(ua.fs, fa.fs, rel_tol=1e-9):
-        raise InputError(f"the upper-arm sensor '{ua.label}' records at {ua.fs:g} Hz but the "
-                         f"forearm sensor '{fa.label}' at {fa.fs:g} Hz; expected one Sample "
+        raise InputError(f"the upper-arm sensor '{ua_e.label}' records at {ua.fs:g} Hz but the "
+                         f"forearm sensor '{fa_e.label}' at {fa.fs:g} Hz; expected one Sample "
                          "Rate for both: record both sensors at the same rate", p)
-    origin = min(e.first_us for e in entries if e.first_us is not None)
-    t_ua = ua.time_us.astype(np.int64)
-    t_fa = fa.time_us.astype(np.int64)
 
-    def span(t: np.ndarray) -> str:
-        return f"{(t[0] - origin) / 1e6:.3f}-{(t[-1] - origin) / 1e6:.3f} s"
+    def span(lz: _Lazy) -> str:
+        return f"{(lz.first_us - origin) / 1e6:.3f}-{(lz.last_us - origin) / 1e6:.3f} s"
 
-    first = int(max(t_ua[0], t_fa[0]))
-    last = int(min(t_ua[-1], t_fa[-1]))
-    spans = (f"upper arm '{ua.label}' covers {span(t_ua)}, forearm '{fa.label}' covers "
-             f"{span(t_fa)} (s since the file's earliest time stamp)")
+    first = max(ua.first_us, fa.first_us)
+    last = min(ua.last_us, fa.last_us)
+    spans = (f"upper arm '{ua_e.label}' covers {span(ua)}, forearm '{fa_e.label}' covers "
+             f"{span(fa)} (s since the file's earliest time stamp)")
     if last < first:
         raise InputError(f"the arm sensors never overlap in time: {spans}; expected "
                          "simultaneous recordings: check that both sensors belong to this trial",
                          p)
-    longer = t_ua if t_ua.shape[0] >= t_fa.shape[0] else t_fa
-    if longer.shape[0] < 2:
+    longer = ua if ua.n >= fa.n else fa
+    if longer.n < 2:
         raise InputError(f"the arm sensors hold a single sample ({spans}); expected a recording "
                          "of at least 2 samples", p)
     dt = _sample_period_us(longer)
@@ -669,22 +1179,36 @@ def read_recording(path: str | os.PathLike, upper_arm_label: str, forearm_label:
     if n < 2:
         raise InputError(f"the arm sensors overlap for only {n} sample: {spans}; expected an "
                          "overlap of at least 2 samples", p)
-    if n > 10 * max(t_ua.shape[0], t_fa.shape[0]) + 1000:
+    if n > 10 * max(ua.n, fa.n) + 1000:
         raise InputError(f"the overlap spans {n} sample periods but the sensors hold only "
-                         f"{t_ua.shape[0]} and {t_fa.shape[0]} samples ({spans}); the time "
+                         f"{ua.n} and {fa.n} samples ({spans}); the time "
                          "stamps are corrupt: repair the Time datasets", p)
-    time_s = ((first - origin) + np.arange(n, dtype=np.float64) * dt) / 1e6
-    gaps: list[Gap] = []
-    data = {}
-    for name, s in (("upper_arm", ua), ("forearm", fa)):
-        arrays, missing = _place(p, s, name.replace("_", "-"), first, origin, dt, n)
-        gaps += _fill_gaps(arrays, missing, time_s, name, int(max_bridge_samples))
-        data[name] = SensorData(s.label, s.sensor_id, arrays[0], arrays[1],
-                                arrays[2] if len(arrays) > 2 else None)
-    gaps.sort(key=lambda gap: (gap.start_s, gap.sensor))
-    return Recording(time_s=time_s, fs=float(ua.fs), upper_arm=data["upper_arm"],
-                     forearm=data["forearm"], dt=dt / 1e6, source=str(path),
-                     identity=file_identity(p), gaps=tuple(gaps))
+    arms = []
+    for name, e in (("upper_arm", ua_e), ("forearm", fa_e)):
+        lz = cast(_Lazy, e.lazy)
+        exact = _placement_is_exact(p, name.replace("_", "-"), e.label, lz, first, origin, dt, n)
+        arms.append(_Arm(name, e.label, e.sensor_id, lz, exact))
+    return RecordingStream(p, f, (arms[0], arms[1]), origin, first, dt, n, float(ua.fs),
+                           bridge, identity)
+
+
+def read_recording(path: str | os.PathLike, upper_arm_label: str, forearm_label: str, *,
+                   max_bridge_samples: int = 5) -> Recording:
+    """The two arm sensors of an Opal file on one common time base.
+
+    The time base covers the overlap of the two sensors (later first stamp to earlier last
+    stamp) with the sample period measured from the time stamps; ``time_s`` (N,) counts
+    seconds from the earliest time stamp of any sensor in the file. A sensor whose stamps all
+    lie within 0.25 sample of the grid is placed on it sample by sample; otherwise it is
+    linearly interpolated, and grid points in a hole of its stamps (> 1.5 periods) are
+    missing. Missing samples: runs of at most ``max_bridge_samples`` are linearly
+    interpolated, longer runs stay NaN; all are listed in ``Recording.gaps``. Arrays are
+    (N, 3), SI units (see :class:`RawSensor`). This is :func:`open_recording` read in one
+    block; a gyroscope that saturates (see :class:`SaturationScan`) is an InputError.
+    """
+    with open_recording(path, upper_arm_label, forearm_label,
+                        max_bridge_samples=max_bridge_samples) as stream:
+        return stream.read()
 
 
 # --------------------------------------------------------------------------- writer
@@ -774,3 +1298,4 @@ def write_opal(path: str | os.PathLike, sensors: Sequence[RawSensor], *, version
             table["Time"] = [int(t) for t, _ in annotations]
             table["Annotation"] = texts
             f.create_dataset("Annotations", data=table)
+

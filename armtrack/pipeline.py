@@ -1,0 +1,133 @@
+"""File to files: track an open recording block by block into the angles CSV and its sidecar.
+
+This is what ``armtrack track`` and ``armtrack batch`` run. Memory does not grow with the
+recording: a block of ``block_size`` samples is read from the HDF5 file
+(:class:`armtrack.io.opal.RecordingStream`), filtered (:class:`armtrack.tracker.
+StreamingTracker`, which carries only the state from block to block) and appended to a
+temporary CSV (:class:`armtrack.io.stream.AnglesCsvWriter`), which is renamed to the output
+at the end; the sidecar JSON is written after it. Without a calibration the filter is
+calibrated on the first ``[calibration] duration_s`` seconds, read as one block.
+
+The numbers equal those of the in-memory path (:func:`armtrack.io.opal.read_recording` then
+:func:`armtrack.tracker.track_recording`) exactly, because the blocks are the same:
+``DEFAULT_BLOCK`` is ``track_recording``'s chunk size (a test checks the files are
+byte-identical).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import platform
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import __version__
+from .calibration import Calibration, calibrate
+from .config import Config
+from .errors import CalibrationError, UsageError
+from .io.opal import RecordingStream
+
+DEFAULT_BLOCK = 16384  # samples per block (= track_recording's chunk_size; 2 min at 128 Hz)
+
+
+@dataclass
+class TrackFiles:
+    """What :func:`track_to_files` wrote.
+
+    csv_path / sidecar_path: the files; n_samples and duration_s (s) of the common time
+    base; run_time_s: s of wall time (from ``started``); sidecar: the JSON written.
+    """
+
+    csv_path: Path
+    sidecar_path: Path
+    n_samples: int
+    duration_s: float
+    run_time_s: float
+    calibration: Calibration
+    sidecar: dict[str, Any]
+
+
+def sidecar_path_for(csv_path: str | Path) -> Path:
+    """ANGLES.csv -> ANGLES.json: the suffix replaced (``x.angles.csv`` -> ``x.angles.json``)."""
+    return Path(csv_path).with_suffix(".json")
+
+
+def track_to_files(stream: RecordingStream, config: Config, output: str | Path, *,
+                   calibration: Calibration | None = None,
+                   calibration_source: str | None = None,
+                   initial_pose_deg: np.ndarray | None = None, engine: str = "compiled",
+                   block_size: int = DEFAULT_BLOCK,
+                   progress: Callable[[int, int], None] | None = None,
+                   command: str = "track", started: float | None = None,
+                   argv: Sequence[str] | None = None) -> TrackFiles:
+    """Track ``stream`` into ``output`` (angles CSV) and its sidecar JSON, atomically.
+
+    calibration: a :class:`Calibration` (e.g. from a static trial; ``calibration_source``
+    names it in the sidecar) or None to calibrate on the recording's own still period;
+    initial_pose_deg: (5,) deg, the pose held (default: the config's / the calibration's);
+    block_size: samples per block; progress(done, total) after each block; started:
+    ``time.perf_counter()`` at the start of the command (for ``run_time_s``).
+    Raises :class:`CalibrationError` for an unusable still period before anything is written;
+    on any error no output file is left (an older complete file stays as it was).
+    """
+    from .io.atomic import write_json
+    from .io.stream import AnglesCsvWriter
+    from .tracker import StreamingTracker
+
+    t_start = time.perf_counter() if started is None else started
+    out = Path(output)
+    side = sidecar_path_for(out)
+    if side == out:
+        raise UsageError(f"the angles CSV {out} must not end in .json: its sidecar JSON is "
+                         "written beside it with that suffix")
+    n = stream.n
+    if n < 2:
+        raise CalibrationError("the recording has fewer than 2 samples on the common time base",
+                               stream.source)
+    own = calibration is None
+    if calibration is None:
+        n_need = int(round(config.calibration.duration_s / stream.dt))
+        # calibrate() looks only at the first n_need samples, so this block gives the result
+        # (and the message, if the recording is shorter) a whole-file call gives
+        calibration = calibrate(stream.block(0, min(n, max(n_need, 1))), config,
+                                initial_pose_deg)
+    tracker = StreamingTracker(config, calibration, stream.dt, initial_pose_deg=initial_pose_deg,
+                               still_samples=calibration.n_samples if own else 0, engine=engine)
+    with AnglesCsvWriter(out, sd=True) as writer:
+        for block in stream.blocks(block_size):
+            angles, sd = tracker.process(block.imu_matrix(), block.mag_matrix())
+            writer.write(block.time_s, angles, sd)
+            if progress is not None:
+                progress(writer.n_rows, n)
+    stats = tracker.stats()
+    stats["sample_period_s"] = stream.dt
+    pose = initial_pose_deg if initial_pose_deg is not None else calibration.initial_pose_deg
+    elapsed = time.perf_counter() - t_start
+    sidecar = {
+        "armtrack_version": __version__,
+        "command": command,
+        "input": stream.identity,
+        "config_source": config.source,
+        "config": config.to_dict(),
+        "calibration": calibration.to_dict(),
+        "calibration_source": calibration_source or ("own still period" if own else "given"),
+        "initial_pose_deg": [float(v) for v in pose],
+        "gaps": [g.__dict__ for g in stream.gaps],
+        "stats": stats,
+        "run_time_s": elapsed,
+        "python": platform.python_version(),
+        "argv": list(sys.argv if argv is None else argv),
+    }
+    try:
+        write_json(side, sidecar)
+    except BaseException:
+        with contextlib.suppress(OSError):  # no angles without their sidecar
+            out.unlink()
+        raise
+    return TrackFiles(out, side, n, stream.duration_s, elapsed, calibration, sidecar)

@@ -1,0 +1,241 @@
+"""Tracking accuracy on short simulations, calibration, streaming invariance.
+
+The accuracy pins are short versions of the issue's scenarios (the full table is
+`make accuracy`). Each tolerance is the issue's target; measured values on these seeds
+are quoted next to each assertion so that a regression shows how far it moved.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from armtrack.calibration import calibrate, rotation_between
+from armtrack.config import config_from_dict, default_config
+from armtrack.errors import CalibrationError
+from armtrack.recording import Recording, SensorData
+from armtrack.simulate import simulate
+from armtrack.simulate.sensors import SensorErrors
+from armtrack.tracker import detect_rest, heading_direction, track_recording
+
+
+def rmse_after_still(sim, res):
+    k = int(round(sim.still_s * sim.fs))
+    e = res.angles_deg[k:] - np.rad2deg(sim.q[k:])
+    return np.sqrt((e ** 2).mean(axis=0))
+
+
+def without_mag(rec: Recording) -> Recording:
+    strip = lambda s: SensorData(s.label, s.sensor_id, s.acc, s.gyro, None)  # noqa: E731
+    return dataclasses.replace(rec, upper_arm=strip(rec.upper_arm), forearm=strip(rec.forearm))
+
+
+@pytest.mark.parametrize("mag", [False, True])
+@pytest.mark.parametrize("motion,kw", [
+    ("planar", dict(joint="elbow", speed_dps=180.0, repetitions=3)),
+    ("planar", dict(joint="flexion", speed_dps=180.0, repetitions=3)),
+    ("touch-nose", dict(repetitions=3)),
+])
+def test_paper_noise_exact_geometry_within_half_a_degree(motion, kw, mag):
+    """Issue 3: seed-paper noise only, exact geometry: <= 0.5 deg RMSE per angle.
+
+    With the magnetometers (Opal files carry them) the target holds: measured 0.08-0.2 deg.
+    Without them the heading (shoulder rotation with the arm down) integrates the still
+    period's bias error, sigma / sqrt(N) = 0.09 deg/s per gyro for 3 s at 128 Hz, which is
+    0.3-0.6 deg after 5-10 s of motion: no filter can do better (PHYSICS-NOTES items 1, 5).
+    That case is pinned at 0.8 deg (measured 0.15-0.59 deg on seeds 0-3).
+    """
+    sim = simulate(motion, default_config(), seed=0, errors=SensorErrors(), **kw)
+    rec = sim.recording() if mag else without_mag(sim.recording())
+    res = track_recording(rec, sim.nominal_config)
+    assert res.stats["magnetometer_used"] is mag
+    assert rmse_after_still(sim, res).max() <= (0.5 if mag else 0.8)
+
+
+@pytest.mark.parametrize("speed,limit", [(180.0, 4.0), (420.0, 5.0)])
+def test_realistic_sensors_planar(speed, limit):
+    """Issue 3: realistic sensors (bias drift, +-3 deg mounting, +-5 % lengths, +-1 cm
+    positions, soft tissue): <= 4 deg at 180 deg/s, <= 5 deg at 420 deg/s, every angle.
+    Without magnetometer (the harder case). Measured (seed 1): 1.6 / 2.8 deg."""
+    sim = simulate("planar", default_config(), seed=1, errors=SensorErrors.realistic(),
+                   speed_dps=speed, repetitions=2)
+    res = track_recording(without_mag(sim.recording()), sim.nominal_config)
+    assert rmse_after_still(sim, res).max() <= limit
+
+
+def test_left_arm_as_accurate_as_right():
+    """The same motion on the mirrored arm: RMSE within 0.2 deg of the right arm's (noise
+    draws differ between the arms only through the model's mirrored axes)."""
+    out = {}
+    for side in ("right", "left"):
+        sim = simulate("planar", default_config(side), seed=4, errors=SensorErrors(),
+                       joint="abduction", speed_dps=180.0, repetitions=3, amplitude_deg=70.0)
+        res = track_recording(without_mag(sim.recording()), sim.nominal_config)
+        out[side] = rmse_after_still(sim, res)
+    assert out["left"].max() <= 0.5
+    np.testing.assert_allclose(out["left"], out["right"], atol=0.2)
+
+
+def test_twenty_minutes_daily_life_does_not_drift_with_magnetometer():
+    """Issue 3: 20-minute daily life with rests: last two minutes within 1.5x of the first
+    two, per angle (realistic sensors, magnetometers in the file). Measured: whole-recording
+    RMSE 0.4-1.0 deg; last/first ratio 0.8-1.4."""
+    sim = simulate("daily", default_config(), seed=0, errors=SensorErrors.realistic(),
+                   duration_s=1200.0)
+    res = track_recording(sim.recording(), sim.nominal_config)
+    k = int(3 * sim.fs)
+    w = int(120 * sim.fs)
+    e = res.angles_deg - np.rad2deg(sim.q)
+    first = np.sqrt((e[k:k + w] ** 2).mean(axis=0))
+    last = np.sqrt((e[-w:] ** 2).mean(axis=0))
+    whole = np.sqrt((e[k:] ** 2).mean(axis=0))
+    assert whole.max() <= 4.0
+    # 1.5x, or within 0.3 deg where both are tiny (the ratio of two small numbers is noise)
+    assert np.all((last <= 1.5 * first) | (last - first <= 0.3))
+
+
+def test_chunked_run_equals_whole_run_exactly():
+    sim = simulate("touch-nose", default_config(), seed=3, errors=SensorErrors.realistic(),
+                   repetitions=2)
+    rec = sim.recording()
+    a = track_recording(rec, sim.nominal_config, chunk_size=1 << 20)
+    b = track_recording(rec, sim.nominal_config, chunk_size=333)
+    assert np.array_equal(a.angles_deg, b.angles_deg)
+    assert np.array_equal(a.sd_deg, b.sd_deg)
+
+
+def test_a_long_gap_predicts_without_nan_and_recovers():
+    sim = simulate("planar", default_config(), seed=2, errors=SensorErrors(), joint="elbow",
+                   repetitions=3)
+    rec = without_mag(sim.recording())
+    gyro = rec.upper_arm.gyro.copy()
+    gyro[600:900] = np.nan  # 2.3 s of upper-arm data lost
+    rec = dataclasses.replace(rec, upper_arm=dataclasses.replace(rec.upper_arm, gyro=gyro))
+    res = track_recording(rec, sim.nominal_config)
+    assert np.isfinite(res.angles_deg).all() and np.isfinite(res.sd_deg).all()
+    e = np.abs(res.angles_deg - np.rad2deg(sim.q))
+    # a transient of a few degrees where the data come back (measured 2.8 deg), then
+    # re-converged: < 1 deg over the last 0.5 s (measured 0.5 deg)
+    assert e[900:1000].max() < 5.0
+    assert e[-64:].max() < 1.0
+
+
+def test_uncertainty_is_consistent_with_the_error():
+    """Noise-only elbow: the filter's one-sigma is the right size (0.3x to 3x the RMSE)."""
+    sim = simulate("planar", default_config(), seed=5, errors=SensorErrors(), joint="elbow")
+    res = track_recording(without_mag(sim.recording()), sim.nominal_config)
+    k = int(3 * sim.fs)
+    rms = rmse_after_still(sim, res)[3]
+    sd = np.sqrt((res.sd_deg[k:, 3] ** 2).mean())
+    assert 0.3 * rms <= sd <= 3.0 * rms
+
+
+# --- calibration ------------------------------------------------------------------------
+
+
+def test_calibration_recovers_gyro_bias_and_tilt():
+    errors = SensorErrors(gyro_bias_dps=0.5, mounting_error_deg=4.0)
+    sim = simulate("still", default_config(), seed=8, errors=errors, duration_s=5.0)
+    cal = calibrate(sim.recording(), sim.nominal_config)
+    n = cal.n_samples
+    # bias: the still-period mean, good to ~4 sigma / sqrt(N) (noise sd 0.0316 rad/s)
+    tol = 4 * np.sqrt(0.001 / n)
+    true_bias = sim.perturbations["gyro_bias_dps"]
+    np.testing.assert_allclose(cal.upper_arm.gyro_bias, np.deg2rad(true_bias["upper_arm"]),
+                               atol=tol)
+    np.testing.assert_allclose(cal.forearm.gyro_bias, np.deg2rad(true_bias["forearm"]),
+                               atol=tol)
+    # tilt: the refined mounting predicts the measured gravity direction exactly, and the
+    # true mounting's gravity direction to the accelerometer noise (0.1/sqrt(N)/9.81 rad)
+    for name in ("upper_arm", "forearm"):
+        R_true = getattr(sim.config.sensors, name).R
+        R_cal = cal.sensor(name).mounting
+        up_true = R_true.T @ np.array([0.0, 1.0, 0.0])  # zero pose: segment y is up
+        up_cal = R_cal.T @ np.array([0.0, 1.0, 0.0])
+        angle = np.degrees(np.arccos(np.clip(up_true @ up_cal, -1, 1)))
+        assert angle < 0.1
+        assert cal.sensor(name).tilt_correction_deg > 0.5  # there was a tilt to correct
+
+
+def test_moving_still_period_is_refused_naming_the_sensor():
+    sim = simulate("planar", default_config(), seed=1, errors=SensorErrors(), joint="elbow",
+                   still_s=0.2)
+    with pytest.raises(CalibrationError, match=r"forearm sensor moved .* deg/s"):
+        calibrate(sim.recording(), default_config())  # the default 3 s still period
+
+
+def test_recording_shorter_than_the_still_period():
+    sim = simulate("still", default_config(), seed=1, errors=SensorErrors(), duration_s=2.0,
+                   still_s=1.0)
+    with pytest.raises(CalibrationError, match="shorter than the 3 s still period"):
+        calibrate(sim.recording(), default_config())
+
+
+def test_accelerometer_in_g_is_refused():
+    sim = simulate("still", default_config(), seed=1, errors=SensorErrors(), duration_s=4.0)
+    rec = sim.recording()
+    ua = dataclasses.replace(rec.upper_arm, acc=rec.upper_arm.acc / 9.80665)
+    rec = dataclasses.replace(rec, upper_arm=ua)
+    with pytest.raises(CalibrationError, match=r"\|acc\| = 1\.00 m/s\^2.*units"):
+        calibrate(rec, default_config())
+
+
+def test_rotation_between_is_minimal_and_exact():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        u, v = rng.normal(size=(2, 3))
+        R = rotation_between(u, v)
+        np.testing.assert_allclose(R @ (u / np.linalg.norm(u)), v / np.linalg.norm(v),
+                                   atol=1e-12)
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+        axis = np.cross(u, v)
+        np.testing.assert_allclose(R @ axis, axis, atol=1e-12)  # rotates about u x v only
+
+
+# --- building blocks ----------------------------------------------------------------------
+
+
+def test_rest_detector_matches_a_sliding_window_reference():
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    rng = np.random.default_rng(0)
+    imu = rng.normal(size=(5000, 12)) * 0.03 + np.r_[0, 0, 0, 9.8, 0, 0, 0, 0, 0, 9.8, 0, 0]
+    imu[1000:1500] += np.sin(np.arange(500) / 30)[:, None]
+    imu[3000:3010] = np.nan
+    got = detect_rest(imu, 51, 0.001, 0.01)
+    W = sliding_window_view(imu, 51, axis=0)
+    mean, sd = W.mean(axis=2), W.std(axis=2)
+    g, a = np.r_[0:3, 6:9], np.r_[3:6, 9:12]
+    ref = (np.abs(mean[:, g]) < 4 * np.sqrt(0.001 / 51) + 0.005).all(1) \
+        & (sd[:, g] < 1.5 * np.sqrt(0.001)).all(1) & (sd[:, a] < 0.22).all(1)
+    assert np.array_equal(got, ref)
+    assert not got[1000:1450].any() and not got[2960:3010].any()
+    assert got[2000:2900].all()
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_heading_direction_turns_the_arm_about_the_vertical(side):
+    from armtrack.model import ArmModel
+
+    cfg = default_config(side)
+    m = ArmModel(cfg)
+    q = np.deg2rad([40.0, 30.0, 20.0, 60.0, 10.0])
+    n = heading_direction(cfg, q)
+    eps = 1e-6
+    R0, F0 = m.segment_rotations(q)
+    R1, F1 = m.segment_rotations(q + eps * n)
+    for A, B in ((R0, R1), (F0, F1)):
+        W = (B @ A.T - np.eye(3)) / eps  # skew(omega) in T for the small step
+        omega = np.array([W[2, 1], W[0, 2], W[1, 0]])
+        omega /= np.linalg.norm(omega)
+        np.testing.assert_allclose(omega, [0, 1, 0], atol=1e-5)  # finite-difference size
+
+
+def test_config_extra_keys_change_the_filter():
+    cfg = config_from_dict({"filter": {"gyro_bias_states": False, "rest_detection": False}})
+    sim = simulate("planar", cfg, seed=0, errors=SensorErrors(), joint="elbow")
+    res = track_recording(without_mag(sim.recording()), cfg)
+    assert res.stats["residual_gyro_bias_deg_s"] is None
+    assert res.stats["rest_samples"] == 0
