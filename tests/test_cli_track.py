@@ -1,0 +1,124 @@
+"""`armtrack calibrate` and `armtrack track` through click's CliRunner."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from armtrack.cli import main
+from armtrack.config import ANGLE_COLUMNS
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = ROOT / "data-samples" / "elbow_flexion_right"
+ENV = {"NO_COLOR": "1", "COLUMNS": "120"}
+
+
+def run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args], env=ENV)
+
+
+def test_help_lists_only_working_commands():
+    r = run("--help")
+    assert r.exit_code == 0
+    for name in ("calibrate", "track", "compare", "summarize", "simulate"):
+        assert name in r.output
+    assert run("--version").output.strip().endswith("0.1.0")
+
+
+def test_track_writes_csv_and_sidecar(tmp_path):
+    out = tmp_path / "a.angles.csv"
+    r = run("track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", out)
+    assert r.exit_code == 0, r.output
+    assert "tracked" in r.output and str(out) in r.output
+    df = pd.read_csv(out)
+    sd_cols = [c.replace("_deg", "_sd_deg") for c in ANGLE_COLUMNS]
+    assert list(df.columns) == ["time_s", *ANGLE_COLUMNS, *sd_cols]
+    truth = pd.read_csv(f"{SAMPLE}.truth.csv")
+    assert len(df) == len(truth)
+    np.testing.assert_allclose(df["time_s"], truth["time_s"], atol=1e-6)  # same clock
+    k = df["time_s"] >= 3.0
+    err = df.loc[k, list(ANGLE_COLUMNS)].to_numpy() - truth.loc[k, list(ANGLE_COLUMNS)].to_numpy()
+    # noise-only sample without magnetometer: <= 0.8 deg (see test_tracker for why)
+    assert np.sqrt((err ** 2).mean(axis=0)).max() < 0.8
+    side = json.loads(out.with_suffix(".json").read_text())
+    assert side["armtrack_version"] == "0.1.0"
+    assert side["input"]["sha256"] == __import__("hashlib").sha256(
+        Path(f"{SAMPLE}.h5").read_bytes()).hexdigest()
+    assert side["config"]["filter"]["process_noise_var"] == 1.0
+    assert side["calibration"]["format"] == "armtrack-calibration"
+    assert side["run_time_s"] > 0
+
+
+def test_calibrate_then_track_with_it(tmp_path):
+    cal = tmp_path / "c.json"
+    r = run("calibrate", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", cal)
+    assert r.exit_code == 0, r.output
+    assert "gyro bias" in r.output
+    d = json.loads(cal.read_text())
+    assert d["still_period"]["duration_s"] == 3.0
+    assert len(d["sensors"]["upper_arm"]["gyro_bias_rad_s"]) == 3
+    out = tmp_path / "b.csv"
+    r = run("track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "--calibration", cal, "-o", out)
+    assert r.exit_code == 0, r.output
+    assert len(pd.read_csv(out)) > 900
+
+
+def test_pinocchio_engine_equals_compiled(tmp_path):
+    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
+    assert run("track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", a).exit_code == 0
+    r = run("track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", b, "--engine", "pinocchio")
+    assert r.exit_code == 0, r.output
+    # the CSV holds 6 decimals; the engines agree to ~1e-10 deg
+    np.testing.assert_allclose(pd.read_csv(a).to_numpy(), pd.read_csv(b).to_numpy(), atol=2e-6)
+
+
+def test_initial_pose_options(tmp_path):
+    out = tmp_path / "p.csv"
+    r = run("track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", out,
+            "--initial-pose-from", f"{SAMPLE}.optical.csv")
+    assert r.exit_code == 0, r.output
+    side = json.loads(out.with_suffix(".json").read_text())
+    # the optical still-period mean of a zero-pose trial: 0 within the optical noise
+    # (0.3 deg per frame over 180 frames -> ~0.03 deg)
+    np.testing.assert_allclose(side["initial_pose_deg"], 0.0, atol=0.15)
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--initial-pose-deg", "1,2,3"], "five"),
+    (["--initial-pose-deg", "a,b,c,d,e"], "five numbers"),
+    (["--initial-pose-deg", "0,0,0,0,0", "--initial-pose-from", "x.csv"], "not both"),
+])
+def test_bad_pose_options_exit_2(tmp_path, args, needle):
+    out = tmp_path / "x.csv"
+    r = run("track", f"{SAMPLE}.h5", "-o", out, *args)
+    assert r.exit_code == 2
+    assert needle in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_bad_config_exit_2_names_file_and_key(tmp_path):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text("[filter]\ngyro_noise_vr = 0.1\n")
+    out = tmp_path / "x.csv"
+    r = run("track", f"{SAMPLE}.h5", "-c", cfg, "-o", out)
+    assert r.exit_code == 2
+    assert str(cfg) in r.stderr and "filter.gyro_noise_vr" in r.stderr
+    assert not out.exists()
+
+
+def test_missing_recording_exit_2(tmp_path):
+    r = run("track", tmp_path / "nope.h5", "-o", tmp_path / "x.csv")
+    assert r.exit_code == 2
+    assert "nope.h5" in r.stderr and "not found" in r.stderr
+
+
+def test_debug_shows_traceback(tmp_path):
+    r = CliRunner().invoke(main, ["--debug", "track", str(tmp_path / "nope.h5")], env=ENV)
+    assert r.exit_code == 2
+    assert "Traceback" in r.stderr
