@@ -53,7 +53,7 @@ class SensorCalibration:
     gyro_std: np.ndarray
     acc_std: np.ndarray
     acc_norm: float
-    mag_mean: np.ndarray | None = None  # (3,) uT, mean magnetometer reading, sensor frame
+    mag_mean: np.ndarray | None = None  # (3,) mean magnetometer reading, sensor frame, file units
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -229,7 +229,7 @@ def calibrate(recording: Recording, config: Config,
         if s.mag is not None:
             m = s.mag[win]
             m = m[np.isfinite(m).all(axis=1)]
-            if m.shape[0] >= max(10, 0.8 * n_need) and np.linalg.norm(m.mean(axis=0)) > 1.0:
+            if m.shape[0] >= max(10, 0.8 * n_need) and np.linalg.norm(m.mean(axis=0)) > 0.0:
                 mag_mean = m.mean(axis=0)
         sensors[name] = SensorCalibration(gyro_bias=bias, mounting=mounting,
                                           tilt_correction_deg=tilt, gyro_std=g_std,

@@ -80,7 +80,7 @@ def default_dict(side: str = "right") -> dict[str, Any]:
             "rest_detection": True,
             "rest_window_s": 0.4,
             "use_magnetometer": True,
-            "mag_noise_var": 4.0,
+            "mag_noise_var": 0.002,
             "mag_gate_sigma": 3.0,
             "mag_norm_tolerance": 0.15,
         },
@@ -148,7 +148,8 @@ class FilterConfig:
     rest_detection: bool  # zero-rate updates wherever both sensors are detected at rest
     rest_window_s: float  # s, trailing window of the rest detector
     use_magnetometer: bool  # bound heading drift with the magnetometers where the file has them
-    mag_noise_var: float  # uT^2, magnetometer variance (noise plus indoor disturbance)
+    mag_noise_var: float  # variance of the field direction, in units of the still-period
+    # field (unitless: 0.002 = a sd of ~2.6 deg), noise plus indoor disturbance
     mag_gate_sigma: float  # robust update of the magnetometer rows (0 = off)
     mag_norm_tolerance: float  # fraction: samples whose |m| differs more from the still
     # period's are taken as disturbed and left out

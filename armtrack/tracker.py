@@ -150,7 +150,7 @@ class StreamingTracker:
         self.rest_window = max(2, int(round(f.rest_window_s / dt))) if f.rest_detection else 0
         self.history = np.full((max(self.rest_window - 1, 0), 12), np.nan)
         self.n_rest = 0
-        self.mag_ref = self._mag_reference(pose)
+        self.mag_ref = self._mag_reference()
         self.engine = engine
         self.n_done = 0
         self.last_used = 1
@@ -158,21 +158,25 @@ class StreamingTracker:
         self.n_skipped = 0
         self.n_mag_rejected = 0
 
-    def _mag_reference(self, pose_deg: np.ndarray) -> np.ndarray | None:
-        """(2, 3) uT: each sensor's still-period field written in T, or None (not used).
+    def _mag_reference(self) -> np.ndarray | None:
+        """(2, 3): each sensor's still-period field as a unit vector in T, or None.
 
-        The field's horizontal direction in T is *defined* by the initial pose, like the
-        heading; the magnetometers then hold the heading there instead of letting it drift.
+        The field is measured in the calibration's still pose; its horizontal direction in
+        T is *defined* by that pose, like the heading, and the magnetometers then hold the
+        heading there. Readings are divided by the still-period magnitude, so the file's
+        units (uT, Gauss, Xsens' normalised a.u.) do not matter.
         """
         cal = self.calibration
         if not self.config.filter.use_magnetometer or cal.upper_arm.mag_mean is None \
                 or cal.forearm.mag_mean is None:
             return None
-        q0 = np.deg2rad(pose_deg)
+        q0 = np.deg2rad(np.asarray(cal.initial_pose_deg, dtype=float))
         ref = np.empty((2, 3))
+        self.mag_scale = np.empty(2)
         for k, name in enumerate(("upper_arm", "forearm")):
-            oMf = self.model.frame_pose(q0, name)
-            ref[k] = oMf.rotation @ cal.sensor(name).mag_mean
+            m = cal.sensor(name).mag_mean
+            self.mag_scale[k] = np.linalg.norm(m)
+            ref[k] = self.model.frame_pose(q0, name).rotation @ (m / self.mag_scale[k])
         return ref
 
     @property
@@ -194,9 +198,9 @@ class StreamingTracker:
             M = np.array(mag, dtype=float, copy=True)
             tol = self.config.filter.mag_norm_tolerance
             for k in range(2):
-                ref = np.linalg.norm(self.mag_ref[k])
+                M[:, 3 * k:3 * k + 3] /= self.mag_scale[k]  # in units of the still field
                 norm = np.linalg.norm(M[:, 3 * k:3 * k + 3], axis=1)
-                disturbed = ~(np.abs(norm - ref) <= tol * ref)  # NaN counts as disturbed
+                disturbed = ~(np.abs(norm - 1.0) <= tol)  # NaN counts as disturbed
                 M[disturbed, 3 * k:3 * k + 3] = np.nan
                 self.n_mag_rejected += int(disturbed.sum())
             Z = np.hstack([Z, M])
