@@ -20,10 +20,12 @@ from .config import ANGLE_COLUMNS, Config
 from .errors import CalibrationError
 from .model import ArmModel
 from .recording import Recording
-from .ukf import FilterResult, make_params, run_filter
+from .ukf import FilterResult, make_params, rts_backward, run_filter
 
 PAPER_FS = 128.0  # Hz, the rate at which the paper's process noise variance was set
 STILL_RATE_SD = 0.005  # rad/s, zero-rate pseudo-measurement during the calibration period
+SMOOTH_SEGMENT = 8192  # samples smoothed per backward pass (fixed: results do not depend on
+SMOOTH_LAG = 2560  # the read block size); samples of look-ahead beyond each segment (20 s)
 MOUNT_WALK_VAR = 1e-10  # rad^2/s: mountings are constant; a trace of noise keeps P regular
 
 
@@ -130,12 +132,16 @@ class StreamingTracker:
     config: nominal geometry (the calibration's refined mountings are applied here);
     calibration: biases and mountings; dt: s, sample period; initial_pose_deg: (5,) deg
     (default: the calibration's); still_samples: how many first samples are known to be at
-    rest (zero-rate pseudo-measurements; the recording's own still period), 0 = none.
+    rest (zero-rate pseudo-measurements; the recording's own still period), 0 = none;
+    smooth: run a Rauch-Tung-Striebel smoother behind the filter. It works on fixed segments
+    of SMOOTH_SEGMENT samples with SMOOTH_LAG samples of look-ahead, so memory stays bounded
+    and :meth:`process` returns fewer rows than it was given (the rest come later, and from
+    :meth:`flush` at the end).
     """
 
     def __init__(self, config: Config, calibration: Calibration, dt: float, *,
                  initial_pose_deg: np.ndarray | None = None, still_samples: int = 0,
-                 engine: str = "compiled"):
+                 engine: str = "compiled", smooth: bool = False):
         self.calibration = calibration
         self.config = calibration.apply_to_config(config)
         self.model = ArmModel(self.config)
@@ -157,6 +163,8 @@ class StreamingTracker:
         self.n_gated = 0
         self.n_skipped = 0
         self.n_mag_rejected = 0
+        self.smooth = bool(smooth)
+        self._buf: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
 
     def _mag_reference(self) -> np.ndarray | None:
         """(2, 3): each sensor's still-period field as a unit vector in T, or None.
@@ -188,9 +196,52 @@ class StreamingTracker:
         """Filter the next block.
 
         imu: (n, 12) raw readings (model column order: gyro rad/s and acc m/s^2 of the upper
-        arm, then of the forearm; NaN = missing); mag: (n, 6) uT, upper-arm then forearm
-        magnetometer, or None. Returns angles_deg (n, 5) and sd_deg (n, 5).
+        arm, then of the forearm; NaN = missing); mag: (n, 6) upper-arm then forearm
+        magnetometer (any unit), or None. Returns angles_deg (m, 5) and sd_deg (m, 5) of the
+        next m samples: m = n without smoothing; with it, whatever the smoother has finished.
         """
+        res = self._forward(imu, mag)
+        if not self.smooth:
+            return self._angles(res.x, res.sd)
+        self._buf.append((res.x, res.P, res.hold))
+        return self._drain(final=False)
+
+    def flush(self) -> tuple[np.ndarray, np.ndarray]:
+        """The samples still held by the smoother (none without smoothing)."""
+        if not self.smooth:
+            return np.empty((0, 5)), np.empty((0, 5))
+        return self._drain(final=True)
+
+    def _angles(self, x: np.ndarray, sd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return np.rad2deg(x[:, 0:5]), np.rad2deg(sd[:, 0:5])
+
+    def _drain(self, final: bool) -> tuple[np.ndarray, np.ndarray]:
+        if not self._buf:
+            return np.empty((0, 5)), np.empty((0, 5))
+        X = np.concatenate([b[0] for b in self._buf])
+        P = np.concatenate([b[1] for b in self._buf])
+        H = np.concatenate([b[2] for b in self._buf])
+        p = self.params
+        out_a, out_s = [], []
+        while X.shape[0]:
+            if X.shape[0] >= SMOOTH_SEGMENT + SMOOTH_LAG:
+                horizon, emit = SMOOTH_SEGMENT + SMOOTH_LAG, SMOOTH_SEGMENT
+            elif final:
+                horizon = emit = X.shape[0]
+            else:
+                break
+            xs, sds = rts_backward(X[:horizon], P[:horizon], H[:horizon], p.F, p.F_hold, p.Q,
+                                   X[horizon - 1], P[horizon - 1])
+            a, s = self._angles(xs[:emit], sds[:emit])
+            out_a.append(a)
+            out_s.append(s)
+            X, P, H = X[emit:], P[emit:], H[emit:]
+        self._buf = [(X, P, H)] if X.shape[0] else []
+        if not out_a:
+            return np.empty((0, 5)), np.empty((0, 5))
+        return np.concatenate(out_a), np.concatenate(out_s)
+
+    def _forward(self, imu: np.ndarray, mag: np.ndarray | None) -> FilterResult:
         Z = np.array(imu, dtype=float, copy=True)
         Z[:, 0:3] -= self.bias[0:3]
         Z[:, 6:9] -= self.bias[3:6]
@@ -218,17 +269,19 @@ class StreamingTracker:
                                        engine=self.engine, still=still,
                                        still_var=STILL_RATE_SD ** 2,
                                        first_is_prior=self.n_done == 0,
-                                       last_used=self.last_used, mag_ref=self.mag_ref)
+                                       last_used=self.last_used, mag_ref=self.mag_ref,
+                                       store_covariance=self.smooth)
         if n:
             self.x, self.P, self.last_used = res.x_end, res.P_end, res.last_used
         self.n_done += n
         self.n_gated += res.n_gated
         self.n_skipped += res.n_skipped
-        return np.rad2deg(res.x[:, 0:5]), np.rad2deg(res.sd[:, 0:5])
+        return res
 
     def stats(self) -> dict[str, Any]:
         return {"n_samples": self.n_done, "n_gated_measurements": self.n_gated,
                 "n_predict_only_samples": self.n_skipped, "engine": self.engine,
+                "smoothed": self.smooth,
                 "gyro_bias_states": self.config.filter.gyro_bias_states,
                 "rest_samples": self.n_rest,
                 "magnetometer_used": self.uses_magnetometer,
@@ -274,7 +327,7 @@ def detect_rest(imu: np.ndarray, window: int, gyro_var: float, acc_var: float) -
 def track_recording(recording: Recording, config: Config,
                     calibration: Calibration | None = None, *,
                     initial_pose_deg: np.ndarray | None = None, engine: str = "compiled",
-                    chunk_size: int = 16384,
+                    chunk_size: int = 16384, smooth: bool = False,
                     progress: Callable[[int, int], None] | None = None) -> TrackResult:
     """Track the joint angles of ``recording``.
 
@@ -282,6 +335,7 @@ def track_recording(recording: Recording, config: Config,
     static trial); None calibrates on this recording's own still period.
     initial_pose_deg: (5,) deg, the pose at the first sample (default: the calibration's).
     engine: "compiled" or "pinocchio" (see :func:`armtrack.ukf.run_filter`).
+    smooth: Rauch-Tung-Striebel smoothing after the filter (offline, more accurate).
     progress: called as progress(samples_done, samples_total) after each chunk.
     """
     if len(recording) < 2:
@@ -293,18 +347,23 @@ def track_recording(recording: Recording, config: Config,
     tracker = StreamingTracker(config, calibration, recording.dt,
                                initial_pose_deg=initial_pose_deg,
                                still_samples=calibration.n_samples if own_calibration else 0,
-                               engine=engine)
+                               engine=engine, smooth=smooth)
     Z = recording.imu_matrix()
     M = recording.mag_matrix()
     N = len(recording)
     angles = np.empty((N, 5))
     sd = np.empty((N, 5))
+    done = 0
     for start in range(0, N, chunk_size):
         stop = min(N, start + chunk_size)
-        angles[start:stop], sd[start:stop] = tracker.process(
-            Z[start:stop], None if M is None else M[start:stop])
+        a, s = tracker.process(Z[start:stop], None if M is None else M[start:stop])
+        angles[done:done + len(a)], sd[done:done + len(a)] = a, s
+        done += len(a)
         if progress is not None:
             progress(stop, N)
+    a, s = tracker.flush()
+    angles[done:done + len(a)], sd[done:done + len(a)] = a, s
+    assert done + len(a) == N  # every sample comes out exactly once
     stats = tracker.stats()
     stats["sample_period_s"] = recording.dt
     return TrackResult(time_s=recording.time_s.copy(), angles_deg=angles, sd_deg=sd,

@@ -415,9 +415,10 @@ def _measure_sigma(X, joint_R, joint_p, axis, sensor_R, sensor_p, sensor_joint, 
 
 @njit(cache=True)
 def _run_compiled(Z, x0, P0, F, Q, F_hold, R, Wm, Wc, c, gate, still, still_var, used0,
-                  mag_ref, bias_off, mount_off,
+                  mag_ref, bias_off, mount_off, Pf_out, hold_out,
                   joint_R, joint_p, axis, sensor_R, sensor_p, sensor_joint, gravity):
     N = Z.shape[0]
+    store = Pf_out.shape[0] == N
     n = x0.shape[0]
     ns = 2 * n + 1
     xs = np.empty((N, n))
@@ -440,6 +441,8 @@ def _run_compiled(Z, x0, P0, F, Q, F_hold, R, Wm, Wc, c, gate, still, still_var,
     used = used0
     for k in range(N):
         if k > 0:
+            if store:
+                hold_out[k] = used == 0
             x, P = _predict(x, P, F if used > 0 else F_hold, Q)
         X = sigma_points(x, P, c)
         _measure_sigma(X, joint_R, joint_p, axis, sensor_R, sensor_p, sensor_joint, gravity,
@@ -453,9 +456,48 @@ def _run_compiled(Z, x0, P0, F, Q, F_hold, R, Wm, Wc, c, gate, still, still_var,
         if still[k] and still_var > 0.0:
             x, P = _zero_rate_update(x, P, still_var)
         xs[k] = x
+        if store:
+            Pf_out[k] = P
         for i in range(n):
             sds[k, i] = np.sqrt(max(P[i, i], 0.0))
     return xs, sds, x, P, n_gated, n_skipped, used
+
+
+@njit(cache=True)
+def rts_backward(xf, Pf, hold, F, F_hold, Q, xs_end, Ps_end):
+    """Rauch-Tung-Striebel backward pass over filtered states.
+
+    xf: (M, n) filtered means, Pf: (M, n, n) filtered covariances, hold: (M,) bool, True
+    where the prediction into sample k used F_hold; xs_end (n,), Ps_end (n, n): the smoothed
+    state at sample M-1 (the filtered one at the end of the data). The process model is
+    linear, so the unscented RTS smoother is exactly this one:
+    C = Pf F^T Pp^-1, xs = xf + C (xs+ - F xf), Ps = Pf + C (Ps+ - Pp) C^T.
+    Returns xs (M, n) and their one-sigma sds (M, n).
+    """
+    M, n = xf.shape
+    xs = np.empty((M, n))
+    sds = np.empty((M, n))
+    xs[M - 1] = xs_end
+    Ps = Ps_end.copy()
+    for i in range(n):
+        sds[M - 1, i] = np.sqrt(max(Ps[i, i], 0.0))
+    for k in range(M - 2, -1, -1):
+        Fk = F_hold if hold[k + 1] else F
+        FP = Fk @ Pf[k]
+        Pp = FP @ Fk.T + Q
+        Pp = 0.5 * (Pp + Pp.T)
+        xp = Fk @ xf[k]
+        Ct = np.linalg.solve(Pp, FP)  # C^T = Pp^-1 F Pf (Pp, Pf symmetric)
+        d = xs[k + 1] - xp
+        for i in range(5):  # angles: the shortest way round
+            d[i] = d[i] - 2.0 * np.pi * np.round(d[i] / (2.0 * np.pi))
+        xs[k] = xf[k] + Ct.T @ d
+        _wrap_angles(xs[k])
+        Ps = Pf[k] + Ct.T @ (Ps - Pp) @ Ct
+        Ps = 0.5 * (Ps + Ps.T)
+        for i in range(n):
+            sds[k, i] = np.sqrt(max(Ps[i, i], 0.0))
+    return xs, sds
 
 
 @njit(cache=True)
@@ -496,7 +538,8 @@ class FilterResult:
     x: (N, n) state means; sd: (N, n) one-sigma of each state; x_end (n,), P_end (n, n)
     the state after the last sample (hand it to the next chunk); n_gated: measurements
     whose R was inflated by the robust gate; n_skipped: samples with no usable measurement;
-    last_used: measurements used at the last sample (hand it to the next chunk too).
+    last_used: measurements used at the last sample (hand it to the next chunk too);
+    P, hold: per-sample covariances and hold flags for the smoother (``store_covariance``).
     """
 
     x: np.ndarray
@@ -506,12 +549,15 @@ class FilterResult:
     n_gated: int
     n_skipped: int
     last_used: int = 1
+    P: np.ndarray | None = None  # (N, n, n) filtered covariances, with store_covariance
+    hold: np.ndarray | None = None  # (N,) bool: prediction into sample k used F_hold
 
 
 def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams, model,
                engine: str = "compiled", still: np.ndarray | None = None,
                still_var: float = 0.0, first_is_prior: bool = True,
-               last_used: int = 1, mag_ref: np.ndarray | None = None) -> FilterResult:
+               last_used: int = 1, mag_ref: np.ndarray | None = None,
+               store_covariance: bool = False) -> FilterResult:
     """Filter a block of measurements.
 
     Z: (N, 12) IMU readings (NaN = missing), model column order, bias-corrected or not;
@@ -534,7 +580,11 @@ def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams,
     if N == 0:
         return FilterResult(np.empty((0, x0.size)), np.empty((0, x0.size)), x0, P0, 0, 0,
                             last_used)
+    hold = np.zeros(N if store_covariance else 0, dtype=np.bool_)
+    Pf = np.empty((N if store_covariance else 0, x0.size, x0.size))
     if not first_is_prior:
+        if store_covariance:
+            hold[0] = last_used == 0
         x0, P0 = _predict(x0, P0, params.F if last_used > 0 else params.F_hold, params.Q)
     kc = model.constants.as_tuple()
     width = Z.shape[1]
@@ -546,8 +596,9 @@ def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams,
         xs, sds, x, P, ng, nsk, used = _run_compiled(
             Z, x0, P0, params.F, params.Q, params.F_hold, R_all, params.Wm, params.Wc,
             params.c, params.gate[:width], still, still_var, 1, mag_ref, params.bias_off,
-            params.mount_off, *kc)
-        return FilterResult(xs, sds, x, P, int(ng), int(nsk), int(used))
+            params.mount_off, Pf, hold, *kc)
+        return FilterResult(xs, sds, x, P, int(ng), int(nsk), int(used),
+                            Pf if store_covariance else None, hold if store_covariance else None)
     if engine != "pinocchio":
         raise ValueError(f"unknown engine {engine!r}")
     n = x0.size
@@ -558,6 +609,8 @@ def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams,
     used = 1
     for k in range(N):
         if k > 0:
+            if store_covariance:
+                hold[k] = used == 0
             x, P = _predict(x, P, params.F if used > 0 else params.F_hold, params.Q)
         X = sigma_points(x, P, params.c)
         Zs = np.empty((X.shape[0], width))
@@ -577,4 +630,7 @@ def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams,
             x, P = _zero_rate_update(x, P, still_var)
         xs[k] = x
         sds[k] = np.sqrt(np.maximum(np.diag(P), 0.0))
-    return FilterResult(xs, sds, x, P, int(ng), int(nsk), int(used))
+        if store_covariance:
+            Pf[k] = P
+    return FilterResult(xs, sds, x, P, int(ng), int(nsk), int(used),
+                        Pf if store_covariance else None, hold if store_covariance else None)

@@ -106,6 +106,12 @@ def main() -> int:
     rt = n / FS / t_trk
     print(f"  track (compiled)     {t_trk:8.2f} s  {us:6.1f} us/sample  {rt:6.0f}x real time  "
           f"(target: <= 39 us/sample, >= 200x)")
+    track_recording(rec.slice(0, 1000), cfg, smooth=True)  # warm-up
+    t0 = time.perf_counter()
+    track_recording(rec, cfg, smooth=True)
+    t_s = time.perf_counter() - t0
+    print(f"  track --smooth       {t_s:8.2f} s  {t_s / n * 1e6:6.1f} us/sample  "
+          f"{n / FS / t_s:6.0f}x real time  ({t_s / t_trk:.2f}x the filter; target <= 2.5x)")
     m = int(20 * FS)
     t0 = time.perf_counter()
     track_recording(rec.slice(0, m), cfg, engine="pinocchio")
