@@ -163,6 +163,8 @@ class StreamingTracker:
         self.n_gated = 0
         self.n_skipped = 0
         self.n_mag_rejected = 0
+        self.nll = 0.0  # summed innovation negative log-likelihood (model fit)
+        self.nll_gyro = 0.0  # the same, gyroscope rows alone
         self.smooth = bool(smooth)
         self._buf: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
 
@@ -276,6 +278,8 @@ class StreamingTracker:
         self.n_done += n
         self.n_gated += res.n_gated
         self.n_skipped += res.n_skipped
+        self.nll += res.nll
+        self.nll_gyro += res.nll_gyro
         return res
 
     def stats(self) -> dict[str, Any]:

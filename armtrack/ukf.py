@@ -243,19 +243,28 @@ def unscented_update(x, P, X, Zs, z, R, Wm, Wc, gate):
     """Measurement update from sigma points X (2n+1, n) and their predictions Zs (2n+1, 12).
 
     Rows of z that are NaN are left out; gate: (12,) per-row robust threshold in sigma
-    (0 = off). Returns (x, P, n_used, n_gated). Plain loops:
+    (0 = off). Returns (x, P, n_used, n_gated, nll, nll_gyro) with nll the innovation's
+    negative log-likelihood 0.5 (nu^T S^-1 nu + log det S) (0 without measurements) and
+    nll_gyro that of the gyroscope rows alone. Plain loops:
     the matrices are 12 x 12 and 15 x 12, too small for BLAS calls to pay.
     """
     n = x.shape[0]
     m_all = z.shape[0]
     idx = np.empty(m_all, dtype=np.int64)
     m = 0
+    # gyro rows first: then the first terms of the likelihood's chain rule below are the
+    # gyroscopes' own marginal likelihood (the update itself does not depend on the order)
+    for i in (0, 1, 2, 6, 7, 8):
+        if i < m_all and np.isfinite(z[i]):
+            idx[m] = i
+            m += 1
+    m_gyro = m
     for i in range(m_all):
-        if np.isfinite(z[i]):
+        if (3 <= i < 6 or i >= 9) and np.isfinite(z[i]):
             idx[m] = i
             m += 1
     if m == 0:
-        return x, P, 0, 0
+        return x, P, 0, 0, 0.0, 0.0
     ns = X.shape[0]
     zbar = np.zeros(m)
     for s in range(ns):
@@ -302,7 +311,7 @@ def unscented_update(x, P, X, Zs, z, R, Wm, Wc, gate):
     # K = Pxz S^-1 by Cholesky: S = L L^T; solve L Y = Pxz^T, L^T K^T = Y
     L = S.copy()
     if not _chol_inplace(L, m):
-        return x, P, 0, n_gated
+        return x, P, 0, n_gated, 0.0, 0.0
     Kt = np.empty((m, n))
     for r in range(n):
         for i in range(m):  # forward substitution
@@ -321,6 +330,18 @@ def unscented_update(x, P, X, Zs, z, R, Wm, Wc, gate):
         for i in range(m):
             t += Kt[i, r] * nu[i]
         x2[r] += t
+    # negative log-likelihood of the innovation, 0.5 (nu^T S^-1 nu + log det S) (no 2 pi)
+    nll = 0.0
+    nll_gyro = 0.0
+    w = np.empty(m)
+    for i in range(m):
+        t = nu[i]
+        for k in range(i):
+            t -= L[i, k] * w[k]
+        w[i] = t / L[i, i]
+        nll += 0.5 * w[i] * w[i] + np.log(L[i, i])
+        if i == m_gyro - 1:
+            nll_gyro = nll
     # P - K S K^T = P - K Pxz^T (K S = Pxz); symmetric by construction, kept exactly so
     P2 = P.copy()
     for r in range(n):
@@ -331,7 +352,7 @@ def unscented_update(x, P, X, Zs, z, R, Wm, Wc, gate):
             v = P2[r, c] - t
             P2[r, c] = v
             P2[c, r] = v
-    return x2, P2, m, n_gated
+    return x2, P2, m, n_gated, nll, nll_gyro
 
 
 @njit(cache=True)
@@ -427,6 +448,8 @@ def _run_compiled(Z, x0, P0, F, Q, F_hold, R, Wm, Wc, c, gate, still, still_var,
     P = P0.copy()
     n_gated = 0
     n_skipped = 0
+    nll_total = 0.0
+    nll_gyro = 0.0
     width = Z.shape[1]
     Zs = np.empty((ns, width))
     Zk0 = np.empty((1, width))
@@ -448,7 +471,9 @@ def _run_compiled(Z, x0, P0, F, Q, F_hold, R, Wm, Wc, c, gate, still, still_var,
         _measure_sigma(X, joint_R, joint_p, axis, sensor_R, sensor_p, sensor_joint, gravity,
                        mag_ref, bias_off, mount_off, Zs, Zk0, Rj, rj, ej, Rj0, rj0, ej0, kin,
                        qv)
-        x, P, used, g = unscented_update(x, P, X, Zs, Z[k], R, Wm, Wc, gate)
+        x, P, used, g, nl, nlg = unscented_update(x, P, X, Zs, Z[k], R, Wm, Wc, gate)
+        nll_total += nl
+        nll_gyro += nlg
         _wrap_angles(x)
         n_gated += g
         if used == 0:
@@ -460,7 +485,7 @@ def _run_compiled(Z, x0, P0, F, Q, F_hold, R, Wm, Wc, c, gate, still, still_var,
             Pf_out[k] = P
         for i in range(n):
             sds[k, i] = np.sqrt(max(P[i, i], 0.0))
-    return xs, sds, x, P, n_gated, n_skipped, used
+    return xs, sds, x, P, n_gated, n_skipped, used, nll_total, nll_gyro
 
 
 @njit(cache=True)
@@ -551,6 +576,8 @@ class FilterResult:
     last_used: int = 1
     P: np.ndarray | None = None  # (N, n, n) filtered covariances, with store_covariance
     hold: np.ndarray | None = None  # (N,) bool: prediction into sample k used F_hold
+    nll: float = 0.0  # summed innovation negative log-likelihood (model fit; lower = better)
+    nll_gyro: float = 0.0  # the same for the gyroscope rows alone
 
 
 def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams, model,
@@ -593,12 +620,13 @@ def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams,
     mag_ref = np.zeros((2, 3)) if mag_ref is None else np.ascontiguousarray(mag_ref, float)
     R_all = params.R[:width]
     if engine == "compiled":
-        xs, sds, x, P, ng, nsk, used = _run_compiled(
+        xs, sds, x, P, ng, nsk, used, nll, nllg = _run_compiled(
             Z, x0, P0, params.F, params.Q, params.F_hold, R_all, params.Wm, params.Wc,
             params.c, params.gate[:width], still, still_var, 1, mag_ref, params.bias_off,
             params.mount_off, Pf, hold, *kc)
         return FilterResult(xs, sds, x, P, int(ng), int(nsk), int(used),
-                            Pf if store_covariance else None, hold if store_covariance else None)
+                            Pf if store_covariance else None, hold if store_covariance else None,
+                            float(nll), float(nllg))
     if engine != "pinocchio":
         raise ValueError(f"unknown engine {engine!r}")
     n = x0.size
@@ -606,6 +634,7 @@ def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams,
     sds = np.empty((N, n))
     x, P = x0, P0
     ng = nsk = 0
+    nll = nllg = 0.0
     used = 1
     for k in range(N):
         if k > 0:
@@ -621,8 +650,10 @@ def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams,
                     oRf = model.data.oMf[model.frame_ids[name]].rotation
                     Zs[s, 12 + 3 * k2: 15 + 3 * k2] = oRf.T @ mag_ref[k2]
             apply_sensor_states(Zs, X, s, params.bias_off, params.mount_off)
-        x, P, used, g = unscented_update(x, P, X, Zs, Z[k], R_all, params.Wm, params.Wc,
-                                         params.gate[:width])
+        x, P, used, g, nl, nlg = unscented_update(x, P, X, Zs, Z[k], R_all, params.Wm,
+                                                  params.Wc, params.gate[:width])
+        nll += nl
+        nllg += nlg
         _wrap_angles(x)
         ng += g
         nsk += used == 0
@@ -633,4 +664,5 @@ def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams,
         if store_covariance:
             Pf[k] = P
     return FilterResult(xs, sds, x, P, int(ng), int(nsk), int(used),
-                        Pf if store_covariance else None, hold if store_covariance else None)
+                        Pf if store_covariance else None, hold if store_covariance else None,
+                        float(nll), float(nllg))

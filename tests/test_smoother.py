@@ -38,7 +38,7 @@ def test_smoother_equals_the_batch_least_squares_solution():
         if k:
             x, P = F @ x, F @ P @ F.T + Q
         X = sigma_points(x, P, c)
-        x, P, _, _ = unscented_update(x, P, X, X @ H.T, Z[k], R, Wm, Wc, np.zeros(m))
+        x, P, _, _, _, _ = unscented_update(x, P, X, X @ H.T, Z[k], R, Wm, Wc, np.zeros(m))
         xf[k], Pf[k] = x, P
     xs, _ = rts_backward(xf, Pf, np.zeros(N, dtype=bool), F, F, Q, xf[-1], Pf[-1])
     # batch: minimise |x_0 - x0|^2_P0^-1 + sum |x_k+1 - F x_k|^2_Q^-1 + sum |z_k - H x_k|^2_R^-1

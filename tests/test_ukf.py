@@ -45,7 +45,7 @@ def test_ukf_equals_kalman_filter_on_a_linear_model(n):
         x_k, P_k = F @ x_k, F @ P_k @ F.T + Q
         X = sigma_points(x_u, P_u, c)
         Zs = X @ H.T
-        x_u, P_u, used, _ = unscented_update(x_u, P_u, X, Zs, z, R, Wm, Wc, np.zeros(12))
+        x_u, P_u, used, _, _, _ = unscented_update(x_u, P_u, X, Zs, z, R, Wm, Wc, np.zeros(12))
         ok = np.isfinite(z)
         assert used == ok.sum()
         x_k, P_k = kalman_step(x_k, P_k, z[ok], H[ok], R[ok])
@@ -61,7 +61,7 @@ def test_all_nan_sample_is_predict_only():
     x = rng.normal(size=n)
     P = np.eye(n)
     X = sigma_points(x, P, c)
-    x2, P2, used, _ = unscented_update(x, P, X, X[:, :12], np.full(12, np.nan),
+    x2, P2, used, _, _, _ = unscented_update(x, P, X, X[:, :12], np.full(12, np.nan),
                                        np.ones(12), Wm, Wc, np.zeros(12))
     assert used == 0
     assert np.array_equal(x2, x) and np.array_equal(P2, P)
@@ -81,7 +81,7 @@ def test_gate_bounds_the_normalised_innovation():
     X = sigma_points(x, P, c)
     z = np.zeros(12)
     z[0] = 100.0 * np.sqrt(2.0)  # S_00 = P_00 + R_0 = 2 -> 100 sigma
-    x_g, _, _, n_g = unscented_update(x, P, X, X @ H.T, z, R, Wm, Wc, np.full(12, 3.0))
+    x_g, _, _, n_g, _, _ = unscented_update(x, P, X, X @ H.T, z, R, Wm, Wc, np.full(12, 3.0))
     assert n_g == 1
     # inflated R makes S = (nu / 3)^2; the gain P/S moves x by P nu / S = 3 sqrt(S) ... exactly:
     S = (z[0] / 3.0) ** 2

@@ -1,0 +1,190 @@
+"""Mounting self-calibration: what a still pose cannot tell, estimated from movement.
+
+A still pose fixes each sensor's tilt (gravity), not its rotation about the vertical,
+which for a hanging arm is the rotation about the segment's long axis (PHYSICS-NOTES 3).
+Movement makes it observable: the elbow's hinge axis is fixed in both segments, so with a
+wrong long-axis mounting the two gyroscopes and the forearm accelerometer disagree with
+any pose of the model. armtrack measures that disagreement with the filter itself: the
+summed negative log-likelihood (NLL) of the UKF innovations over a movement recording. The
+long-axis rotations (upper arm, forearm) that minimise it are the estimate; the NLL's
+curvature at the minimum gives an approximate one-sigma (the innovations of a filter that
+tracks fast motion are not white, so read it as "how sharply determined", not as a strict
+confidence interval).
+
+Arrays in, arrays out: the recording is a :class:`Recording`, nothing is read from disk.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from .calibration import SENSOR_NAMES, Calibration
+from .config import Config
+from .errors import CalibrationError
+from .recording import Recording
+
+
+def _ry(deg: float) -> np.ndarray:
+    a = np.deg2rad(deg)
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def rotate_long_axis(calibration: Calibration, deg: dict[str, float]) -> Calibration:
+    """The calibration with each sensor's mounting turned about its segment's long axis (y).
+
+    deg: {"upper_arm": a, "forearm": b} in degrees; R_segment_sensor' = Ry(a) R_segment_sensor.
+    """
+    new = {}
+    for name in SENSOR_NAMES:
+        s = calibration.sensor(name)
+        new[name] = replace(s, mounting=_ry(deg.get(name, 0.0)) @ s.mounting)
+    return replace(calibration, **new)
+
+
+@dataclass(frozen=True)
+class MountingEstimate:
+    """Result of :func:`estimate_long_axis_mounting`.
+
+    long_axis_deg / sd_deg: per sensor, the estimated rotation about the segment's long axis
+    and its approximate one-sigma (inf: the movement could not tell); applied_deg: what was
+    applied to the calibration's mounting (0 where not determined to MAX_SD_DEG); nll_nominal / nll_best: the
+    innovation NLL without and with it; movement_rad: the joint excursion seen (sum over
+    joints of the angle range), a measure of how much the recording could tell.
+    """
+
+    long_axis_deg: dict[str, float]
+    sd_deg: dict[str, float]
+    nll_nominal: float
+    nll_best: float
+    n_samples: int
+    movement_rad: float
+    applied_deg: dict[str, float]
+    calibration: Calibration
+
+    def determined(self, name: str) -> bool:
+        return bool(self.sd_deg[name] <= MAX_SD_DEG)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"long_axis_rotation_deg": self.long_axis_deg,
+                "long_axis_sd_deg": {k: (v if np.isfinite(v) else None)
+                                     for k, v in self.sd_deg.items()},
+                "applied_deg": self.applied_deg,
+                "nll_nominal": self.nll_nominal, "nll_best": self.nll_best,
+                "n_samples": self.n_samples, "movement_rad": self.movement_rad}
+
+
+ACCEL_WEIGHT = 100.0  # accelerometer variance factor during the search (see below)
+FLAT_NLL = 2.0  # a scan whose NLL varies less than this (nats) cannot tell the rotation
+MAX_SD_DEG = 0.5  # an estimate less sharp than this is reported but not applied
+
+
+def _nll(recording: Recording, config: Config, calibration: Calibration, still: int,
+         deg: tuple[float, float], pose: np.ndarray | None) -> tuple[float, np.ndarray]:
+    """Innovation NLL of one filter run with the mountings turned by ``deg``.
+
+    The accelerometers are down-weighted by ACCEL_WEIGHT: segment-length and sensor-position
+    errors of a few percent bias what they say about a rotation (measured: 2 deg with +-5 %
+    lengths and +-1 cm positions), while the gyroscopes' hinge constraint is purely
+    kinematic. They still hold the tilt.
+    """
+    from .tracker import StreamingTracker
+
+    cal = rotate_long_axis(calibration, {"upper_arm": deg[0], "forearm": deg[1]})
+    f = config.filter
+    config = config.replace(filter=replace(f, accel_noise_var=f.accel_noise_var * ACCEL_WEIGHT))
+    trk = StreamingTracker(config, cal, recording.dt, initial_pose_deg=pose,
+                           still_samples=still)
+    angles, _ = trk.process(recording.imu_matrix(), recording.mag_matrix())
+    return trk.nll, angles
+
+
+def estimate_long_axis_mounting(recording: Recording, config: Config,
+                                calibration: Calibration, *, own_still_period: bool = True,
+                                initial_pose_deg: np.ndarray | None = None,
+                                search_deg: float = 20.0,
+                                min_movement_rad: float = 1.0) -> MountingEstimate:
+    """Estimate both sensors' rotation about their segment's long axis from movement.
+
+    recording: a recording with ordinary arm movement (30 s of elbow flexion/extension tells
+    the forearm sensor; the upper-arm sensor needs the upper arm to move too: a static upper
+    arm reads gravity only, whatever its rotation about the vertical); calibration: its
+    still-period calibration (biases, tilt); own_still_period: the recording starts with that
+    still period (zero-rate updates there); search_deg: half-width of the search, deg.
+
+    A rotation the movement cannot tell (flat likelihood) is reported with sd = inf and left
+    at 0; one less sharp than MAX_SD_DEG is reported but not applied. Raises
+    :class:`CalibrationError` when the recording hardly moves (joint excursions summed below
+    ``min_movement_rad``).
+    """
+    still = calibration.n_samples if own_still_period else 0
+    pose = initial_pose_deg
+    nll0, angles = _nll(recording, config, calibration, still, (0.0, 0.0), pose)
+    movement = float(np.deg2rad(np.ptp(angles, axis=0)).sum())
+    if movement < min_movement_rad:
+        raise CalibrationError(
+            f"the recording moves too little to estimate the mountings (joint excursions "
+            f"sum to {np.rad2deg(movement):.0f} deg, need {np.rad2deg(min_movement_rad):.0f}); "
+            "record elbow flexion/extension and pronation/supination", recording.source)
+    cache: dict[tuple[float, float], float] = {(0.0, 0.0): nll0}
+
+    def f(v: np.ndarray) -> float:
+        key = (round(float(v[0]), 6), round(float(v[1]), 6))
+        if key not in cache:
+            cache[key] = _nll(recording, config, calibration, still, key, pose)[0]
+        return cache[key]
+
+    # 1. coarse scan of each rotation alone (they barely interact)
+    step = search_deg / 4
+    best = np.zeros(2)
+    free = []
+    for i in range(2):
+        pts = np.arange(-4, 5) * step
+        vals = []
+        for p in pts:
+            v = np.zeros(2)
+            v[i] = p
+            vals.append(f(v))
+        if np.ptp(vals) >= FLAT_NLL:
+            free.append(i)
+            best[i] = pts[int(np.argmin(vals))]
+    # 2. coordinate refinement of the free ones on finer steps
+    for step in (search_deg / 8, search_deg / 24, search_deg / 64):
+        for _ in range(3):
+            moved = False
+            for i in free:
+                for d in (-step, step):
+                    v = best.copy()
+                    v[i] += d
+                    if f(v) < f(best):
+                        best, moved = v, True
+            if not moved:
+                break
+    # 3. parabola through three points per free rotation: optimum and curvature
+    h = search_deg / 64
+    est = best.copy()
+    sd = np.full(2, np.inf)
+    for i in free:
+        lo, hi = best.copy(), best.copy()
+        lo[i] -= h
+        hi[i] += h
+        f0, fl, fh = f(best), f(lo), f(hi)
+        curv = (fl - 2 * f0 + fh) / h ** 2
+        if curv > 0:
+            vertex = best[i] - (fh - fl) / (2 * h * curv)
+            if abs(vertex) <= search_deg:  # a vertex outside the search: not determined
+                est[i] = vertex
+                sd[i] = 1.0 / np.sqrt(curv)
+    applied = np.where(sd <= MAX_SD_DEG, est, 0.0)
+    names = ("upper_arm", "forearm")
+    applied_d = {n: float(applied[k]) for k, n in enumerate(names)}
+    return MountingEstimate(long_axis_deg={n: float(est[k]) if np.isfinite(sd[k]) else 0.0
+                                           for k, n in enumerate(names)},
+                            sd_deg={n: float(sd[k]) for k, n in enumerate(names)},
+                            nll_nominal=float(nll0), nll_best=float(min(cache.values())),
+                            n_samples=len(recording), movement_rad=movement,
+                            applied_deg=applied_d,
+                            calibration=rotate_long_axis(calibration, applied_d))
