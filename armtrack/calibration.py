@@ -92,6 +92,7 @@ class Calibration:
     duration_s: float
     n_samples: int
     source: dict[str, Any] = field(default_factory=dict)  # input file identity
+    self_calibration: dict[str, Any] | None = None  # mounting estimate from movement, if any
 
     def sensor(self, name: str) -> SensorCalibration:
         return getattr(self, name)
@@ -117,6 +118,7 @@ class Calibration:
                              "n_samples": self.n_samples},
             "sensors": {n: self.sensor(n).to_dict() for n in SENSOR_NAMES},
             "input": self.source,
+            "mounting_self_calibration": self.self_calibration,
         }
 
     @classmethod
@@ -128,6 +130,7 @@ class Calibration:
             initial_pose_deg=tuple(float(v) for v in d["initial_pose_deg"]),
             start_s=float(sp["start_s"]), duration_s=float(sp["duration_s"]),
             n_samples=int(sp["n_samples"]), source=dict(d.get("input", {})),
+            self_calibration=d.get("mounting_self_calibration"),
         )
 
 
