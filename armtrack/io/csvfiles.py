@@ -293,3 +293,50 @@ def _check_time(t: np.ndarray, path: str | os.PathLike) -> None:
 def _show_columns(cols: Sequence[str], limit: int = 12) -> str:
     shown = ",".join(cols[:limit])
     return shown + (f",... ({len(cols)} columns)" if len(cols) > limit else "")
+
+
+def write_optical_csv(
+    path: str | os.PathLike,
+    time_s: np.ndarray,
+    angles_deg: np.ndarray,
+    extra: Mapping[str, np.ndarray] | None = None,
+) -> None:
+    """Write an optical reference CSV atomically, missing samples as empty cells.
+
+    time_s:     (N,) s, finite and strictly increasing
+    angles_deg: (N, 5) deg, contract column order, NaN where missing (written empty)
+    extra:      name -> (N,) array written after the angles: integer and boolean arrays as
+                integers, others with ``%.6f`` (NaN empty)
+
+    Readable by :func:`read_optical_csv` (empty cell = missing). Shape errors raise
+    ``ValueError``.
+    """
+    t = np.asarray(time_s, dtype=float)
+    if t.ndim != 1 or t.size == 0:
+        raise ValueError(f"time_s must be a non-empty (N,) array, got shape {t.shape}")
+    if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+        raise ValueError("time_s must be finite and strictly increasing")
+    n = t.shape[0]
+    columns: list[str] = list(ANGLES_HEADER)
+    blocks: list[tuple[np.ndarray, bool]] = [(t, False)]
+    blocks += [(c, False) for c in _matrix(angles_deg, n, "angles_deg").T]
+    for name, values in (extra or {}).items():
+        if name in columns:
+            raise ValueError(f"extra column {name!r} repeats a column of the file")
+        v = np.asarray(values)
+        if v.shape != (n,):
+            raise ValueError(f"extra column {name!r} must have shape ({n},), got {v.shape}")
+        columns.append(name)
+        blocks.append((v, v.dtype.kind in "biu"))
+    texts = []
+    for v, integral in blocks:
+        if integral:
+            texts.append(np.char.mod("%d", v.astype(np.int64)))
+        else:
+            f = v.astype(float)
+            s = np.char.mod(_FLOAT_FMT, np.where(np.isfinite(f), f, 0.0))
+            texts.append(np.where(np.isfinite(f), s, ""))
+    with atomic_write(path, "w", encoding="utf-8", newline="") as fh:
+        fh.write(",".join(columns) + "\n")
+        for row in zip(*texts, strict=True):
+            fh.write(",".join(row) + "\n")

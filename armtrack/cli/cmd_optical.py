@@ -1,0 +1,83 @@
+"""``armtrack optical MARKERS.c3d -o OPTICAL.csv``: joint angles from optical markers."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import click
+import numpy as np
+
+from ..errors import UsageError
+
+_FILE = click.Path(path_type=Path)  # existence is checked by the readers (one-line errors)
+
+
+class _OneLineCommand(click.Command):
+    """Click's own usage errors (missing option, bad number) as armtrack's one-line error."""
+
+    def make_context(self, info_name, args, parent=None, **extra):
+        try:
+            return super().make_context(info_name, args, parent=parent, **extra)
+        except click.UsageError as exc:
+            raise UsageError(f"optical: {exc.format_message()}") from None
+
+
+@click.command(cls=_OneLineCommand, context_settings={"help_option_names": ["-h", "--help"]})
+@click.argument("c3d_path", type=_FILE, metavar="MARKERS.c3d")
+@click.option("-o", "--output", "output", required=True, type=_FILE, metavar="OPTICAL.csv",
+              help="The optical reference CSV to write (atomically).")
+@click.option("--markers", "markers_path", type=_FILE, default=None, metavar="CONFIG.toml",
+              help="Marker labels: [markers] role = \"label\" (IJ, C7, PX, T8, GHJC, EL, EM, "
+                   "US, RS) and [clusters] thorax/upper_arm/forearm = [3+ labels] (default: "
+                   "the labels of the real-arm-dot files).")
+@click.option("--side", type=click.Choice(["right", "left"]), default="right",
+              show_default=True, help="The arm the landmarks belong to.")
+@click.option("--start-s", type=float, default=0.0, show_default=True, metavar="S",
+              help="Seconds added to the frame times (frame i at i/rate + S): the optical "
+                   "start on the recording's clock (time_s of REC.h5).")
+@click.option("--repair-from", "repair_from", type=_FILE, default=None, metavar="STATIC.c3d",
+              help="Repair landmarks that slipped against their marker cluster, using this "
+                   "static trial (the N-pose) as the rigid reference.")
+@click.option("--repair-threshold-mm", type=click.FloatRange(min=0.0, min_open=True),
+              default=None, metavar="MM",
+              help="A landmark farther than this from its cluster fit is repaired "
+                   "[default: 1.5; needs --repair-from].")
+def command(c3d_path: Path, output: Path, markers_path: Path | None, side: str,
+            start_s: float, repair_from: Path | None,
+            repair_threshold_mm: float | None) -> None:
+    """Contract joint angles from a C3D file's landmarks (MARKERS.c3d) to OPTICAL.csv.
+
+    Thorax from IJ, C7, PX, T8 (ISB); humerus from GHJC and the epicondyles; forearm from
+    the epicondyles and the styloids, with ISB's forearm zero (palm forward). One row per C3D
+    frame: time_s, the five angles (empty where a landmark is missing), elbow_carrying_deg,
+    omc_frame and, with --repair-from, landmarks_repaired. See docs/real-data.md.
+    """
+    from ..io.c3d import load_marker_config, optical_from_c3d
+    from ..io.csvfiles import write_optical_csv
+
+    if not np.isfinite(start_s):
+        raise UsageError(f"--start-s must be a finite number of seconds, got {start_s!r}")
+    if repair_threshold_mm is not None and repair_from is None:
+        raise UsageError("--repair-threshold-mm needs --repair-from STATIC.c3d")
+    for src in (c3d_path, markers_path, repair_from):
+        if src is not None and src.exists() and output.exists() \
+                and os.path.samefile(src, output):
+            raise UsageError(f"the output {output} is also an input; choose another -o")
+    cfg = load_marker_config(markers_path)
+    res = optical_from_c3d(c3d_path, side=side, config=cfg, start_s=start_s,
+                           repair_from=repair_from, threshold_mm=repair_threshold_mm)
+    a = res.angles
+    extra: dict[str, np.ndarray] = {"elbow_carrying_deg": a.carrying_deg,
+                                    "omc_frame": res.frames}
+    if repair_from is not None:
+        extra["landmarks_repaired"] = a.repaired
+    write_optical_csv(output, res.time_s, a.angles_deg, extra)
+    n = res.frames.size
+    gaps = int(n - a.valid.sum())
+    click.echo(f"{n} frames at {res.rate:g} Hz, time_s {res.time_s[0]:.6f}-{res.time_s[-1]:.6f}"
+               f"; {gaps} gap frame(s) ({100.0 * gaps / n:.1f} %) left empty")
+    if repair_from is not None:
+        click.echo(f"landmarks repaired in {int((a.repaired > 0).sum())} frame(s) "
+                   f"({int(a.repaired.sum())} landmark samples)")
+    click.echo(f"wrote {output}")
