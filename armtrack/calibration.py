@@ -93,6 +93,8 @@ class Calibration:
     n_samples: int
     source: dict[str, Any] = field(default_factory=dict)  # input file identity
     self_calibration: dict[str, Any] | None = None  # mounting estimate from movement, if any
+    joint_axes: dict[str, Any] | None = None  # functional axes: elbow_axis (H), pronation_axis
+    # (F), with their one-sigma; they replace the config's [arm] axes when tracking
 
     def sensor(self, name: str) -> SensorCalibration:
         return getattr(self, name)
@@ -107,7 +109,14 @@ class Calibration:
             s: SensorConfig = getattr(sensors, name)
             R = self.sensor(name).mounting
             new[name] = replace(s, mounting=tuple(tuple(float(v) for v in row) for row in R))
-        return replace(config, sensors=replace(sensors, **new))
+        out = replace(config, sensors=replace(sensors, **new))
+        if self.joint_axes:
+            arm = replace(config.arm,
+                          elbow_axis=tuple(float(v) for v in self.joint_axes["elbow_axis"]),
+                          pronation_axis=tuple(float(v)
+                                               for v in self.joint_axes["pronation_axis"]))
+            out = replace(out, arm=arm)
+        return out
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -119,6 +128,7 @@ class Calibration:
             "sensors": {n: self.sensor(n).to_dict() for n in SENSOR_NAMES},
             "input": self.source,
             "mounting_self_calibration": self.self_calibration,
+            "joint_axes": self.joint_axes,
         }
 
     @classmethod
@@ -131,6 +141,7 @@ class Calibration:
             start_s=float(sp["start_s"]), duration_s=float(sp["duration_s"]),
             n_samples=int(sp["n_samples"]), source=dict(d.get("input", {})),
             self_calibration=d.get("mounting_self_calibration"),
+            joint_axes=d.get("joint_axes"),
         )
 
 
@@ -184,8 +195,10 @@ def calibrate(recording: Recording, config: Config,
             "([calibration] duration_s); record a longer still period or lower duration_s",
             recording.source)
     win = slice(i0, i0 + n_need)
+    from .angles import joint_coordinates_for
+
     model = ArmModel(config)
-    q0 = np.deg2rad(pose)
+    q0 = joint_coordinates_for(model, np.deg2rad(pose))
     zero = np.zeros(5)
     predicted = model.measure(q0[None], zero[None], zero[None])[0]  # (12,) at rest
     sensors = {}

@@ -7,6 +7,7 @@ and the left arm). Reading TOML files is :mod:`armtrack.io.configfile`'s job;
 this module only turns nested dicts into validated objects.
 
 Keys beyond the contract (all optional, documented in the README):
+``[arm]``: ``elbow_axis``, ``pronation_axis``;
 ``[filter]``: ``initial_angle_sd_deg``, ``initial_rate_sd_deg_s``,
 ``initial_accel_sd_deg_s2``, ``gate_sigma``, ``gyro_bias_states``, ``bias_walk_var``,
 ``initial_bias_sd_deg_s``, ``mounting_states``, ``mounting_sd_deg``, ``rest_detection``, ``rest_window_s``,
@@ -50,7 +51,8 @@ def default_dict(side: str = "right") -> dict[str, Any]:
     name = "Right" if side == "right" else "Left"
     mount = _RIGHT_MOUNT if side == "right" else _LEFT_MOUNT
     return {
-        "arm": {"side": side, "upper_arm_length": 0.30, "forearm_length": 0.26},
+        "arm": {"side": side, "upper_arm_length": 0.30, "forearm_length": 0.26,
+                "elbow_axis": [0.0, 0.0, 1.0], "pronation_axis": [0.0, s, 0.0]},
         "sensors": {
             "upper_arm": {
                 "label": f"{name} Upper Arm",
@@ -99,11 +101,19 @@ class ArmConfig:
     side: str  # "right" | "left"
     upper_arm_length: float  # m, shoulder centre -> elbow centre
     forearm_length: float  # m, elbow centre -> wrist centre
+    elbow_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)  # unit, in H: flexion is +
+    pronation_axis: tuple[float, float, float] = (0.0, 1.0, 0.0)  # unit, in F: pronation is +
 
     @property
     def sign(self) -> float:
         """+1 for the right arm, -1 for the left (the mirror of the contract)."""
         return 1.0 if self.side == "right" else -1.0
+
+    @property
+    def contract_axes(self) -> bool:
+        """True when the elbow and pronation axes are the contract's (H z, F +-y)."""
+        return (np.allclose(self.elbow_axis, (0.0, 0.0, 1.0), atol=0, rtol=0)
+                and np.allclose(self.pronation_axis, (0.0, self.sign, 0.0), atol=0, rtol=0))
 
 
 @dataclass(frozen=True)
@@ -248,6 +258,16 @@ def _vector(v: Any, n: int, key_path: str, source: str) -> tuple[float, ...]:
     return tuple(out)
 
 
+def _unit(v: Any, key_path: str, source: str) -> tuple[float, float, float]:
+    x = np.array(_vector(v, 3, key_path, source))
+    norm = float(np.linalg.norm(x))
+    if norm < 1e-9:
+        raise ConfigError(f"'{key_path}' must be a non-zero direction, got {v!r}", source)
+    if abs(norm - 1.0) < 1e-12:
+        return tuple(float(c) for c in x)
+    return tuple(float(c) for c in x / norm)
+
+
 def _rotation(v: Any, key_path: str, source: str) -> tuple[tuple[float, float, float], ...]:
     if not isinstance(v, (list, tuple)) or len(v) != 3:
         raise ConfigError(f"'{key_path}' must be a 3x3 matrix written row by row, got {v!r}",
@@ -285,6 +305,8 @@ def config_from_dict(user: dict[str, Any] | None = None, source: str = "<default
         side=side,
         upper_arm_length=_number(a, "upper_arm_length", "arm", source, positive=True),
         forearm_length=_number(a, "forearm_length", "arm", source, positive=True),
+        elbow_axis=_unit(a["elbow_axis"], "arm.elbow_axis", source),
+        pronation_axis=_unit(a["pronation_axis"], "arm.pronation_axis", source),
     )
     sensors = {}
     for name in ("upper_arm", "forearm"):

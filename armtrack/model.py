@@ -93,6 +93,8 @@ class ArmModel:
         model.name = f"arm_{arm.side}"
         model.gravity = pin.Motion(np.array([0.0, -GRAVITY, 0.0]), np.zeros(3))
         axes = joint_axes(arm.side)
+        axes[3] = np.asarray(arm.elbow_axis, dtype=float)  # in H
+        axes[4] = np.asarray(arm.pronation_axis, dtype=float)  # in F
         names = ("shoulder_flexion", "shoulder_abduction", "shoulder_rotation",
                  "elbow_flexion", "forearm_pronation")
         placements = [pin.SE3.Identity() for _ in range(5)]
@@ -184,10 +186,33 @@ class ArmModel:
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
         return self.data.oMf[self.frame_ids[name]].copy()
 
+    def segment_rotations_batch(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(R_TH, R_HF), each (N, 3, 3), for q (N, 5) rad, vectorised (same chain as the kernel).
+        """
+        q = np.atleast_2d(np.asarray(q, dtype=float))
+        k = self.constants
+        R = np.broadcast_to(np.eye(3), (q.shape[0], 3, 3)).copy()
+        out = []
+        for j in range(5):
+            R = R @ k.joint_R[j] @ _rodrigues(k.axis[j], q[:, j])
+            if j == 2:
+                out.append(R.copy())
+                R = np.broadcast_to(np.eye(3), R.shape).copy()  # restart: R_HF
+        out.append(R)
+        return out[0], out[1]
+
     def segment_rotations(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(R_TH, R_TF), each (3, 3), at configuration q (5,) rad."""
         pin.forwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
         return (self.data.oMi[3].rotation.copy(), self.data.oMi[5].rotation.copy())
+
+
+def _rodrigues(u: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations by angle (N,) rad about the unit axis u (3,)."""
+    c, s = np.cos(angle), np.sin(angle)
+    K = np.array([[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]])
+    return (np.eye(3)[None] + s[:, None, None] * K[None]
+            + (1.0 - c)[:, None, None] * (K @ K)[None])
 
 
 # ---------------------------------------------------------------------------------------

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from .angles import contract_angles, joint_coordinates_for
 from .calibration import Calibration, calibrate
 from .config import ANGLE_COLUMNS, Config
 from .errors import CalibrationError
@@ -149,7 +150,9 @@ class StreamingTracker:
         pose = np.asarray(calibration.initial_pose_deg if initial_pose_deg is None
                           else initial_pose_deg, dtype=float)
         self.initial_pose_deg = pose
-        self.x, self.P = initial_state(self.config, pose, calibration.n_samples)
+        self.contract_axes = self.config.arm.contract_axes
+        q0 = joint_coordinates_for(self.model, np.deg2rad(pose))  # the filter's coordinates
+        self.x, self.P = initial_state(self.config, np.rad2deg(q0), calibration.n_samples)
         self.bias = np.r_[calibration.upper_arm.gyro_bias, calibration.forearm.gyro_bias]
         self.still_samples = int(still_samples)
         f = self.config.filter
@@ -180,7 +183,8 @@ class StreamingTracker:
         if not self.config.filter.use_magnetometer or cal.upper_arm.mag_mean is None \
                 or cal.forearm.mag_mean is None:
             return None
-        q0 = np.deg2rad(np.asarray(cal.initial_pose_deg, dtype=float))
+        q0 = joint_coordinates_for(self.model,
+                                   np.deg2rad(np.asarray(cal.initial_pose_deg, dtype=float)))
         ref = np.empty((2, 3))
         self.mag_scale = np.empty(2)
         for k, name in enumerate(("upper_arm", "forearm")):
@@ -215,7 +219,17 @@ class StreamingTracker:
         return self._drain(final=True)
 
     def _angles(self, x: np.ndarray, sd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return np.rad2deg(x[:, 0:5]), np.rad2deg(sd[:, 0:5])
+        """Contract angles (deg) of filter states x (m, n); one-sigma from sd (m, n).
+
+        With oblique joint axes the segment orientations are decomposed as the contract
+        defines the angles (see :mod:`armtrack.angles`); the one-sigma columns are then
+        those of the joint coordinates (the map is close to the identity).
+        """
+        if self.contract_axes or x.shape[0] == 0:
+            return np.rad2deg(x[:, 0:5]), np.rad2deg(sd[:, 0:5])
+        R_TH, R_HF = self.model.segment_rotations_batch(x[:, 0:5])
+        ang, _ = contract_angles(R_TH, R_HF, self.model.side)
+        return np.rad2deg(ang), np.rad2deg(sd[:, 0:5])
 
     def _drain(self, final: bool) -> tuple[np.ndarray, np.ndarray]:
         if not self._buf:

@@ -76,15 +76,24 @@ def pose_from_optical(path: Path, t0: float, duration_s: float,
     return pose
 
 
+FIRST_POSE_S = 0.25  # s of optical data that give the start pose of a trial that moves at once
+
+
 def resolve_pose(config: Config, initial_pose: str | None, initial_pose_from: Path | None,
-                 t0: float) -> np.ndarray | None:
-    """The pose the user asked for, or None (= the config's / the calibration's)."""
+                 t0: float, still: bool = True) -> np.ndarray | None:
+    """The pose the user asked for, or None (= the config's / the calibration's).
+
+    still: the recording starts with its still period (the optical mean is taken over it);
+    False (tracking with another recording's calibration: the trial may move at once): the
+    optical mean over its first FIRST_POSE_S seconds.
+    """
     if initial_pose and initial_pose_from:
         raise UsageError("give either --initial-pose-deg or --initial-pose-from, not both")
     if initial_pose:
         return parse_pose(initial_pose)
     if initial_pose_from:
-        return pose_from_optical(initial_pose_from, t0, config.calibration.duration_s,
+        window = config.calibration.duration_s if still else FIRST_POSE_S
+        return pose_from_optical(initial_pose_from, t0, window,
                                  np.asarray(config.calibration.initial_pose_deg))
     return None
 

@@ -1,0 +1,144 @@
+"""`make accuracy`: the full table of simulated scenarios, filter vs smoother.
+
+Every scenario is simulated in memory with `armtrack.simulate` (realistic sensors: bias
+drift, +-3 deg mounting about every axis, +-5 % lengths, +-1 cm positions, soft tissue,
+unless marked "paper noise"), tracked with the default configuration, and scored against the
+truth after the still period: RMSE, Pearson r and peak absolute error per angle. A second
+table shows what each filter option costs and gains on one scenario. Writes out/accuracy.md
+and prints it. Seeds are fixed: the table is reproducible.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from armtrack.config import config_from_dict, default_config
+from armtrack.recording import SensorData
+from armtrack.simulate import simulate
+from armtrack.simulate.sensors import SensorErrors
+from armtrack.tracker import track_recording
+
+SHORT = ("flex", "abd", "rot", "elbow", "pron")
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def without_mag(rec):
+    strip = lambda s: SensorData(s.label, s.sensor_id, s.acc, s.gyro, None)  # noqa: E731
+    return dataclasses.replace(rec, upper_arm=strip(rec.upper_arm), forearm=strip(rec.forearm))
+
+
+def scores(sim, angles):
+    k = int(round(sim.still_s * sim.fs))
+    truth = np.rad2deg(sim.q[k:])
+    est = angles[k:]
+    e = est - truth
+    rmse = np.sqrt((e ** 2).mean(axis=0))
+    peak = np.abs(e).max(axis=0)
+    r = np.array([np.corrcoef(est[:, i], truth[:, i])[0, 1] if truth[:, i].std() > 1e-6
+                  else np.nan for i in range(5)])
+    return rmse, r, peak
+
+
+SCENARIOS = [
+    # name, motion, side, errors, params
+    ("planar 180 deg/s, paper noise", "planar", "right", SensorErrors(),
+     dict(speed_dps=180.0)),
+    ("planar 180 deg/s", "planar", "right", SensorErrors.realistic(), dict(speed_dps=180.0)),
+    ("planar 420 deg/s", "planar", "right", SensorErrors.realistic(), dict(speed_dps=420.0)),
+    ("planar 180 deg/s, left", "planar", "left", SensorErrors.realistic(),
+     dict(speed_dps=180.0)),
+    ("planar 420 deg/s, left", "planar", "left", SensorErrors.realistic(),
+     dict(speed_dps=420.0)),
+    ("touch-nose, paper noise", "touch-nose", "right", SensorErrors(), {}),
+    ("touch-nose", "touch-nose", "right", SensorErrors.realistic(), {}),
+    ("touch-nose, left", "touch-nose", "left", SensorErrors.realistic(), {}),
+    ("doorknob", "doorknob", "right", SensorErrors.realistic(), {}),
+    ("doorknob, left", "doorknob", "left", SensorErrors.realistic(), {}),
+    ("daily life 2 min", "daily", "right", SensorErrors.realistic(), dict(duration_s=120.0)),
+    ("daily life 2 min, left", "daily", "left", SensorErrors.realistic(),
+     dict(duration_s=120.0)),
+    ("daily life 20 min", "daily", "right", SensorErrors.realistic(),
+     dict(duration_s=1200.0)),
+    ("daily life 20 min, left", "daily", "left", SensorErrors.realistic(),
+     dict(duration_s=1200.0)),
+]
+
+
+def fmt_row(name, mode, rmse, r, peak, extra=""):
+    cells = [f"{v:.2f}" for v in rmse] + [f"{np.nanmin(r):.3f}", f"{peak.max():.1f}"]
+    return f"| {name} | {mode} | " + " | ".join(cells) + f" | {extra} |"
+
+
+def main(argv: list[str]) -> int:
+    quick = "--quick" in argv
+    lines = ["# armtrack accuracy on simulations", "",
+             "RMSE per angle (deg) after the still period; r: the lowest Pearson r of the "
+             "moving angles; peak: the largest absolute error (deg). Default configuration; "
+             "the simulated files carry magnetometers unless the row says otherwise.", "",
+             "| scenario | mode | " + " | ".join(f"RMSE {s}" for s in SHORT)
+             + " | min r | peak | last 2 min / first 2 min |",
+             "|---|---|" + "---:|" * 8]
+    scen = [s for s in SCENARIOS if not (quick and "20 min" in s[0])]
+    for name, motion, side, errors, params in scen:
+        sim = simulate(motion, default_config(side), seed=11, errors=errors, **params)
+        for mag in (True, False):
+            rec = sim.recording() if mag else without_mag(sim.recording())
+            for smooth in (False, True):
+                if not mag and smooth:
+                    continue
+                res = track_recording(rec, sim.nominal_config, smooth=smooth)
+                rmse, r, peak = scores(sim, res.angles_deg)
+                extra = ""
+                if sim.time_s[-1] > 600:
+                    k = int(3 * sim.fs)
+                    w = int(120 * sim.fs)
+                    e = res.angles_deg - np.rad2deg(sim.q)
+                    first = np.sqrt((e[k:k + w] ** 2).mean(axis=0))
+                    last = np.sqrt((e[-w:] ** 2).mean(axis=0))
+                    extra = f"{(last / first).max():.2f}"
+                mode = ("smoother" if smooth else "filter") + ("" if mag else ", no magnetometer")
+                lines.append(fmt_row(name, mode, rmse, r, peak, extra))
+                print(lines[-1], flush=True)
+    # options: cost and effect on one scenario
+    lines += ["", "## What each option costs (touch-nose, realistic sensors, right arm)", "",
+              "| configuration | RMSE worst angle (deg) | RMSE mean (deg) | us per sample |",
+              "|---|---:|---:|---:|"]
+    sim = simulate("touch-nose", default_config(), seed=11, errors=SensorErrors.realistic())
+    variants = [
+        ("default (filter)", {}, False, True),
+        ("default + smoother", {}, True, True),
+        ("no magnetometer", {}, False, False),
+        ("no gyro-bias states", {"gyro_bias_states": False}, False, True),
+        ("no rest detection", {"rest_detection": False}, False, True),
+        ("no accelerometer gate", {"gate_sigma": 0.0}, False, True),
+        ("paper's filter (no gate, bias states, rest detection or magnetometer)",
+         {"gate_sigma": 0.0, "gyro_bias_states": False, "rest_detection": False,
+          "use_magnetometer": False}, False, False),
+    ]
+    for label, over, smooth, mag in variants:
+        d = sim.nominal_config.to_dict()
+        d["filter"].update(over)
+        cfg = config_from_dict(d)
+        rec = sim.recording() if mag else without_mag(sim.recording())
+        track_recording(rec.slice(0, 500), cfg, smooth=smooth)  # warm the compiled code
+        t0 = time.perf_counter()
+        res = track_recording(rec, cfg, smooth=smooth)
+        us = (time.perf_counter() - t0) / len(rec) * 1e6
+        rmse, _, _ = scores(sim, res.angles_deg)
+        lines.append(f"| {label} | {rmse.max():.2f} | {rmse.mean():.2f} | {us:.1f} |")
+        print(lines[-1], flush=True)
+    out = ROOT / "out" / "accuracy.md"
+    out.parent.mkdir(exist_ok=True)
+    out.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    print(f"\nwrote {out.relative_to(ROOT)}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
