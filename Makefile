@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install test demo lint bench accuracy clean
+.PHONY: install test demo lint bench bench-memory accuracy accuracy-real clean
 
 install: $(STAMP)
 
@@ -26,8 +26,16 @@ lint: $(STAMP)
 bench: $(STAMP)
 	taskset -c 0 $(BIN)/python benchmarks/bench.py
 
+# ~10 min, not part of `bench`: a generated 24-hour recording tracked with bounded memory
+# (peak RSS, time) and the two-core speed-up of `armtrack batch` (see docs/batch.md)
+bench-memory: $(STAMP)
+	$(BIN)/python benchmarks/bench_memory.py
+
 accuracy: $(STAMP)
 	$(BIN)/python scripts/accuracy.py
+
+accuracy-real: $(STAMP)
+	$(BIN)/python scripts/accuracy_real.py
 
 clean:
 	rm -rf out .pytest_cache build *.egg-info

@@ -121,3 +121,69 @@ def angle_between_deg(a: np.ndarray, b: np.ndarray) -> float:
     a = a / np.linalg.norm(a)
     b = b / np.linalg.norm(b)
     return float(np.degrees(np.arccos(np.clip(a @ b, -1.0, 1.0))))
+
+
+MAX_AXIS_SD_DEG = 3.0  # an axis less certain than this is refused (kept as configured)
+
+
+def functional_axes(recordings, calibration, config) -> dict:
+    """Elbow and pronation axes from functional recordings.
+
+    recordings: a list of :class:`Recording` (elbow flexion/extension; pronation/supination
+    with the elbow still), on which the hinge fit runs with the calibration's gyro biases
+    and mountings. Each recording is classified by the axis it shows in the forearm frame
+    (closer to F's z: elbow; closer to F's y: pronation). Returns {"elbow_axis": (3,) in H,
+    "pronation_axis": (3,) in F, "details": [...]}: an axis that no recording determined to
+    MAX_AXIS_SD_DEG stays as configured (and "details" says why). Raises
+    :class:`CalibrationError` when no recording determines any axis.
+    """
+    R_H = calibration.upper_arm.mounting  # R_H_sensor
+    R_F = calibration.forearm.mounting  # R_F_sensor
+    arm = config.arm
+    out = {"elbow_axis": list(arm.elbow_axis), "pronation_axis": list(arm.pronation_axis),
+           "elbow_axis_sd_deg": None, "pronation_axis_sd_deg": None, "details": []}
+    determined = False
+    for rec in recordings:
+        g1 = rec.upper_arm.gyro - calibration.upper_arm.gyro_bias
+        g2 = rec.forearm.gyro - calibration.forearm.gyro_bias
+        fits = {}
+        for kind, nominal_H, nominal_F in (
+                ("elbow", np.asarray(arm.elbow_axis), np.asarray(arm.elbow_axis)),
+                ("pronation", np.asarray(arm.pronation_axis), np.asarray(arm.pronation_axis))):
+            fits[kind] = fit_hinge(g1, g2, R_H.T @ nominal_H, R_F.T @ nominal_F)
+        # which joint moved: the fit whose forearm axis lies near its nominal direction
+        def off(kind):
+            nominal = np.asarray(arm.elbow_axis if kind == "elbow" else arm.pronation_axis)
+            return angle_between_deg(R_F @ fits[kind].j2, nominal)
+        kind = min(fits, key=lambda k: fits[k].rms + 0.01 * off(k))
+        fit = fits[kind]
+        entry = {"recording": rec.source, "joint": kind, **fit.to_dict()}
+        if kind == "pronation":
+            axis, sd = R_F @ fit.j2, fit.sd2_deg
+            frame = "F"
+        else:
+            axis, sd = R_H @ fit.j1, fit.sd1_deg
+            frame = "H"
+        entry["axis_in_segment"] = (axis / np.linalg.norm(axis)).tolist()
+        entry["segment_frame"] = frame
+        entry["sd_deg"] = sd
+        key = "pronation_axis" if kind == "pronation" else "elbow_axis"
+        nominal = np.asarray(getattr(arm, key))
+        entry["angle_from_configured_deg"] = angle_between_deg(axis, nominal)
+        if sd <= MAX_AXIS_SD_DEG and (out[f"{key}_sd_deg"] is None
+                                      or sd < out[f"{key}_sd_deg"]):
+            out[key] = entry["axis_in_segment"]
+            out[f"{key}_sd_deg"] = sd
+            entry["used"] = True
+            determined = True
+        else:
+            entry["used"] = False
+            entry["why_not"] = (f"one-sigma {sd:.1f} deg > {MAX_AXIS_SD_DEG} deg"
+                                if sd > MAX_AXIS_SD_DEG else "a better-determined one was used")
+        out["details"].append(entry)
+    if not determined:
+        worst = ", ".join(f"{d['joint']} {d['sd_deg']:.1f} deg" for d in out["details"])
+        raise CalibrationError(f"the functional recordings do not determine any joint axis to "
+                               f"{MAX_AXIS_SD_DEG} deg (one-sigma: {worst}); record larger "
+                               "elbow flexion/extension and pronation/supination movements")
+    return out

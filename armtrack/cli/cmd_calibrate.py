@@ -30,9 +30,16 @@ from .common import (
                    "the upper-arm sensor needs upper-arm movement, the forearm sensor elbow "
                    "flexion). Reports each estimate and its one-sigma; applies those "
                    "determined to 0.5 deg.")
+@click.option("--functional", "functional", multiple=True,
+              type=click.Path(dir_okay=False, path_type=Path), metavar="MOVE.h5",
+              help="Functional recording(s): elbow flexion/extension and/or "
+                   "pronation/supination (elbow still). Estimates the elbow axis (in H) and "
+                   "the pronation axis (in F) by hinge fitting of the two gyroscopes and "
+                   "stores them in the calibration, which 'track --calibration' then uses. "
+                   "Repeat for several recordings.")
 def command(recording: Path, config_path: Path | None, output: Path | None,
             initial_pose: str | None, initial_pose_from: Path | None,
-            self_calibrate: bool) -> None:
+            self_calibrate: bool, functional: tuple[Path, ...]) -> None:
     """Estimate gyro biases and mounting tilt from the still period at the start of RECORDING.
 
     The still period is [calibration] duration_s seconds (default 3) in the initial pose.
@@ -48,6 +55,23 @@ def command(recording: Path, config_path: Path | None, output: Path | None,
     rec = read_recording(recording, cfg.sensors.upper_arm.label, cfg.sensors.forearm.label)
     pose = resolve_pose(cfg, initial_pose, initial_pose_from, float(rec.time_s[0]))
     cal = calibrate(rec, cfg, pose)
+    if functional:
+        from dataclasses import replace
+
+        from ..functional import functional_axes
+
+        moves = [read_recording(p, cfg.sensors.upper_arm.label, cfg.sensors.forearm.label)
+                 for p in functional]
+        axes = functional_axes(moves, cal, cfg)
+        cfg = cfg.replace(arm=replace(cfg.arm, elbow_axis=tuple(axes["elbow_axis"]),
+                                      pronation_axis=tuple(axes["pronation_axis"])))
+        cal = replace(calibrate(rec, cfg, pose), joint_axes=axes)  # tilt with the new axes
+        for d in axes["details"]:
+            state = "used" if d["used"] else f"not used ({d['why_not']})"
+            click.echo(f"{Path(d['recording']).name}: {d['joint']} axis in "
+                       f"{d['segment_frame']} {np.round(d['axis_in_segment'], 3).tolist()}, "
+                       f"{d['angle_from_configured_deg']:.1f} deg from the configured one, "
+                       f"one-sigma {d['sd_deg']:.2f} deg: {state}")
     if self_calibrate:
         from dataclasses import replace
 

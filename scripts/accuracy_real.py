@@ -1,0 +1,80 @@
+"""`make accuracy-real`: real trials 11 and 13 from the raw files, end to end.
+
+raw DOT CSV -> `armtrack import xsens-dot` -> `armtrack optical` (C3D, landmark repair from
+the N-pose) -> `armtrack calibrate` on the N-pose (trial 1), with and without the functional
+pronation axis from trial 3 -> `armtrack track` -> `armtrack compare --align --ref-ok`.
+Prints a table of RMSE, r and peak error per angle, and writes out/real/accuracy-real.md.
+Needs ../shared/real-arm-dot (or REAL=path).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+REAL = Path(os.environ.get("REAL", ROOT.parent / "shared" / "real-arm-dot"))
+OUT = ROOT / "out" / "real"
+STAMP = {1: "154846", 3: "155153", 11: "155835", 13: "160121"}
+C3D = {1: "1.N_cali.c3d", 11: "11._elbowFlexion.c3d", 13: "13.shoulderFlexion.c3d"}
+NAME = {1: "01_N_cali", 11: "11_elbowFlexion", 13: "13_shoulderFlexion"}
+# optical start on the imported files' time base, s (docs/real-data.md, "time base")
+START = {1: -0.812337, 11: -0.434833, 13: 1.830998}
+COLS = ("shoulder_flexion_deg", "shoulder_abduction_deg", "shoulder_rotation_deg",
+        "elbow_flexion_deg", "forearm_pronation_deg")
+
+
+def arm(*args: str) -> None:
+    subprocess.run([sys.executable, "-m", "armtrack", *map(str, args)], check=True, cwd=ROOT,
+                   stdout=subprocess.DEVNULL)
+
+
+def main() -> int:
+    OUT.mkdir(parents=True, exist_ok=True)
+    conv = REAL / "converted"
+    for t in (1, 3, 11, 13):
+        arm("import", "xsens-dot", *sorted((REAL / "raw" / "IMU").glob(f"*_{STAMP[t]}.csv.gz")),
+            "-o", OUT / f"{t:02d}.h5")
+    for t in (1, 11, 13):
+        arm("optical", REAL / "raw" / "OPTO" / C3D[t], "-o", OUT / f"{t:02d}.optical.csv",
+            "--start-s", START[t], "--repair-from", REAL / "raw" / "OPTO" / C3D[1])
+    cfg = OUT / "session.toml"
+    cfg.write_text((conv / "01_N_cali.toml").read_text()
+                   + "\n[filter]\nuse_magnetometer = false\n")
+    arm("calibrate", OUT / "01.h5", "-c", cfg, "--initial-pose-from", OUT / "01.optical.csv",
+        "-o", OUT / "plain.calib.json")
+    arm("calibrate", OUT / "01.h5", "-c", cfg, "--initial-pose-from", OUT / "01.optical.csv",
+        "--functional", OUT / "03.h5", "-o", OUT / "functional.calib.json")
+    lines = ["# armtrack on the real trials (ref_ok rows, after --align)", "",
+             "| trial | calibration | " + " | ".join(f"{c[:-4]} RMSE (r, peak)" for c in COLS)
+             + " |", "|---|---|" + "---|" * 5]
+    for t in (11, 13):
+        tcfg = OUT / f"{t:02d}.toml"  # the trial's config, magnetometers off (disturbed lab)
+        tcfg.write_text((conv / f"{NAME[t]}.toml").read_text()
+                        + "\n[filter]\nuse_magnetometer = false\n")
+        for kind in ("plain", "functional"):
+            ang = OUT / f"{t:02d}.{kind}.angles.csv"
+            arm("track", OUT / f"{t:02d}.h5", "-c", tcfg, "--calibration",
+                OUT / f"{kind}.calib.json", "--initial-pose-from", OUT / f"{t:02d}.optical.csv",
+                "-o", ang, "--no-progress")
+            rep = OUT / f"{t:02d}.{kind}.report"
+            arm("compare", ang, conv / f"{NAME[t]}.optical.csv", "--align", "--skip-s", "0",
+                "--ref-ok", conv / f"{NAME[t]}.optical_extra.csv", "-o", rep, "--no-figures")
+            m = json.loads((rep / "report.json").read_text())["angles"]
+            cells = [f"{m[c]['rmse']:.1f} ({m[c]['r']:.3f}, {m[c]['peak']:.0f})" for c in COLS]
+            lines.append(f"| {t} | {kind} | " + " | ".join(cells) + " |")
+            print(lines[-1], flush=True)
+    lines += ["", "plain: N-pose biases and tilt, contract axes. functional: plus the pronation "
+              "axis from trial 3 (hinge fit). Tracking uses the converted trial's config (its "
+              "mountings); the optical reference is the converted one (the C3D chain above "
+              "reproduces it within 3e-4 deg on ref_ok rows, see tests/test_optical.py)."]
+    (OUT / "accuracy-real.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

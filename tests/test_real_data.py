@@ -1,0 +1,76 @@
+"""The real sample (the first 8 s of trial 11 of ../shared/real-arm-dot, Xsens DOT + optical):
+track it as a user would and score it against the optical reference.
+
+Session calibration (data-samples/real_session.calib.json, made by
+scripts/make_real_sample.sh): gyro biases and tilt from the N-pose trial, the pronation axis
+from the pronation trial (hinge fit). Start pose from the optical angles' first 0.25 s,
+clock offset estimated by `compare --align`, scored on ref_ok rows only.
+
+Tolerances: the measured values plus a margin for the platform's floating point (the run is
+deterministic; 0.3 deg covers BLAS and libm differences between machines). The issue's
+targets are elbow <= 5 deg (r >= 0.97), pronation <= 7, shoulder flexion <= 7: flexion and
+r are met, elbow (5.5) and pronation (7.4) are not yet (see the README's real-data section).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from armtrack.compare import compare
+from armtrack.io.calibfile import read_calibration
+from armtrack.io.configfile import load_config
+from armtrack.io.csvfiles import read_flag_csv, read_optical_csv
+from armtrack.io.opal import read_recording
+from armtrack.tracker import track_recording
+
+D = Path(__file__).resolve().parents[1] / "data-samples"
+STEM = D / "real_elbow_flexion"
+
+
+def test_real_trial_agrees_with_optical_capture():
+    cfg = load_config(f"{STEM}.toml")
+    cal = read_calibration(D / "real_session.calib.json")
+    assert cal.joint_axes is not None  # the functional pronation axis is in the calibration
+    rec = read_recording(f"{STEM}.h5", cfg.sensors.upper_arm.label, cfg.sensors.forearm.label)
+    optical = read_optical_csv(f"{STEM}.optical.csv")
+    t = optical["time_s"].to_numpy()
+    first = t < t[0] + 0.25
+    pose = np.array([optical[c].to_numpy()[first].mean() for c in optical.columns[1:6]])
+    res = track_recording(rec, cfg, cal, initial_pose_deg=pose)
+    ok = read_flag_csv(f"{STEM}.optical_extra.csv", "ref_ok", optical["time_s"].to_numpy())
+    out = compare(res.to_dataframe(), optical, skip_s=0.0, align=True, optical_valid=ok)
+    m = out.to_json_dict()["angles"]
+    rmse = {k: v["rmse"] for k, v in m.items()}
+    r = {k: v["r"] for k, v in m.items()}
+    # measured: flexion 3.38, abduction 4.09, rotation 3.52, elbow 5.48 (r 0.999), pronation 7.43
+    assert rmse["shoulder_flexion_deg"] <= 3.7
+    assert rmse["shoulder_abduction_deg"] <= 4.4
+    assert rmse["shoulder_rotation_deg"] <= 3.9
+    assert rmse["elbow_flexion_deg"] <= 5.8
+    assert r["elbow_flexion_deg"] >= 0.99
+    assert rmse["forearm_pronation_deg"] <= 7.8
+    # the clock offset between the systems is small (no hardware sync; README: within a sample)
+    assert abs(out.to_json_dict()["clock_offset_s"]) < 0.1
+
+
+def test_functional_pronation_axis_is_what_helps():
+    """Without the functional axis (contract axes) pronation is far worse: measured 17 deg."""
+    cfg = load_config(f"{STEM}.toml")
+    cal = read_calibration(D / "real_session.calib.json")
+    from dataclasses import replace
+
+    plain = replace(cal, joint_axes=None)
+    rec = read_recording(f"{STEM}.h5", cfg.sensors.upper_arm.label, cfg.sensors.forearm.label)
+    optical = read_optical_csv(f"{STEM}.optical.csv")
+    t = optical["time_s"].to_numpy()
+    pose = np.array([optical[c].to_numpy()[t < t[0] + 0.25].mean()
+                     for c in optical.columns[1:6]])
+    ok = read_flag_csv(f"{STEM}.optical_extra.csv", "ref_ok", t)
+    scores = {}
+    for name, c in (("functional", cal), ("plain", plain)):
+        res = track_recording(rec, cfg, c, initial_pose_deg=pose)
+        out = compare(res.to_dataframe(), optical, skip_s=0.0, align=True, optical_valid=ok)
+        scores[name] = out.to_json_dict()["angles"]["forearm_pronation_deg"]["rmse"]
+    assert scores["functional"] < 0.6 * scores["plain"]
