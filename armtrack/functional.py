@@ -130,58 +130,71 @@ def functional_axes(recordings, calibration, config) -> dict:
     """Elbow and pronation axes from functional recordings.
 
     recordings: a list of :class:`Recording` (elbow flexion/extension; pronation/supination
-    with the elbow still), on which the hinge fit runs with the calibration's gyro biases
-    and mountings. Each recording is classified by the axis it shows in the forearm frame
-    (closer to F's z: elbow; closer to F's y: pronation). Returns {"elbow_axis": (3,) in H,
-    "pronation_axis": (3,) in F, "details": [...]}: an axis that no recording determined to
-    MAX_AXIS_SD_DEG stays as configured (and "details" says why). Raises
-    :class:`CalibrationError` when no recording determines any axis.
+    with the elbow still), on which the hinge fit runs with the calibration's gyro biases.
+    Each recording is classified by the axis it shows in the forearm frame (near the
+    configured elbow axis: elbow; near the pronation axis: pronation). The axes found in the
+    sensor frames are written in H and F through the calibration's mountings, the ones the
+    tracker uses, so that model and data agree (the still-pose tilt refinement may have
+    turned a mounting by a few degrees to absorb what the configured axes got wrong at that
+    pose; the axes then follow the same frames).
+
+    Returns {"elbow_axis": (3,) in H, "pronation_axis": (3,) in F, "*_sd_deg", "details"}:
+    an axis no recording determined to MAX_AXIS_SD_DEG stays as configured ("details" says
+    why). Raises :class:`CalibrationError` when no recording determines any axis.
     """
-    R_H = calibration.upper_arm.mounting  # R_H_sensor
-    R_F = calibration.forearm.mounting  # R_F_sensor
     arm = config.arm
-    out = {"elbow_axis": list(arm.elbow_axis), "pronation_axis": list(arm.pronation_axis),
-           "elbow_axis_sd_deg": None, "pronation_axis_sd_deg": None, "details": []}
-    determined = False
+    fits = []
+    R_H0, R_F0 = calibration.upper_arm.mounting, calibration.forearm.mounting
     for rec in recordings:
         g1 = rec.upper_arm.gyro - calibration.upper_arm.gyro_bias
         g2 = rec.forearm.gyro - calibration.forearm.gyro_bias
-        fits = {}
-        for kind, nominal_H, nominal_F in (
-                ("elbow", np.asarray(arm.elbow_axis), np.asarray(arm.elbow_axis)),
-                ("pronation", np.asarray(arm.pronation_axis), np.asarray(arm.pronation_axis))):
-            fits[kind] = fit_hinge(g1, g2, R_H.T @ nominal_H, R_F.T @ nominal_F)
-        # which joint moved: the fit whose forearm axis lies near its nominal direction
-        def off(kind):
+        cand = {}
+        for kind in ("elbow", "pronation"):
             nominal = np.asarray(arm.elbow_axis if kind == "elbow" else arm.pronation_axis)
-            return angle_between_deg(R_F @ fits[kind].j2, nominal)
-        kind = min(fits, key=lambda k: fits[k].rms + 0.01 * off(k))
-        fit = fits[kind]
-        entry = {"recording": rec.source, "joint": kind, **fit.to_dict()}
-        if kind == "pronation":
-            axis, sd = R_F @ fit.j2, fit.sd2_deg
-            frame = "F"
-        else:
-            axis, sd = R_H @ fit.j1, fit.sd1_deg
-            frame = "H"
-        entry["axis_in_segment"] = (axis / np.linalg.norm(axis)).tolist()
-        entry["segment_frame"] = frame
-        entry["sd_deg"] = sd
-        key = "pronation_axis" if kind == "pronation" else "elbow_axis"
-        nominal = np.asarray(getattr(arm, key))
-        entry["angle_from_configured_deg"] = angle_between_deg(axis, nominal)
-        if sd <= MAX_AXIS_SD_DEG and (out[f"{key}_sd_deg"] is None
-                                      or sd < out[f"{key}_sd_deg"]):
-            out[key] = entry["axis_in_segment"]
-            out[f"{key}_sd_deg"] = sd
-            entry["used"] = True
-            determined = True
-        else:
-            entry["used"] = False
-            entry["why_not"] = (f"one-sigma {sd:.1f} deg > {MAX_AXIS_SD_DEG} deg"
-                                if sd > MAX_AXIS_SD_DEG else "a better-determined one was used")
-        out["details"].append(entry)
-    if not determined:
+            cand[kind] = fit_hinge(g1, g2, R_H0.T @ nominal, R_F0.T @ nominal)
+        # which joint moved: the axis found in the forearm lies near the configured elbow
+        # axis (F's z) or pronation axis (F's y); sign does not matter here
+        fit = min(cand.values(), key=lambda f: f.rms)
+
+        def near(kind: str, fit: HingeFit = fit) -> float:
+            nominal = np.asarray(arm.elbow_axis if kind == "elbow" else arm.pronation_axis)
+            a = R_F0 @ fit.j2
+            return abs(float(a @ nominal)) / np.linalg.norm(a) / np.linalg.norm(nominal)
+
+        kind = max(("elbow", "pronation"), key=near)
+        nominal = np.asarray(arm.elbow_axis if kind == "elbow" else arm.pronation_axis)
+        if fit.j2 @ (R_F0.T @ nominal) < 0:  # positive rotation keeps its meaning
+            fit = HingeFit(-fit.j1, -fit.j2, fit.sd1_deg, fit.sd2_deg, fit.rms, fit.n,
+                           fit.motion)
+        fits.append((rec, kind, fit))
+
+    def assemble(R_H: np.ndarray, R_F: np.ndarray) -> dict:
+        out = {"elbow_axis": list(arm.elbow_axis), "pronation_axis": list(arm.pronation_axis),
+               "elbow_axis_sd_deg": None, "pronation_axis_sd_deg": None, "details": []}
+        for rec, kind, fit in fits:
+            if kind == "pronation":
+                axis, sd, frame, key = R_F @ fit.j2, fit.sd2_deg, "F", "pronation_axis"
+            else:
+                axis, sd, frame, key = R_H @ fit.j1, fit.sd1_deg, "H", "elbow_axis"
+            axis = axis / np.linalg.norm(axis)
+            entry = {"recording": rec.source, "joint": kind, **fit.to_dict(),
+                     "axis_in_segment": axis.tolist(), "segment_frame": frame, "sd_deg": sd,
+                     "angle_from_configured_deg": angle_between_deg(axis,
+                                                                    np.asarray(getattr(arm, key)))}
+            best = out[f"{key}_sd_deg"]
+            if sd <= MAX_AXIS_SD_DEG and (best is None or sd < best):
+                out[key] = axis.tolist()
+                out[f"{key}_sd_deg"] = sd
+                entry["used"] = True
+            else:
+                entry["used"] = False
+                entry["why_not"] = (f"one-sigma {sd:.1f} deg > {MAX_AXIS_SD_DEG} deg"
+                                    if sd > MAX_AXIS_SD_DEG else "a better-determined one was used")
+            out["details"].append(entry)
+        return out
+
+    out = assemble(R_H0, R_F0)
+    if not any(d["used"] for d in out["details"]):
         worst = ", ".join(f"{d['joint']} {d['sd_deg']:.1f} deg" for d in out["details"])
         raise CalibrationError(f"the functional recordings do not determine any joint axis to "
                                f"{MAX_AXIS_SD_DEG} deg (one-sigma: {worst}); record larger "
