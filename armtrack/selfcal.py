@@ -51,7 +51,8 @@ class MountingEstimate:
 
     long_axis_deg / sd_deg: per sensor, the estimated rotation about the segment's long axis
     and its approximate one-sigma (inf: the movement could not tell); applied_deg: what was
-    applied to the calibration's mounting (0 where not determined to MAX_SD_DEG); nll_nominal / nll_best: the
+    applied to the calibration's mounting (0 where not determined to MAX_SD_DEG);
+    nll_nominal / nll_best: the
     innovation NLL without and with it; movement_rad: the joint excursion seen (sum over
     joints of the angle range), a measure of how much the recording could tell.
     """

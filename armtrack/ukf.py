@@ -50,7 +50,8 @@ class UKFParams:
 
     F: (n, n) process matrix; Q: (n, n) process noise covariance; F_hold: (n, n) the
     process matrix used after a sample without any measurement (see :func:`hold_matrix`);
-    R: (18,) measurement noise variances (IMU rows 0:12, magnetometer rows 12:18); Wm, Wc: (2n+1,) sigma-point weights; c: sigma-point spread;
+    R: (18,) measurement noise variances (IMU rows 0:12, magnetometer rows 12:18);
+    Wm, Wc: (2n+1,) sigma-point weights; c: sigma-point spread;
     gate: (18,) robust-update threshold in sigma per measurement (0 = off); the config's
     ``gate_sigma`` applies to the accelerometer rows only: a gyro innovation at a movement
     onset is information about the onset, an accelerometer one mostly model error.
