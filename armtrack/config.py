@@ -10,7 +10,8 @@ Keys beyond the contract (all optional, documented in the README):
 ``[arm]``: ``elbow_axis``, ``pronation_axis``;
 ``[filter]``: ``initial_angle_sd_deg``, ``initial_rate_sd_deg_s``,
 ``initial_accel_sd_deg_s2``, ``gate_sigma``, ``gyro_bias_states``, ``bias_walk_var``,
-``initial_bias_sd_deg_s``, ``mounting_states``, ``mounting_sd_deg``, ``rest_detection``,
+``initial_bias_sd_deg_s``, ``mounting_states``, ``mounting_sd_deg``, ``rom_limits``, ``rom_min_deg``,
+``rom_max_deg``, ``rest_detection``,
 ``rest_window_s``,
 ``use_magnetometer``,
 ``mag_noise_var``, ``mag_gate_sigma``, ``mag_norm_tolerance``;
@@ -80,6 +81,9 @@ def default_dict(side: str = "right") -> dict[str, Any]:
             "initial_bias_sd_deg_s": 0.0,
             "mounting_states": False,
             "mounting_sd_deg": 3.0,
+            "rom_limits": True,
+            "rom_min_deg": [-60.0, -40.0, -90.0, -10.0, -180.0],
+            "rom_max_deg": [180.0, 180.0, 100.0, 160.0, 180.0],
             "rest_detection": True,
             "rest_window_s": 0.4,
             "use_magnetometer": True,
@@ -156,6 +160,9 @@ class FilterConfig:
     # the calibration's own statistics: gyro noise sd / sqrt(still samples))
     mounting_states: bool  # estimate each sensor's residual mounting rotation from movement
     mounting_sd_deg: float  # one sigma of the residual mounting rotation about each axis
+    rom_limits: bool  # hold the angles inside the physiological range of motion (soft)
+    rom_min_deg: tuple[float, float, float, float, float]  # contract order, deg
+    rom_max_deg: tuple[float, float, float, float, float]
     rest_detection: bool  # zero-rate updates wherever both sensors are detected at rest
     rest_window_s: float  # s, trailing window of the rest detector
     use_magnetometer: bool  # bound heading drift with the magnetometers where the file has them
@@ -339,6 +346,9 @@ def config_from_dict(user: dict[str, Any] | None = None, source: str = "<default
                                       nonneg=True),
         mounting_states=_boolean(f, "mounting_states", "filter", source),
         mounting_sd_deg=_number(f, "mounting_sd_deg", "filter", source, positive=True),
+        rom_limits=_boolean(f, "rom_limits", "filter", source),
+        rom_min_deg=_vector(f["rom_min_deg"], 5, "filter.rom_min_deg", source),
+        rom_max_deg=_vector(f["rom_max_deg"], 5, "filter.rom_max_deg", source),
         rest_detection=_boolean(f, "rest_detection", "filter", source),
         rest_window_s=_number(f, "rest_window_s", "filter", source, positive=True),
         use_magnetometer=_boolean(f, "use_magnetometer", "filter", source),
@@ -346,6 +356,10 @@ def config_from_dict(user: dict[str, Any] | None = None, source: str = "<default
         mag_gate_sigma=_number(f, "mag_gate_sigma", "filter", source, nonneg=True),
         mag_norm_tolerance=_number(f, "mag_norm_tolerance", "filter", source, positive=True),
     )
+    if any(a >= b for a, b in zip(filt.rom_min_deg, filt.rom_max_deg, strict=True)):
+        raise ConfigError(f"'filter.rom_min_deg' must be below 'filter.rom_max_deg' for every "
+                          f"angle, got {list(filt.rom_min_deg)} and {list(filt.rom_max_deg)}",
+                          source)
     c = d["calibration"]
     cal = CalibrationConfig(
         duration_s=_number(c, "duration_s", "calibration", source, positive=True),

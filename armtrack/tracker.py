@@ -10,7 +10,7 @@ depend on the chunk size (a test proves it) and a caller can report progress.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -63,11 +63,15 @@ def filter_params(config: Config, dt: float):
     """
     f = config.filter
     accel_var = f.process_noise_var * dt * PAPER_FS
-    return make_params(dt, f.alpha, accel_var, f.gyro_noise_var, f.accel_noise_var,
+    params = make_params(dt, f.alpha, accel_var, f.gyro_noise_var, f.accel_noise_var,
                        gate=f.gate_sigma, n_bias=6 if f.gyro_bias_states else 0,
                        bias_walk_var=f.bias_walk_var,
                        n_mount=6 if f.mounting_states else 0, mount_walk_var=MOUNT_WALK_VAR,
                        mag_var=f.mag_noise_var, mag_gate=f.mag_gate_sigma)
+    if f.rom_limits:
+        params = replace(params, rom_lo=np.deg2rad(np.asarray(f.rom_min_deg, dtype=float)),
+                         rom_hi=np.deg2rad(np.asarray(f.rom_max_deg, dtype=float)))
+    return params
 
 
 def initial_state(config: Config, pose_deg: np.ndarray,

@@ -34,7 +34,7 @@ robust update), which absorbs violent movement onsets and sensor spikes.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
@@ -42,6 +42,7 @@ from numba import njit
 from .model import chain_mag, chain_measure, chain_poses
 
 N_BASE = 15
+ROM_SD_RAD = 0.0  # range-of-motion limits are hard (estimate projection, see _rom_update)
 
 
 @dataclass(frozen=True)
@@ -67,6 +68,9 @@ class UKFParams:
     gate: np.ndarray
     bias_off: int = -1  # index of the first gyro-bias state, -1 = none
     mount_off: int = -1  # index of the first mounting-error state, -1 = none
+    rom_lo: np.ndarray = field(default_factory=lambda: np.full(5, -np.inf))  # (5,) rad
+    rom_hi: np.ndarray = field(default_factory=lambda: np.full(5, np.inf))  # (5,) rad
+    rom_var: float = ROM_SD_RAD ** 2  # unused by the projection (kept for a soft variant)
 
     @property
     def n(self) -> int:
@@ -437,7 +441,7 @@ def _measure_sigma(X, joint_R, joint_p, axis, sensor_R, sensor_p, sensor_joint, 
 
 @njit(cache=True)
 def _run_compiled(Z, x0, P0, F, Q, F_hold, R, Wm, Wc, c, gate, still, still_var, used0,
-                  mag_ref, bias_off, mount_off, Pf_out, hold_out,
+                  mag_ref, bias_off, mount_off, Pf_out, hold_out, rom_lo, rom_hi, rom_var,
                   joint_R, joint_p, axis, sensor_R, sensor_p, sensor_joint, gravity):
     N = Z.shape[0]
     store = Pf_out.shape[0] == N
@@ -481,6 +485,7 @@ def _run_compiled(Z, x0, P0, F, Q, F_hold, R, Wm, Wc, c, gate, still, still_var,
             n_skipped += 1
         if still[k] and still_var > 0.0:
             x, P = _zero_rate_update(x, P, still_var)
+        x, P = _rom_update(x, P, rom_lo, rom_hi, rom_var)
         xs[k] = x
         if store:
             Pf_out[k] = P
@@ -534,6 +539,26 @@ def _wrap_angles(x):
             x[i] = x[i] - 2.0 * np.pi * np.floor((x[i] + np.pi) / (2.0 * np.pi))
             if x[i] <= -np.pi:
                 x[i] += 2.0 * np.pi
+
+
+@njit(cache=True)
+def _rom_update(x, P, lo, hi, var):
+    """Range-of-motion limits by estimate projection (Simon & Chia 2002): an angle past its
+    limit is moved onto it, and the states correlated with it move with it (x - P e_i
+    (x_i - limit) / P_ii); P is left as it is, so the filter keeps listening to the data.
+    ``var`` is unused (kept for a soft variant)."""
+    for i in range(5):
+        if x[i] < lo[i]:
+            target = lo[i]
+        elif x[i] > hi[i]:
+            target = hi[i]
+        else:
+            continue
+        if P[i, i] <= 0.0:
+            x[i] = target
+            continue
+        x = x - P[:, i] * ((x[i] - target) / P[i, i])
+    return x, P
 
 
 @njit(cache=True)
@@ -624,7 +649,7 @@ def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams,
         xs, sds, x, P, ng, nsk, used, nll, nllg = _run_compiled(
             Z, x0, P0, params.F, params.Q, params.F_hold, R_all, params.Wm, params.Wc,
             params.c, params.gate[:width], still, still_var, 1, mag_ref, params.bias_off,
-            params.mount_off, Pf, hold, *kc)
+            params.mount_off, Pf, hold, params.rom_lo, params.rom_hi, params.rom_var, *kc)
         return FilterResult(xs, sds, x, P, int(ng), int(nsk), int(used),
                             Pf if store_covariance else None, hold if store_covariance else None,
                             float(nll), float(nllg))
@@ -660,6 +685,7 @@ def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams,
         nsk += used == 0
         if still[k] and still_var > 0.0:
             x, P = _zero_rate_update(x, P, still_var)
+        x, P = _rom_update(x, P, params.rom_lo, params.rom_hi, params.rom_var)
         xs[k] = x
         sds[k] = np.sqrt(np.maximum(np.diag(P), 0.0))
         if store_covariance:

@@ -239,3 +239,28 @@ def test_config_extra_keys_change_the_filter():
     res = track_recording(without_mag(sim.recording()), cfg)
     assert res.stats["residual_gyro_bias_deg_s"] is None
     assert res.stats["rest_samples"] == 0
+
+
+def test_range_of_motion_limits_hold_the_estimate_inside():
+    """A configured elbow limit of 100 deg against a movement to 120 deg: with the limits on
+    the estimate is held at the limit (projection: exactly, up to the wrap-around guard),
+    off it follows the data to 120 deg (within 1 deg)."""
+    from armtrack.config import config_from_dict
+
+    sim = simulate("planar", default_config(), seed=0, errors=SensorErrors(), joint="elbow",
+                   amplitude_deg=120.0, repetitions=2)
+    d = sim.nominal_config.to_dict()
+    d["filter"]["rom_max_deg"] = [180.0, 180.0, 100.0, 100.0, 180.0]
+    on = track_recording(sim.recording(), config_from_dict(d))
+    d["filter"]["rom_limits"] = False
+    off = track_recording(sim.recording(), config_from_dict(d))
+    assert abs(off.angles_deg[:, 3].max() - 120.0) < 1.0
+    assert on.angles_deg[:, 3].max() <= 100.0 + 1e-9
+
+
+def test_range_of_motion_limits_must_be_ordered():
+    from armtrack.config import config_from_dict
+    from armtrack.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="rom_min_deg"):
+        config_from_dict({"filter": {"rom_min_deg": [0, 0, 0, 170, 0]}}, "x.toml")
