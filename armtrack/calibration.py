@@ -254,3 +254,65 @@ def calibrate(recording: Recording, config: Config,
                        initial_pose_deg=tuple(float(v) for v in pose),
                        start_s=float(recording.time_s[win.start]), duration_s=cal.duration_s,
                        n_samples=n_need, source=dict(recording.identity))
+
+
+def estimate_pose_from_gravity(recording: Recording, config: Config,
+                               default_deg: np.ndarray | None = None,
+                               window_s: float = 0.25) -> tuple[np.ndarray, str]:
+    """The still pose that gravity can tell, from the first ``window_s`` seconds.
+
+    Each accelerometer gives its sensor's tilt (two angles each); the heading of the whole
+    arm about the vertical is invisible to gravity, so the solution is the pose nearest the
+    default (the config's initial pose) along that direction. Returns (pose_deg (5,), note):
+    the note says what was left to the defaults.
+    """
+    from scipy.optimize import least_squares
+
+    from .angles import contract_angles, joint_coordinates_for
+
+    default = np.asarray(config.calibration.initial_pose_deg if default_deg is None
+                         else default_deg, dtype=float)
+    n = max(2, int(round(window_s / recording.dt)))
+    meas = []
+    for name in SENSOR_NAMES:
+        acc = getattr(recording, name).acc[:n]
+        acc = acc[np.isfinite(acc).all(axis=1)]
+        if acc.shape[0] < 2:
+            raise CalibrationError(f"no {name} accelerometer samples in the first {window_s:g} s "
+                                   "to estimate the pose from gravity", recording.source)
+        m = acc.mean(axis=0)
+        meas.append(m / np.linalg.norm(m))
+    model = ArmModel(config)
+    zero = np.zeros((1, 5))
+    prior_w = 0.05  # weak: it only fixes what gravity leaves free
+
+    def resid(q: np.ndarray) -> np.ndarray:
+        z = model.measure(q[None], zero, zero)[0]
+        r = []
+        for k in range(2):
+            f = z[6 * k + 3: 6 * k + 6]
+            r.append(f / np.linalg.norm(f) - meas[k])
+        r.append(prior_w * (q - np.deg2rad(default)))
+        return np.concatenate(r)
+
+    q0 = joint_coordinates_for(model, np.deg2rad(default))
+    f = config.filter
+    lo = np.deg2rad(np.asarray(f.rom_min_deg, dtype=float)) - 1e-6
+    hi = np.deg2rad(np.asarray(f.rom_max_deg, dtype=float)) + 1e-6
+    q0 = np.clip(q0, lo + 1e-6, hi - 1e-6)
+    best = None
+    for start in (q0, np.clip(q0 + np.deg2rad([0, 0, 0, 60, 0]), lo + 1e-6, hi - 1e-6)):
+        sol = least_squares(resid, start, bounds=(lo, hi), xtol=1e-12, ftol=1e-12)
+        if best is None or sol.cost < best.cost:
+            best = sol
+    sol = best
+    ang, _ = contract_angles(*model.segment_rotations_batch(sol.x[None]), model.side)
+    J = sol.jac[:6]
+    _, sv, vt = np.linalg.svd(J)
+    free = vt[-1]  # the direction gravity does not see
+    names = ("flexion", "abduction", "rotation", "elbow", "pronation")
+    parts = ", ".join(f"{names[i]} {free[i]:+.2f}" for i in np.argsort(-np.abs(free))[:3]
+                      if abs(free[i]) > 0.1)
+    note = (f"gravity fixes 4 of the 5 angles; the heading of the arm about the vertical "
+            f"({parts}) is left at the default pose")
+    return np.degrees(ang[0]), note

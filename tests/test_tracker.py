@@ -264,3 +264,19 @@ def test_range_of_motion_limits_must_be_ordered():
 
     with pytest.raises(ConfigError, match="rom_min_deg"):
         config_from_dict({"filter": {"rom_min_deg": [0, 0, 0, 170, 0]}}, "x.toml")
+
+
+def test_pose_from_gravity_recovers_what_gravity_can_tell():
+    """A still pose with shoulder rotation at the default (0): the pose comes back within
+    1 deg. The accelerometer noise alone is ~0.1 deg (0.1 m/s^2 over 32 samples); the rest is
+    the weak prior: the invisible heading is a mix of rotation and flexion at this pose, and
+    the prior holds the mix, not rotation alone (measured 0.6 deg on rotation). The note
+    names the heading as what was left to the default."""
+    from armtrack.calibration import estimate_pose_from_gravity
+
+    pose = [30.0, 20.0, 0.0, 60.0, 20.0]
+    sim = simulate("still", default_config(), seed=0, errors=SensorErrors(), duration_s=4.0,
+                   initial_pose_deg=pose)
+    est, note = estimate_pose_from_gravity(sim.recording(), default_config())
+    np.testing.assert_allclose(est, pose, atol=1.0)
+    assert "heading" in note and "rotation" in note

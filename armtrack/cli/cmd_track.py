@@ -57,7 +57,8 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
     with open_recording(recording, cfg.sensors.upper_arm.label,
                         cfg.sensors.forearm.label) as stream:
         pose = resolve_pose(cfg, initial_pose, initial_pose_from,
-                            float(stream.time_s_block(0, 1)[0]))
+                            float(stream.time_s_block(0, 1)[0]), still=cal is None,
+                            first=lambda: stream.block(0, min(stream.n, 512)))
         with progress_bar(f"tracking {recording.name}", progress) as cb:
             res = track_to_files(stream, cfg, out, calibration=cal,
                                  calibration_source=str(calibration_path) if calibration_path

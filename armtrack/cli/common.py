@@ -22,9 +22,11 @@ pose_options = [
                  help="Pose held in the still period: five angles in contract order, deg "
                       "(default: [calibration] initial_pose_deg)."),
     click.option("--initial-pose-from", "initial_pose_from", default=None,
-                 type=click.Path(dir_okay=False, path_type=Path), metavar="OPTICAL.csv",
-                 help="Take the pose from an optical CSV: mean of each angle over the still "
-                      "period (angles it lacks come from the config)."),
+                 type=click.Path(dir_okay=False, path_type=Path), metavar="OPTICAL.csv|gravity",
+                 help="Take the pose from an optical CSV (mean of each angle over the still "
+                      "period; angles it lacks come from the config), or 'gravity': what the "
+                      "accelerometers tell of the first 0.25 s (the heading about the "
+                      "vertical stays at the config's pose)."),
 ]
 
 
@@ -80,17 +82,27 @@ FIRST_POSE_S = 0.25  # s of optical data that give the start pose of a trial tha
 
 
 def resolve_pose(config: Config, initial_pose: str | None, initial_pose_from: Path | None,
-                 t0: float, still: bool = True) -> np.ndarray | None:
+                 t0: float, still: bool = True, first=None) -> np.ndarray | None:
     """The pose the user asked for, or None (= the config's / the calibration's).
 
     still: the recording starts with its still period (the optical mean is taken over it);
     False (tracking with another recording's calibration: the trial may move at once): the
-    optical mean over its first FIRST_POSE_S seconds.
+    optical mean over its first FIRST_POSE_S seconds. first: a callable returning a
+    Recording of the first seconds (for 'gravity').
     """
     if initial_pose and initial_pose_from:
         raise UsageError("give either --initial-pose-deg or --initial-pose-from, not both")
     if initial_pose:
         return parse_pose(initial_pose)
+    if initial_pose_from is not None and str(initial_pose_from) == "gravity":
+        if first is None:
+            raise UsageError("--initial-pose-from gravity is not available here")
+        from ..calibration import estimate_pose_from_gravity
+
+        pose, note = estimate_pose_from_gravity(first(), config)
+        click.echo(f"initial pose from gravity: {', '.join(f'{v:.1f}' for v in pose)} deg "
+                   f"({note})", err=True)
+        return pose
     if initial_pose_from:
         window = config.calibration.duration_s if still else FIRST_POSE_S
         return pose_from_optical(initial_pose_from, t0, window,
