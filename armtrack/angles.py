@@ -19,11 +19,12 @@ from scipy.optimize import least_squares
 
 
 def _zxy(R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """R (N, 3, 3) = Rz(a) Rx(m) Ry(c) -> a, m, c (N,) rad (m in [-pi/2, pi/2])."""
-    a = np.arctan2(-R[:, 0, 1], R[:, 1, 1])
-    m = np.arctan2(R[:, 2, 1], np.hypot(R[:, 0, 1], R[:, 1, 1]))
-    c = np.arctan2(-R[:, 2, 0], R[:, 2, 2])
-    return a, m, c
+    """R (N, 3, 3) = Rz(a) Rx(m) Ry(c) -> a, m, c (N,) rad (m in [-pi/2, pi/2]); the same
+    decomposition the optical angles use (:func:`armtrack.optical.zxy_angles`)."""
+    from .optical import zxy_angles
+
+    out = zxy_angles(np.asarray(R).reshape(-1, 3, 3))
+    return out[:, 0], out[:, 1], out[:, 2]
 
 
 def contract_angles(R_TH: np.ndarray, R_HF: np.ndarray, side: str

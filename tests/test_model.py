@@ -10,24 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _rotations import Rx, Ry, Rz
 
 from armtrack.config import GRAVITY, config_from_dict, default_config
 from armtrack.model import ArmModel
-
-
-def Rx(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-
-
-def Ry(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-
-
-def Rz(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
 
 
 def contract_rotations(q, side):

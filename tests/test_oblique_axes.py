@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _rotations import Rx, Ry, Rz
 
 from armtrack.angles import contract_angles, joint_coordinates_for
 from armtrack.calibration import calibrate
@@ -27,19 +28,6 @@ def oblique(side="right"):
                                      "pronation_axis": [0.0, s * PRON[1], PRON[2]]}})
 
 
-def Rx(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-
-
-def Ry(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-
-
-def Rz(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
 
 
 @pytest.mark.parametrize("side", ["right", "left"])

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from _rotations import Rx, Ry, Rz
 from click.testing import CliRunner
 
 from armtrack.cli import main
@@ -52,19 +53,6 @@ def one_error_line(result) -> str:
 # --------------------------------------------------------------------------- synthetic markers
 
 
-def Rx(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-
-
-def Ry(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-
-
-def Rz(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
 
 
 def random_rotation(rng):
