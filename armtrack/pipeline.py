@@ -62,7 +62,7 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
                    calibration: Calibration | None = None,
                    calibration_source: str | None = None,
                    initial_pose_deg: np.ndarray | None = None, engine: str = "compiled",
-                   block_size: int = DEFAULT_BLOCK,
+                   smooth: bool = False, block_size: int = DEFAULT_BLOCK,
                    progress: Callable[[int, int], None] | None = None,
                    command: str = "track", started: float | None = None,
                    argv: Sequence[str] | None = None) -> TrackFiles:
@@ -71,8 +71,10 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
     calibration: a :class:`Calibration` (e.g. from a static trial; ``calibration_source``
     names it in the sidecar) or None to calibrate on the recording's own still period;
     initial_pose_deg: (5,) deg, the pose held (default: the config's / the calibration's);
-    block_size: samples per block; progress(done, total) after each block; started:
-    ``time.perf_counter()`` at the start of the command (for ``run_time_s``).
+    smooth: Rauch-Tung-Striebel smoothing behind the filter (bounded memory too, see
+    :class:`armtrack.tracker.StreamingTracker`); block_size: samples per block;
+    progress(done, total) after each block; started: ``time.perf_counter()`` at the start of
+    the command (for ``run_time_s``).
     Raises :class:`CalibrationError` for an unusable still period before anything is written;
     on any error no output file is left (an older complete file stays as it was).
     """
@@ -98,13 +100,25 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
         calibration = calibrate(stream.block(0, min(n, max(n_need, 1))), config,
                                 initial_pose_deg)
     tracker = StreamingTracker(config, calibration, stream.dt, initial_pose_deg=initial_pose_deg,
-                               still_samples=calibration.n_samples if own else 0, engine=engine)
+                               still_samples=calibration.n_samples if own else 0, engine=engine,
+                               smooth=smooth)
     with AnglesCsvWriter(out, sd=True) as writer:
+
+        def emit(angles: np.ndarray, sd: np.ndarray) -> None:
+            # the tracker returns the next rows in order (fewer than given while smoothing)
+            done = writer.n_rows
+            if len(angles):
+                writer.write(stream.time_s_block(done, done + len(angles)), angles, sd)
+
+        fed = 0
         for block in stream.blocks(block_size):
-            angles, sd = tracker.process(block.imu_matrix(), block.mag_matrix())
-            writer.write(block.time_s, angles, sd)
+            emit(*tracker.process(block.imu_matrix(), block.mag_matrix()))
+            fed += len(block)
             if progress is not None:
-                progress(writer.n_rows, n)
+                progress(fed, n)
+        emit(*tracker.flush())
+        if writer.n_rows != n:  # every sample comes out exactly once
+            raise RuntimeError(f"the tracker returned {writer.n_rows} rows for {n} samples")
     stats = tracker.stats()
     stats["sample_period_s"] = stream.dt
     pose = initial_pose_deg if initial_pose_deg is not None else calibration.initial_pose_deg

@@ -75,7 +75,7 @@ _MAX_TIME_US = 1 << 62  # µs; anything larger is not a time stamp (and would ov
 # Exceptions h5py/numpy raise on a truncated or corrupt file; translated into InputError.
 _LOW_LEVEL = (OSError, KeyError, ValueError, TypeError, RuntimeError, IndexError,
               AttributeError, OverflowError, MemoryError, LookupError)
-_SCAN = 1 << 20  # samples per block of every validation pass (fixed: see the module doc)
+_SCAN = 1 << 18  # samples per block of every validation pass (fixed: see the module doc)
 _COARSE = 4096  # every _COARSE-th time stamp is kept in memory to locate blocks in the file
 
 # Gyroscope saturation (see :func:`find_saturation`): a run of at least this many consecutive

@@ -1,0 +1,725 @@
+"""``armtrack batch``: track every recording of a study, safely, night after night.
+
+The pieces (the command itself is :mod:`armtrack.cli.cmd_batch`; ``docs/batch.md`` is the
+user's guide):
+
+* :func:`discover` finds every ``*.h5`` below the input folder; :func:`plan_jobs` makes one
+  :class:`Job` per recording: its configuration (the ``-c`` file, then a ``NAME.toml``
+  beside the recording, merged key by key), its optical reference (``NAME.optical.csv``,
+  see :func:`find_optical`) and its outputs, mirrored under the output folder:
+  ``<rel dir>/NAME.angles.csv``, ``NAME.angles.json`` (sidecar), ``NAME.report/`` (compare
+  report, where an optical CSV exists) and ``NAME.manifest.json``.
+* :func:`run_job` processes one recording and never raises: it returns a summary row. The
+  manifest, written last, records what the outputs were made from (input SHA-256, the
+  effective configuration's hash, the optical CSV's hash, armtrack's version, options); a
+  recording whose manifest matches is skipped. Every output is written to a hidden
+  temporary file and renamed, and the manifest is removed before a recording is redone, so
+  a run killed at any moment leaves complete files only and the next run redoes exactly
+  what is not complete.
+* :func:`run_local` runs jobs in worker processes (``spawn``: numba and fork do not mix;
+  workers die with the batch), isolating a recording that kills its worker;
+  :func:`run_dask` runs the same :func:`run_job` on a Dask distributed cluster.
+* :class:`BatchLock` keeps two runs off one output folder (``flock`` on
+  ``.armtrack-batch.lock``, which holds PID, host and start time; a killed run's lock is
+  free and is taken over); :func:`clean_stale_temporaries` removes a killed run's
+  temporary files; :func:`write_summary` writes ``batch-summary.json`` and ``.csv``.
+
+Only the standard library is imported at module level, so worker processes start cheaply.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import hashlib
+import io
+import json
+import math
+import os
+import re
+import socket
+import sys
+import threading
+import time
+import traceback
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+from . import __version__
+from .errors import ArmtrackError, UsageError
+
+MANIFEST_FORMAT = "armtrack-batch-manifest"
+SUMMARY_FORMAT = "armtrack-batch-summary"
+LOCK_NAME = ".armtrack-batch.lock"
+SUMMARY_JSON = "batch-summary.json"
+SUMMARY_CSV = "batch-summary.csv"
+ANGLES_SUFFIX = ".angles.csv"
+SIDECAR_SUFFIX = ".angles.json"
+REPORT_SUFFIX = ".report"
+MANIFEST_SUFFIX = ".manifest.json"
+OPTICAL_SUFFIX = ".optical.csv"
+OPTICAL_VALID_SUFFIX = ".optical_extra.csv"  # with a 0/1 ``ref_ok`` column: rows to score
+OPTICAL_VALID_COLUMN = "ref_ok"
+STATUSES = ("ok", "skipped", "failed")
+# the temporary files of armtrack.io.atomic: ".<name>.<8 random chars>.tmp[.<suffix>]"
+_TMP_NAME = re.compile(r"^\..+\.[A-Za-z0-9_]{8}\.tmp(\.[A-Za-z0-9]+)?$")
+_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS",
+                "NUMBA_NUM_THREADS")
+_ANGLES = ("shoulder_flexion_deg", "shoulder_abduction_deg", "shoulder_rotation_deg",
+           "elbow_flexion_deg", "forearm_pronation_deg")  # = config.ANGLE_COLUMNS (no numpy)
+
+
+def default_jobs() -> int:
+    """The number of cores this process may use (its CPU affinity), at least 1."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+# --------------------------------------------------------------------------- planning
+
+
+@dataclass(frozen=True)
+class Job:
+    """One recording to process (picklable: it travels to worker processes and Dask workers).
+
+    key: the recording's path relative to INPUT_DIR, with "/" ("s01/walk.h5");
+    recording: its absolute path; out_stem: OUTPUT_DIR/<relative dir>/<NAME> (outputs are
+    ``out_stem + ".angles.csv"`` etc.); config_files: TOML files merged in order over the
+    defaults; optical / optical_valid: the optical CSV and its ref_ok file, or None;
+    size_bytes: of the recording (the largest go first).
+    """
+
+    key: str
+    recording: str
+    out_stem: str
+    config_files: tuple[str, ...] = ()
+    optical: str | None = None
+    optical_valid: str | None = None
+    force: bool = False
+    figures: bool = True
+    size_bytes: int = 0
+    argv: tuple[str, ...] = ()
+
+    @property
+    def angles_csv(self) -> Path:
+        return Path(self.out_stem + ANGLES_SUFFIX)
+
+    @property
+    def sidecar(self) -> Path:
+        return Path(self.out_stem + SIDECAR_SUFFIX)
+
+    @property
+    def report_dir(self) -> Path:
+        return Path(self.out_stem + REPORT_SUFFIX)
+
+    @property
+    def manifest(self) -> Path:
+        return Path(self.out_stem + MANIFEST_SUFFIX)
+
+    def outputs(self) -> list[Path]:
+        """The files a complete result consists of (the manifest aside)."""
+        out = [self.angles_csv, self.sidecar]
+        if self.optical is not None:
+            out.append(self.report_dir / "report.json")
+        return out
+
+
+def discover(input_dir: str | os.PathLike, exclude: str | os.PathLike | None = None
+             ) -> list[Path]:
+    """Every ``*.h5`` file below ``input_dir``, sorted by relative path.
+
+    Hidden files and folders (names starting with ".", such as temporary files) are skipped,
+    and so is the folder ``exclude`` (the output folder, when it lies inside the input).
+    Symbolic links to files are followed, links to folders are not.
+    """
+    root = Path(input_dir)
+    skip = Path(exclude).resolve() if exclude is not None else None
+    found = []
+    for folder, dirs, files in os.walk(root):
+        here = Path(folder)
+        dirs[:] = sorted(d for d in dirs if not d.startswith(".")
+                         and (skip is None or (here / d).resolve() != skip))
+        found += [here / f for f in files if f.endswith(".h5") and not f.startswith(".")]
+    return sorted(found, key=lambda p: p.relative_to(root).as_posix())
+
+
+def find_optical(recording: Path, relative: Path, optical_dir: Path | None
+                 ) -> tuple[Path | None, Path | None]:
+    """The optical CSV of a recording and its ref_ok file, or (None, None).
+
+    Candidates, first existing wins (NAME = the recording's name without ``.h5``):
+    with ``optical_dir``: ``<optical_dir>/<relative dir>/NAME.optical.csv``, then
+    ``.../NAME.csv``, then the same two directly in ``optical_dir``; always last:
+    ``NAME.optical.csv`` beside the recording. The ref_ok file is ``NAME.optical_extra.csv``
+    beside the optical CSV, used when its header has a ``ref_ok`` column.
+    """
+    name = recording.name[: -len(".h5")]
+    cands = []
+    if optical_dir is not None:
+        sub = optical_dir / relative.parent
+        cands += [sub / f"{name}{OPTICAL_SUFFIX}", sub / f"{name}.csv",
+                  optical_dir / f"{name}{OPTICAL_SUFFIX}", optical_dir / f"{name}.csv"]
+    cands.append(recording.with_name(f"{name}{OPTICAL_SUFFIX}"))
+    optical = next((c for c in cands if c.is_file()), None)
+    if optical is None:
+        return None, None
+    valid = optical.with_name(f"{name}{OPTICAL_VALID_SUFFIX}")
+    if valid.is_file() and valid != optical and _csv_has_column(valid, OPTICAL_VALID_COLUMN):
+        return optical, valid
+    return optical, None
+
+
+def _csv_has_column(path: Path, column: str) -> bool:
+    try:
+        with open(path, encoding="utf-8-sig", newline="") as fh:
+            header = next(csv.reader(fh), [])
+    except (OSError, UnicodeDecodeError, csv.Error):
+        return False
+    return column in [h.strip() for h in header]
+
+
+def plan_jobs(input_dir: str | os.PathLike, output_dir: str | os.PathLike, *,
+              config: str | os.PathLike | None = None,
+              optical_dir: str | os.PathLike | None = None, force: bool = False,
+              figures: bool = True, argv: Sequence[str] = ()) -> list[Job]:
+    """One :class:`Job` per recording below ``input_dir`` (see :func:`discover`).
+
+    config: the study's TOML; a ``NAME.toml`` beside a recording is merged over it for that
+    recording (keys it gives win). Outputs go to ``output_dir``/<relative dir>/NAME.*.
+    """
+    root = Path(input_dir).absolute()
+    out_root = Path(output_dir).absolute()
+    opt = Path(optical_dir).absolute() if optical_dir is not None else None
+    exclude = out_root if out_root.resolve() != root.resolve() else None
+    jobs = []
+    for rec in discover(root, exclude):
+        rel = rec.relative_to(root)
+        name = rec.name[: -len(".h5")]
+        layers = [str(Path(config).absolute())] if config is not None else []
+        own = rec.with_name(f"{name}.toml")
+        if own.is_file():
+            layers.append(str(own))
+        optical, valid = find_optical(rec, rel, opt)
+        try:
+            size = rec.stat().st_size
+        except OSError:
+            size = 0
+        jobs.append(Job(key=rel.as_posix(), recording=str(rec),
+                        out_stem=str(out_root / rel.parent / name), config_files=tuple(layers),
+                        optical=str(optical) if optical else None,
+                        optical_valid=str(valid) if valid else None, force=force,
+                        figures=figures, size_bytes=size, argv=tuple(argv)))
+    return jobs
+
+
+# --------------------------------------------------------------------------- one recording
+
+
+def _sha256(path: str | os.PathLike) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def config_hash(config_dict: dict[str, Any]) -> str:
+    """SHA-256 of the effective configuration (every key, canonical JSON)."""
+    text = json.dumps(config_dict, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def _fingerprint(job: Job, input_sha256: str, config_sha256: str) -> dict[str, Any]:
+    """What the outputs depend on; a manifest with the same values means 'up to date'."""
+    from .errors import InputError
+
+    def sha(path: str | None) -> str | None:
+        if path is None:
+            return None
+        try:
+            return _sha256(path)
+        except OSError as exc:
+            raise InputError(f"cannot read the file ({exc.strerror or exc})", path) from None
+
+    return {"armtrack_version": __version__, "input_sha256": input_sha256,
+            "config_sha256": config_sha256, "optical_sha256": sha(job.optical),
+            "optical_valid_sha256": sha(job.optical_valid),
+            "options": {"figures": job.figures if job.optical else None}}
+
+
+def read_manifest(path: str | os.PathLike) -> dict[str, Any] | None:
+    """The manifest JSON, or None if it is missing, unreadable or not a manifest."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            m = json.load(fh)
+    except (OSError, UnicodeDecodeError, ValueError):
+        return None
+    return m if isinstance(m, dict) and m.get("format") == MANIFEST_FORMAT else None
+
+
+def is_up_to_date(job: Job, manifest: dict[str, Any] | None, fingerprint: dict[str, Any]
+                  ) -> bool:
+    """True when ``manifest`` matches ``fingerprint`` and every output exists."""
+    if manifest is None:
+        return False
+    if any(manifest.get(k) != v for k, v in fingerprint.items()):
+        return False
+    return all(p.is_file() for p in job.outputs())
+
+
+def _row(job: Job, **values: Any) -> dict[str, Any]:
+    row = {"recording": job.key, "status": "failed", "error": "", "duration_s": None,
+           "n_samples": None, "run_time_s": None, "rmse_deg": None,
+           "angles_csv": str(job.angles_csv), "report": None}
+    row.update(values)
+    return row
+
+
+def run_job(job: Job) -> dict[str, Any]:
+    """Process one recording; never raises (a bad recording must not stop the batch).
+
+    Returns its summary row: recording, status ("ok", "skipped" = up to date, "failed"),
+    error (one line), duration_s (of the recording), n_samples, run_time_s (s spent in this
+    run), rmse_deg ({angle: deg} where compared), angles_csv, report.
+    """
+    t0 = time.perf_counter()
+    try:
+        row = _process(job)
+    except ArmtrackError as exc:
+        row = _row(job, error=" ".join(str(exc).split()), angles_csv=None)
+    except Exception as exc:  # a bug: report it in the row, go on with the others
+        row = _row(job, angles_csv=None, error=f"internal error ({type(exc).__name__}: "
+                              f"{' '.join(str(exc).split())[:300]}); please report it",
+                   traceback=traceback.format_exc())
+    row["run_time_s"] = time.perf_counter() - t0
+    return row
+
+
+def _process(job: Job) -> dict[str, Any]:
+    from .io.atomic import write_json
+    from .io.configfile import load_config_layers
+    from .io.opal import file_identity, open_recording
+    from .pipeline import track_to_files
+
+    cfg = load_config_layers(job.config_files)
+    identity = file_identity(job.recording)
+    fingerprint = _fingerprint(job, identity["sha256"], config_hash(cfg.to_dict()))
+    manifest = read_manifest(job.manifest)
+    if not job.force and is_up_to_date(job, manifest, fingerprint):
+        assert manifest is not None
+        return _row(job, status="skipped", duration_s=manifest.get("duration_s"),
+                    n_samples=manifest.get("n_samples"), rmse_deg=manifest.get("rmse_deg"),
+                    report=manifest.get("report"))
+    # from here on the old outputs no longer describe a finished result
+    with contextlib.suppress(FileNotFoundError):
+        job.manifest.unlink()
+    t_start = time.perf_counter()
+    with open_recording(job.recording, cfg.sensors.upper_arm.label, cfg.sensors.forearm.label,
+                        identity=identity) as stream:
+        res = track_to_files(stream, cfg, job.angles_csv, command="batch", started=t_start,
+                             argv=job.argv)
+    rmse = report = None
+    if job.optical is not None:
+        rmse = _compare(job, cfg)
+        report = str(job.report_dir / "report.json")
+    manifest = {"format": MANIFEST_FORMAT, "format_version": 1, **fingerprint,
+                "recording": job.key, "input": identity, "config_sources": list(job.config_files),
+                "optical": job.optical, "optical_valid": job.optical_valid,
+                "outputs": [os.path.relpath(p, job.manifest.parent) for p in job.outputs()],
+                "duration_s": res.duration_s, "n_samples": res.n_samples, "rmse_deg": rmse,
+                "report": report, "run_time_s": time.perf_counter() - t_start,
+                "finished": datetime.now().astimezone().isoformat(timespec="seconds")}
+    write_json(job.manifest, manifest)  # last: its presence marks a complete result
+    return _row(job, status="ok", duration_s=res.duration_s, n_samples=res.n_samples,
+                rmse_deg=rmse, report=report)
+
+
+def _compare(job: Job, cfg) -> dict[str, float | None]:
+    """The compare report of the angles with the optical CSV; {angle: RMSE deg or None}."""
+    from .cli.cmd_compare import write_report
+    from .compare import compare
+    from .io.csvfiles import read_angles_csv, read_flag_csv, read_optical_csv
+
+    assert job.optical is not None
+    inertial = read_angles_csv(job.angles_csv)
+    optical = read_optical_csv(job.optical)
+    valid = None
+    if job.optical_valid is not None:
+        valid = read_flag_csv(job.optical_valid, OPTICAL_VALID_COLUMN,
+                              optical["time_s"].to_numpy())
+    result = compare(inertial, optical, skip_s=cfg.calibration.duration_s, optical_valid=valid,
+                     sources={"angles": str(job.angles_csv), "optical": job.optical})
+    write_report(result, job.report_dir, figures=job.figures)
+    return {c: (None if not math.isfinite(m.rmse) else float(m.rmse))
+            for c, m in result.angles.items()}
+
+
+# --------------------------------------------------------------------------- running
+
+
+ResultFn = Callable[[dict[str, Any]], None]
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """Worker initializer: single-threaded maths, and exit when the batch process dies.
+
+    Linux delivers SIGKILL to the worker when its parent dies (prctl PR_SET_PDEATHSIG); a
+    watcher thread does the same anywhere, so a killed batch leaves no worker writing on.
+    """
+    for var in _THREAD_VARS:
+        os.environ.setdefault(var, "1")
+    with contextlib.suppress(Exception):
+        import ctypes
+        import signal
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGKILL))  # 1 = PR_SET_PDEATHSIG
+    if os.getppid() != parent_pid:  # the parent died before the prctl
+        os._exit(1)
+
+    def watch() -> None:
+        while True:
+            time.sleep(1.0)
+            if os.getppid() != parent_pid:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="armtrack-parent-watch", daemon=True).start()
+
+
+def _child_main(conn, job: Job, parent_pid: int) -> None:  # pragma: no cover - in a child
+    _die_with_parent(parent_pid)
+    conn.send(run_job(job))
+    conn.close()
+
+
+@contextlib.contextmanager
+def _single_threaded_children() -> Iterator[None]:
+    """Spawned workers inherit the environment: one BLAS/numba thread each (restored after)."""
+    saved = {v: os.environ.get(v) for v in _THREAD_VARS}
+    for v in _THREAD_VARS:
+        os.environ.setdefault(v, "1")
+    try:
+        yield
+    finally:
+        for v, old in saved.items():
+            if old is None:
+                os.environ.pop(v, None)
+            else:
+                os.environ[v] = old
+
+
+def _describe_exit(code: int | None) -> str:
+    if code is None:
+        return "did not exit"
+    if code < 0:
+        import signal
+
+        try:
+            name = signal.Signals(-code).name
+        except ValueError:
+            name = f"signal {-code}"
+        hint = " (out of memory?)" if -code == signal.SIGKILL else ""
+        return f"was killed by {name}{hint}"
+    return f"exited with code {code}"
+
+
+def _run_isolated(job: Job, ctx) -> dict[str, Any]:
+    """Run one job in its own process; a crash of that process becomes a failed row."""
+    t0 = time.perf_counter()
+    recv, send = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_child_main, args=(send, job, os.getpid()), daemon=True)
+    proc.start()
+    send.close()
+    row = None
+    try:
+        row = recv.recv()
+    except EOFError:
+        pass
+    finally:
+        proc.join()
+        recv.close()
+    if row is None:
+        row = _row(job, angles_csv=None,
+                   error=f"the worker process {_describe_exit(proc.exitcode)} while "
+                              "processing this recording", run_time_s=time.perf_counter() - t0)
+    return row
+
+
+def run_local(jobs: Sequence[Job], n_jobs: int, on_result: ResultFn) -> list[dict[str, Any]]:
+    """Run ``jobs`` in ``n_jobs`` worker processes; call ``on_result(row)`` as each ends.
+
+    The largest recordings go first (better balance). If a worker process dies (a crash,
+    the out-of-memory killer), the recordings not finished yet are run again one at a time,
+    each in its own process, so only the one that kills its process fails.
+    """
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    ctx = multiprocessing.get_context("spawn")
+    order = sorted(jobs, key=lambda j: (-j.size_bytes, j.key))
+    rows: list[dict[str, Any]] = []
+    unfinished: list[Job] = []
+    if not order:
+        return rows
+    with _single_threaded_children():
+        pool = ProcessPoolExecutor(max_workers=max(1, min(n_jobs, len(order))), mp_context=ctx,
+                                   initializer=_die_with_parent, initargs=(os.getpid(),))
+        try:
+            futures = {pool.submit(run_job, j): j for j in order}
+            for fut in as_completed(futures):
+                try:
+                    row = fut.result()
+                except BrokenProcessPool:
+                    unfinished.append(futures[fut])
+                    continue
+                rows.append(row)
+                on_result(row)
+        except BaseException:
+            _stop_pool(pool)
+            raise
+        pool.shutdown(wait=True)
+        for job in sorted(unfinished, key=lambda j: j.key):
+            row = _run_isolated(job, ctx)
+            rows.append(row)
+            on_result(row)
+    return rows
+
+
+def _stop_pool(pool) -> None:
+    """Cancel what has not started and stop the workers now (interrupt)."""
+    procs = list(getattr(pool, "_processes", {}).values())  # no public API for this
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        with contextlib.suppress(Exception):
+            p.terminate()
+
+
+def run_dask(jobs: Sequence[Job], scheduler: str, on_result: ResultFn
+             ) -> list[dict[str, Any]]:
+    """Run ``jobs`` on the Dask distributed cluster at ``scheduler`` (same rows as locally).
+
+    The workers must have armtrack installed and see the input and output folders at the
+    same paths. A task lost with its worker (Dask's KilledWorker) becomes a failed row.
+    """
+    try:
+        from distributed import Client, as_completed
+    except ImportError:
+        raise UsageError("--scheduler needs Dask distributed, an optional extra: "
+                         "pip install 'armtrack[dask]'") from None
+    try:
+        client = Client(scheduler)  # timeout: Dask's distributed.comm.timeouts.connect
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise UsageError(f"cannot connect to the Dask scheduler at {scheduler!r} "
+                         f"({' '.join(str(exc).split())[:200]}); check --scheduler") from None
+    rows: list[dict[str, Any]] = []
+    order = sorted(jobs, key=lambda j: (-j.size_bytes, j.key))
+    token = f"{os.getpid()}-{time.time_ns()}"
+    try:
+        futures = {client.submit(run_job, j, key=f"armtrack-batch-{token}-{i}", pure=False): j
+                   for i, j in enumerate(order)}
+        for fut in as_completed(list(futures)):
+            job = futures[fut]
+            try:
+                row = fut.result()
+            except Exception as exc:  # KilledWorker, CancelledError, a worker-side crash
+                why = " ".join(str(exc).split())[:200]
+                row = _row(job, angles_csv=None,
+                           error=f"the Dask task failed ({type(exc).__name__}: {why})")
+            rows.append(row)
+            on_result(row)
+    finally:
+        client.close()
+    return rows
+
+
+# --------------------------------------------------------------------------- lock
+
+
+class BatchLocked(ArmtrackError):
+    """Another batch run holds the output folder (exit code 1)."""
+
+    exit_code = 1
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    except (OverflowError, ValueError):
+        return False
+    return True
+
+
+@dataclass
+class BatchLock:
+    """An exclusive lock on an output folder: ``<folder>/.armtrack-batch.lock``.
+
+    The operating system's ``flock`` is the lock, so it is released the moment its holder
+    dies, even by SIGKILL; the file's content (JSON: pid, host, started, argv) says who
+    holds it. :meth:`acquire` raises :class:`BatchLocked` when a live run holds it and
+    returns the previous holder's record when it takes over a stale lock (None if there was
+    none). On a file system without ``flock`` the PID decides: the lock is stale when its
+    host is this one and its process is dead.
+    """
+
+    folder: Path
+    path: Path = field(init=False)
+    _fd: int | None = field(default=None, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self.folder = Path(self.folder)
+        self.path = self.folder / LOCK_NAME
+
+    def _read(self, fd: int) -> dict[str, Any] | None:
+        try:
+            os.lseek(fd, 0, os.SEEK_SET)
+            data = os.read(fd, 65536)
+            info = json.loads(data.decode("utf-8")) if data.strip() else None
+        except (OSError, ValueError):
+            return None
+        return info if isinstance(info, dict) else None
+
+    def _locked(self, info: dict[str, Any] | None) -> BatchLocked:
+        if info:
+            who = (f"pid {info.get('pid')} on {info.get('host')}, started "
+                   f"{info.get('started')}")
+            return BatchLocked(f"another armtrack batch is running on this output folder "
+                               f"({who}); it holds {self.path}: run again when it has "
+                               "finished", self.folder)
+        return BatchLocked(f"another armtrack batch holds {self.path}: run again when it has "
+                           "finished", self.folder)
+
+    def acquire(self) -> dict[str, Any] | None:
+        import fcntl
+
+        for _ in range(20):
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                info = self._read(fd)
+                os.close(fd)
+                raise self._locked(info) from None
+            except OSError:  # no flock here (some network file systems): the PID decides
+                info = self._read(fd)
+                if info and (info.get("host") != socket.gethostname()
+                             or _pid_alive(int(info.get("pid", -1)))):
+                    os.close(fd)
+                    raise self._locked(info) from None
+            try:  # the file may have been removed by its releasing holder meanwhile
+                same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
+            except FileNotFoundError:
+                same = False
+            if not same:
+                os.close(fd)
+                continue
+            previous = self._read(fd)
+            mine = {"pid": os.getpid(), "host": socket.gethostname(),
+                    "started": datetime.now().astimezone().isoformat(timespec="seconds"),
+                    "argv": list(sys.argv)}
+            os.ftruncate(fd, 0)
+            os.lseek(fd, 0, os.SEEK_SET)
+            os.write(fd, (json.dumps(mine) + "\n").encode("utf-8"))
+            os.fsync(fd)
+            self._fd = fd
+            return previous
+        raise BatchLocked(f"could not take the lock {self.path} (it keeps changing): is another "
+                          "batch starting? Run again", self.folder)
+
+    def release(self) -> None:
+        """Remove the lock file and release the lock (idempotent)."""
+        if self._fd is None:
+            return
+        with contextlib.suppress(OSError):
+            os.unlink(self.path)
+        with contextlib.suppress(OSError):
+            os.close(self._fd)
+        self._fd = None
+
+    def __enter__(self) -> BatchLock:
+        self.acquire()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+
+def clean_stale_temporaries(folder: str | os.PathLike) -> list[Path]:
+    """Remove the temporary files a killed run left below ``folder``; returns them.
+
+    Only names of :mod:`armtrack.io.atomic`'s form (``.<name>.<8 chars>.tmp[.<suffix>]``) are
+    touched. Call it only while holding the :class:`BatchLock` (a live run's temporary files
+    are in use).
+    """
+    removed = []
+    for here, _dirs, files in os.walk(folder):
+        for f in files:
+            if _TMP_NAME.match(f):
+                p = Path(here) / f
+                with contextlib.suppress(FileNotFoundError):
+                    p.unlink()
+                    removed.append(p)
+    return removed
+
+
+# --------------------------------------------------------------------------- summary
+
+
+SUMMARY_COLUMNS = ("recording", "status", "error", "duration_s", "n_samples", "run_time_s",
+                   *(f"rmse_{a}" for a in _ANGLES), "angles_csv", "report")
+
+
+def counts(rows: Iterable[dict[str, Any]]) -> dict[str, int]:
+    """{"ok": .., "skipped": .., "failed": .., "total": ..} (other statuses count as failed)."""
+    c = {s: 0 for s in STATUSES}
+    total = 0
+    for r in rows:
+        total += 1
+        c[r["status"] if r["status"] in c else "failed"] += 1
+    c["total"] = total
+    return c
+
+
+def _cell(v: Any, fmt: str = "{:.6g}") -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return fmt.format(v) if math.isfinite(v) else ""
+    return str(v)
+
+
+def write_summary(output_dir: str | os.PathLike, rows: Sequence[dict[str, Any]],
+                  meta: dict[str, Any]) -> tuple[Path, Path]:
+    """Write ``batch-summary.json`` (meta, counts and every row) and ``batch-summary.csv``
+    (one row per recording: :data:`SUMMARY_COLUMNS`, RMSE in deg), atomically."""
+    from .io.atomic import atomic_write, write_json
+
+    out = Path(output_dir)
+    ordered = sorted(rows, key=lambda r: r["recording"])
+    doc = {"format": SUMMARY_FORMAT, "format_version": 1, "armtrack_version": __version__,
+           **meta, "counts": counts(ordered),
+           "recordings": [{k: v for k, v in r.items() if k != "traceback"} for r in ordered]}
+    write_json(out / SUMMARY_JSON, doc)
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(SUMMARY_COLUMNS)
+    for r in ordered:
+        rmse = r.get("rmse_deg") or {}
+        w.writerow([r["recording"], r["status"], r.get("error", ""),
+                    _cell(r.get("duration_s"), "{:.3f}"), _cell(r.get("n_samples")),
+                    _cell(r.get("run_time_s"), "{:.3f}"),
+                    *(_cell(rmse.get(a)) for a in _ANGLES),
+                    _cell(r.get("angles_csv")),
+                    _cell(r.get("report"))])
+    with atomic_write(out / SUMMARY_CSV, "w", encoding="utf-8", newline="") as fh:
+        fh.write(buf.getvalue())
+    return out / SUMMARY_JSON, out / SUMMARY_CSV

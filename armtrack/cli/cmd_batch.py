@@ -1,0 +1,249 @@
+"""armtrack batch INPUT_DIR -o OUTPUT_DIR [-c CONFIG] [--jobs N] [--optical-dir DIR] [--force]
+
+See ``docs/batch.md``; the machinery is :mod:`armtrack.batch`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import sys
+import time
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import click
+
+from .. import __version__
+from ..errors import UsageError
+from .common import config_option
+
+_SHORT = {"shoulder_flexion_deg": "flex", "shoulder_abduction_deg": "abd",
+          "shoulder_rotation_deg": "rot", "elbow_flexion_deg": "elbow",
+          "forearm_pronation_deg": "pron"}
+
+
+def _now() -> str:
+    return datetime.now().astimezone().isoformat(timespec="seconds")
+
+
+def _describe(row: dict[str, Any]) -> str:
+    """The rest of a recording's log line, after its status and name."""
+    if row["status"] == "failed":
+        return f": {row.get('error') or 'failed'}"
+    parts = []
+    if row.get("duration_s") is not None:
+        parts.append(f"{row['duration_s']:.1f} s recording")
+    if row["status"] == "skipped":
+        parts.append("up to date")
+    else:
+        parts.append(f"done in {row['run_time_s']:.1f} s")
+    rmse = row.get("rmse_deg")
+    if rmse:
+        shown = ", ".join(f"{_SHORT.get(k, k)} {v:.1f}" for k, v in rmse.items()
+                          if v is not None)
+        parts.append(f"RMSE deg: {shown}")
+    return "  (" + "; ".join(parts) + ")"
+
+
+class _Reporter:
+    """Progress: a rich bar on a terminal; otherwise (cron) one time-stamped line per event."""
+
+    def __init__(self, total: int, terminal: bool):
+        self.total = total
+        self.done = 0
+        self.terminal = terminal
+        self._progress = None
+        self._task = None
+        if terminal:
+            from rich.console import Console
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
+            self._progress = Progress(TextColumn("{task.description}"), BarColumn(),
+                                      MofNCompleteColumn(), TimeElapsedColumn(),
+                                      TimeRemainingColumn(), console=Console(stderr=True))
+            self._progress.start()
+            self._task = self._progress.add_task("recordings", total=total)
+
+    def line(self, text: str) -> None:
+        if self._progress is not None:
+            self._progress.console.print(text, highlight=False, markup=False)
+        else:
+            click.echo(f"{_now()} {text}")
+
+    def result(self, row: dict[str, Any]) -> None:
+        self.done += 1
+        width = len(str(self.total))
+        status = {"ok": "ok", "skipped": "skipped", "failed": "FAILED"}.get(row["status"],
+                                                                           row["status"])
+        text = f"[{self.done:>{width}}/{self.total}] {status:<7} {row['recording']}" \
+               f"{_describe(row)}"
+        if self._progress is not None:
+            if row["status"] == "failed":
+                self._progress.console.print(text, highlight=False, markup=False)
+            self._progress.update(self._task, advance=1, description=row["recording"][-40:])
+        else:
+            click.echo(f"{_now()} {text}")
+
+    def close(self) -> None:
+        if self._progress is not None:
+            self._progress.stop()
+            self._progress = None
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """SIGTERM (a cron timeout, kill) ends the run like Ctrl-C: summary written, lock freed."""
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+    try:
+        old = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+@click.command()
+@click.argument("input_dir", type=click.Path(path_type=Path), metavar="INPUT_DIR")
+@click.option("-o", "--output", "output_dir", type=click.Path(path_type=Path), default=None,
+              metavar="OUTPUT_DIR",
+              help="Folder for the outputs, mirroring INPUT_DIR's folders (required).")
+@config_option
+@click.option("-j", "--jobs", type=int, default=None, metavar="N",
+              help="Recordings processed in parallel, each in its own worker process "
+                   "[default: the number of cores].")
+@click.option("--optical-dir", type=click.Path(path_type=Path), default=None, metavar="DIR",
+              help="Where optical reference CSVs are (DIR/<sub folder>/NAME.optical.csv or "
+                   "NAME.csv, or directly in DIR); NAME.optical.csv beside a recording is "
+                   "always used.")
+@click.option("--force", is_flag=True, help="Redo every recording, even if up to date.")
+@click.option("--scheduler", default=None, metavar="ADDRESS",
+              help="Run on this Dask distributed scheduler (tcp://host:8786) instead of local "
+                   "worker processes; needs armtrack[dask] (--jobs is then ignored).")
+@click.option("--no-figures", is_flag=True,
+              help="Compare reports without the PNG figures (faster).")
+@click.option("--progress/--no-progress", default=None,
+              help="Progress bar [default: when stderr is a terminal; else log lines].")
+def command(input_dir: Path, output_dir: Path | None, config_path: Path | None,
+            jobs: int | None, optical_dir: Path | None, force: bool, scheduler: str | None,
+            no_figures: bool, progress: bool | None) -> None:
+    """Track every *.h5 recording below INPUT_DIR into OUTPUT_DIR, safe to rerun (cron).
+
+    Per recording: NAME.angles.csv, NAME.angles.json and, where an optical CSV of the same
+    name exists, the compare report NAME.report/ (plus NAME.manifest.json, which marks a
+    finished result). A NAME.toml beside a recording is merged over -c for it. Recordings
+    whose outputs are up to date (same input content, effective config and armtrack version)
+    are skipped. Writes batch-summary.json and .csv. Exit code 0: all recordings succeeded;
+    1: some failed, or another batch runs on OUTPUT_DIR; 2: bad usage.
+    """
+    from .. import batch
+
+    t0 = time.perf_counter()
+    started = _now()
+    if output_dir is None:
+        raise UsageError("give the output folder with -o OUTPUT_DIR")
+    if not input_dir.exists():
+        raise UsageError(f"input folder {input_dir} not found; expected a folder of .h5 "
+                         "recordings")
+    if not input_dir.is_dir():
+        raise UsageError(f"{input_dir} is a file; expected a folder of .h5 recordings")
+    if output_dir.exists() and not output_dir.is_dir():
+        raise UsageError(f"{output_dir} is a file; expected an output folder")
+    if optical_dir is not None and not optical_dir.is_dir():
+        raise UsageError(f"--optical-dir {optical_dir} is not a folder")
+    if jobs is not None and jobs < 1:
+        raise UsageError(f"--jobs must be at least 1, got {jobs}")
+    if config_path is not None:
+        from ..io.configfile import load_config
+
+        load_config(config_path)  # a bad study config is bad usage (exit 2), not N failures
+    n_jobs = jobs if jobs is not None else batch.default_jobs()
+    try:
+        output_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"cannot create the output folder {output_dir} "
+                         f"({exc.strerror or exc})") from None
+
+    terminal = sys.stderr.isatty() if progress is None else progress
+    lock = batch.BatchLock(output_dir)
+    try:
+        stale = lock.acquire()  # BatchLocked: exit 1
+    except OSError as exc:
+        raise UsageError(f"cannot create the lock file {lock.path} ({exc.strerror or exc}); "
+                         "is the output folder writable?") from None
+    rows: list[dict[str, Any]] = []
+    reporter: _Reporter | None = None
+    interrupted = False
+    try:
+        def log(text: str) -> None:
+            click.echo(f"{_now()} {text}", err=terminal)
+
+        if stale:
+            log(f"warning: took over the stale lock of pid {stale.get('pid')} on "
+                f"{stale.get('host')} (started {stale.get('started')}): that run did not "
+                "finish; its unfinished recordings are redone")
+        removed = batch.clean_stale_temporaries(output_dir)
+        if removed:
+            log(f"removed {len(removed)} temporary file(s) left by an interrupted run")
+        job_list = batch.plan_jobs(input_dir, output_dir, config=config_path,
+                                   optical_dir=optical_dir, force=force,
+                                   figures=not no_figures, argv=sys.argv)
+        where = f"Dask scheduler {scheduler}" if scheduler else f"{n_jobs} worker process(es)"
+        log(f"armtrack batch {__version__}: {len(job_list)} recording(s) in {input_dir} -> "
+            f"{output_dir}, {where}")
+        if not job_list:
+            log(f"warning: no *.h5 recordings found below {input_dir}")
+        reporter = _Reporter(len(job_list), terminal)
+        try:
+            with _sigterm_as_interrupt():
+                if scheduler:
+                    batch.run_dask(job_list, scheduler, _collect(rows, reporter))
+                else:
+                    batch.run_local(job_list, n_jobs, _collect(rows, reporter))
+        except KeyboardInterrupt:
+            interrupted = True
+            done = {r["recording"] for r in rows}
+            rows += [{"recording": j.key, "status": "failed", "error": "not run: the batch "
+                      "was interrupted", "duration_s": None, "n_samples": None,
+                      "run_time_s": None, "rmse_deg": None, "angles_csv": None,
+                      "report": None} for j in job_list if j.key not in done]
+        finally:
+            reporter.close()
+        batch.clean_stale_temporaries(output_dir)  # of workers stopped by a crashed one
+        meta = {"input_dir": str(input_dir.absolute()), "output_dir": str(output_dir.absolute()),
+                "config": str(config_path) if config_path else None,
+                "optical_dir": str(optical_dir) if optical_dir else None, "force": force,
+                "jobs": None if scheduler else n_jobs, "scheduler": scheduler,
+                "started": started, "finished": _now(),
+                "wall_time_s": time.perf_counter() - t0, "interrupted": interrupted}
+        _, csv_path = batch.write_summary(output_dir, rows, meta)
+        c = batch.counts(rows)
+        final = (f"batch {'interrupted' if interrupted else 'finished'}: {c['ok']} ok, "
+                 f"{c['skipped']} skipped (up to date), {c['failed']} failed, of {c['total']} "
+                 f"recording(s), in {time.perf_counter() - t0:.1f} s; summary {csv_path}")
+        click.echo(f"{_now()} {final}")
+    finally:
+        lock.release()
+    if interrupted:
+        sys.exit(130)
+    if batch.counts(rows)["failed"]:
+        sys.exit(1)
+
+
+def _collect(rows: list[dict[str, Any]], reporter: _Reporter):
+    def on_result(row: dict[str, Any]) -> None:
+        rows.append(row)
+        reporter.result(row)
+    return on_result

@@ -1,0 +1,347 @@
+"""``armtrack batch``: summary and exit codes, skip logic, lock, kill and resume, Dask."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from _recordings import make_recording
+from click.testing import CliRunner
+
+from armtrack import batch
+from armtrack.cli import main
+from armtrack.config import ANGLE_COLUMNS
+from armtrack.errors import ConfigError
+from armtrack.io.configfile import load_config_layers
+
+ENV = {"NO_COLOR": "1", "COLUMNS": "120"}
+STAMP = r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d[+-]\d\d:\d\d"  # the log lines' time stamps
+
+
+def run(*args: str):
+    return CliRunner().invoke(main, ["batch", *map(str, args)], env=ENV)
+
+
+def summary(out: Path) -> dict:
+    return json.loads((out / batch.SUMMARY_JSON).read_text())
+
+
+def statuses(out: Path) -> dict[str, str]:
+    return {r["recording"]: r["status"] for r in summary(out)["recordings"]}
+
+
+def mtimes(out: Path, pattern: str = "*.angles.csv") -> dict[str, int]:
+    return {p.relative_to(out).as_posix(): p.stat().st_mtime_ns for p in out.rglob(pattern)}
+
+
+@pytest.fixture
+def study(tmp_path) -> Path:
+    """s01/a.h5 (with an optical CSV), s01/b.h5 (with its own b.toml: longer arm),
+    s02/c.h5, and s02/broken.h5 (NaN in a gyroscope)."""
+    src = tmp_path / "study"
+    (src / "s01").mkdir(parents=True)
+    (src / "s02").mkdir()
+    make_recording(src / "s01" / "a.h5", 20.0, seed=1, optical=True)
+    make_recording(src / "s01" / "b.h5", 15.0, seed=2)
+    (src / "s01" / "b.toml").write_text("[arm]\nupper_arm_length = 0.32\n")
+    make_recording(src / "s02" / "c.h5", 10.0, seed=3)
+    bad = make_recording(src / "s02" / "broken.h5", 10.0, seed=4)
+    with h5py.File(bad, "r+") as f:
+        g = f["Sensors/XI-000101/Gyroscope"][()]
+        g[200:230] = np.nan
+        del f["Sensors/XI-000101/Gyroscope"]
+        f["Sensors/XI-000101/Gyroscope"] = g
+    (src / ".hidden.h5").write_text("skipped: hidden")
+    return src
+
+
+def test_batch_summary_rerun_and_changed_inputs(tmp_path, study):
+    out = tmp_path / "out"
+    r = run(study, "-o", out, "--jobs", "2", "--no-figures")
+    assert r.exit_code == 1, r.output + r.stderr  # one recording failed
+    s = summary(out)
+    assert s["counts"] == {"ok": 3, "skipped": 0, "failed": 1, "total": 4}
+    rows = {x["recording"]: x for x in s["recordings"]}
+    assert list(rows) == ["s01/a.h5", "s01/b.h5", "s02/broken.h5", "s02/c.h5"]
+    assert rows["s02/broken.h5"]["error"].startswith(
+        f"{study / 's02' / 'broken.h5'}: sensor 'Right Upper Arm' (XI-000101): "
+        "/Sensors/XI-000101/Gyroscope has 30 NaN/inf sample(s), first at sample 200")
+    assert [rows[k]["duration_s"] for k in ("s01/a.h5", "s01/b.h5", "s02/c.h5")] == \
+        pytest.approx([20.0, 15.0, 10.0], abs=1e-6)  # n * dt, dt from the µs stamps
+    assert rows["s01/a.h5"]["n_samples"] == 2560 and rows["s01/a.h5"]["run_time_s"] > 0
+    # the compared recording: RMSE per angle against the true angles (60 Hz "optical")
+    rmse = rows["s01/a.h5"]["rmse_deg"]
+    assert set(rmse) == set(ANGLE_COLUMNS)
+    assert all(0.03 < v < 1.0 for v in rmse.values()), rmse  # deg; measured 0.11-0.17
+    assert rows["s01/b.h5"]["rmse_deg"] is None
+    report = json.loads((out / "s01" / "a.report" / "report.json").read_text())
+    assert report["angles"]["elbow_flexion_deg"]["rmse"] == pytest.approx(
+        rmse["elbow_flexion_deg"], rel=1e-12)
+    # outputs mirrored; b.toml was merged for b only
+    for stem in ("s01/a", "s01/b", "s02/c"):
+        for suffix in (".angles.csv", ".angles.json", ".manifest.json"):
+            assert (out / f"{stem}{suffix}").is_file()
+    assert not list(out.rglob("broken.*"))
+    b_side = json.loads((out / "s01" / "b.angles.json").read_text())
+    assert b_side["config"]["arm"]["upper_arm_length"] == 0.32
+    assert b_side["config_source"] == str(study / "s01" / "b.toml")
+    assert json.loads((out / "s02" / "c.angles.json").read_text())["config"]["arm"][
+        "upper_arm_length"] == 0.30
+    # the CSV summary: one row per recording, RMSE columns filled where compared
+    with open(out / batch.SUMMARY_CSV, newline="") as fh:
+        table = list(csv.DictReader(fh))
+    assert [t["status"] for t in table] == ["ok", "ok", "failed", "ok"]
+    assert float(table[0]["rmse_elbow_flexion_deg"]) == pytest.approx(
+        rmse["elbow_flexion_deg"], rel=1e-5)  # written with 6 significant digits
+    assert table[1]["rmse_elbow_flexion_deg"] == "" and table[2]["error"]
+    # cron log: a start line, one time-stamped line per recording, a final line with counts
+    lines = r.output.splitlines()
+    per = [x for x in lines if re.match(STAMP + r" \[\d/4\] ", x)]
+    assert len(per) == 4 and sum(" FAILED  s02/broken.h5: " in x for x in per) == 1
+    assert re.match(STAMP + r" batch finished: 3 ok, 0 skipped \(up to date\), 1 failed, of 4 "
+                    r"recording\(s\), in [\d.]+ s; summary ", lines[-1])
+
+    before = mtimes(out, "*.*.json") | mtimes(out)
+    r = run(study, "-o", out, "--jobs", "2", "--no-figures")  # again: nothing recomputed
+    assert r.exit_code == 1
+    assert statuses(out) == {"s01/a.h5": "skipped", "s01/b.h5": "skipped",
+                             "s02/broken.h5": "failed", "s02/c.h5": "skipped"}
+    assert mtimes(out, "*.*.json") | mtimes(out) == before  # not one output rewritten
+    assert summary(out)["recordings"][0]["rmse_deg"] == rmse  # kept from the manifest
+
+    os.utime(study / "s02" / "c.h5")  # a new mtime, the same content: still up to date
+    r = run(study, "-o", out, "--jobs", "2", "--no-figures", "--progress")  # the bar's form
+    assert statuses(out)["s02/c.h5"] == "skipped"
+    assert not re.search(r"\[\d/4\] skipped", r.output)  # no per-recording log lines
+    assert re.search(r"\[\d/4\] FAILED  s02/broken\.h5: ", r.stderr)  # shown above the bar
+    assert "4/4" in r.stderr  # the bar, on stderr
+    assert "batch finished: 0 ok, 3 skipped (up to date), 1 failed" in r.output
+
+    make_recording(study / "s02" / "c.h5", 10.0, seed=33)  # new content
+    (study / "s01" / "b.toml").write_text("[arm]\nupper_arm_length = 0.33\n")  # new config
+    r = run(study, "-o", out, "--jobs", "2", "--no-figures")
+    assert statuses(out) == {"s01/a.h5": "skipped", "s01/b.h5": "ok",
+                             "s02/broken.h5": "failed", "s02/c.h5": "ok"}
+    after = mtimes(out)
+    assert after["s01/a.angles.csv"] == before["s01/a.angles.csv"]
+    assert after["s02/c.angles.csv"] != before["s02/c.angles.csv"]
+    assert after["s01/b.angles.csv"] != before["s01/b.angles.csv"]
+
+    (study / "s02" / "broken.h5").unlink()
+    r = run(study, "-o", out, "--jobs", "1", "--force")  # figures: a changed option, too
+    assert r.exit_code == 0, r.output + r.stderr  # all succeeded
+    assert set(statuses(out).values()) == {"ok"}
+    assert (out / "s01" / "a.report" / "elbow_flexion_deg.png").is_file()
+
+
+def test_kill_mid_run_leaves_complete_files_and_rerun_finishes(tmp_path):
+    src = tmp_path / "in"
+    src.mkdir()
+    n_rec, seconds = 5, 90.0
+    for i in range(n_rec):
+        make_recording(src / f"r{i}.h5", seconds, seed=10 + i)
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "armtrack", "batch", str(src), "-o", str(out),
+           "--jobs", "1"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    deadline = time.monotonic() + 120
+    while not list(out.rglob("*.manifest.json")):
+        assert proc.poll() is None, "the batch ended before it could be killed"
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    os.kill(proc.pid, signal.SIGKILL)  # the batch process only: its workers must follow
+    proc.wait()
+    deadline = time.monotonic() + 15
+    while True:  # wait until no process of the run's session is left
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            break
+        if time.monotonic() > deadline:
+            os.killpg(proc.pid, signal.SIGKILL)
+            pytest.fail("a worker process outlived the killed batch")
+        time.sleep(0.05)
+    finished = {p.name.split(".")[0] for p in out.glob("*.manifest.json")}
+    assert 1 <= len(finished) < n_rec
+    rows = int(seconds * 128) + 1  # header + one row per sample
+    for p in out.glob("*.angles.csv"):  # whatever exists is complete
+        text = p.read_text()
+        assert text.endswith("\n") and text.count("\n") == rows, p
+    for p in out.glob("*.json"):
+        json.loads(p.read_text())  # parses: complete
+    leftovers = [p.name for p in out.iterdir() if p.name.startswith(".")]
+    assert all(batch._TMP_NAME.match(n) or n == batch.LOCK_NAME for n in leftovers), leftovers
+
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "took over the stale lock of pid " + str(proc.pid) in r.stdout
+    st = statuses(out)
+    assert {k[:-3] for k, v in st.items() if v == "skipped"} == finished  # not redone
+    assert {k[:-3] for k, v in st.items() if v == "ok"} == {f"r{i}" for i in range(n_rec)} \
+        - finished
+    assert not [p for p in out.rglob(".*")]  # temporaries cleaned, lock released
+    for p in out.glob("*.angles.csv"):
+        assert p.read_text().count("\n") == rows
+
+
+def test_lock_refuses_a_second_run_and_stale_lock_is_taken_over(tmp_path):
+    src = tmp_path / "in"
+    src.mkdir()
+    make_recording(src / "r.h5", 6.0, seed=1)
+    out = tmp_path / "out"
+    out.mkdir()
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time\nfrom armtrack.batch import BatchLock\n"
+         "BatchLock(sys.argv[1]).acquire()\nprint('locked', flush=True)\ntime.sleep(120)\n",
+         str(out)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        r = run(src, "-o", out)
+        assert r.exit_code == 1
+        assert r.stderr.splitlines() == [
+            f"armtrack: error: {out}: another armtrack batch is running on this output folder "
+            f"(pid {holder.pid} on {socket.gethostname()}, started "
+            + json.loads((out / batch.LOCK_NAME).read_text())["started"]
+            + f"); it holds {out / batch.LOCK_NAME}: run again when it has finished"]
+        assert not (out / batch.SUMMARY_JSON).exists()  # the second run did nothing
+    finally:
+        holder.kill()  # like a crash: the lock file stays, its flock goes
+        holder.wait()
+    stale = out / ".r.angles.csv.abcd1234.tmp"  # a temporary a killed run left behind
+    stale.write_text("partial")
+    keep = out / ".notes"  # not a temporary of ours: left alone
+    keep.write_text("mine")
+    r = run(src, "-o", out)
+    assert r.exit_code == 0, r.output + r.stderr
+    assert f"took over the stale lock of pid {holder.pid} on {socket.gethostname()}" in r.output
+    assert "removed 1 temporary file(s) left by an interrupted run" in r.output
+    assert not stale.exists() and keep.exists() and not (out / batch.LOCK_NAME).exists()
+
+
+def test_dask_cluster_gives_the_same_outputs(tmp_path, study):
+    distributed = pytest.importorskip("distributed")
+    (study / "s02" / "broken.h5").unlink()
+    local = tmp_path / "local"
+    assert run(study, "-o", local, "--jobs", "1", "--no-figures").exit_code == 0
+    out = tmp_path / "dask"
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as cluster:
+        r = run(study, "-o", out, "--scheduler", cluster.scheduler_address, "--no-figures")
+        assert r.exit_code == 0, r.output + r.stderr
+        assert f"Dask scheduler {cluster.scheduler_address}" in r.output
+        assert set(statuses(out).values()) == {"ok"}
+        for p in local.rglob("*.angles.csv"):  # the same computation, the same bytes
+            assert (out / p.relative_to(local)).read_bytes() == p.read_bytes()
+        rmse_local = summary(local)["recordings"][0]["rmse_deg"]
+        assert summary(out)["recordings"][0]["rmse_deg"] == rmse_local
+        assert summary(out)["scheduler"] == cluster.scheduler_address
+        r = run(study, "-o", out, "--scheduler", cluster.scheduler_address, "--no-figures")
+        assert set(statuses(out).values()) == {"skipped"}  # the same skip logic
+    import dask
+
+    with dask.config.set({"distributed.comm.timeouts.connect": "1s"}):
+        r = run(study, "-o", out, "--scheduler", "tcp://127.0.0.1:1")  # nobody listens there
+    assert r.exit_code == 2 and r.stderr.startswith("armtrack: error: cannot connect to the "
+                                                    "Dask scheduler at 'tcp://127.0.0.1:1'")
+
+
+@pytest.mark.parametrize("args, message", [
+    (["{src}"], "give the output folder with -o OUTPUT_DIR"),
+    (["{src}/nope", "-o", "{out}"], "input folder {src}/nope not found"),
+    (["{src}", "-o", "{out}", "--jobs", "0"], "--jobs must be at least 1, got 0"),
+    (["{src}", "-o", "{out}", "-c", "{src}/bad.toml"], "{src}/bad.toml: unknown key 'arm.size'"),
+    (["{src}", "-o", "{src}/r.h5"], "{src}/r.h5 is a file; expected an output folder"),
+])
+def test_bad_usage_exits_2_with_one_line(tmp_path, args, message):
+    src = tmp_path / "in"
+    src.mkdir()
+    make_recording(src / "r.h5", 4.0, seed=1)
+    (src / "bad.toml").write_text("[arm]\nsize = 3\n")
+    fill = {"src": str(src), "out": str(tmp_path / "out")}
+    r = run(*(a.format(**fill) for a in args))
+    assert r.exit_code == 2
+    lines = r.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"armtrack: error: {message.format(**fill)}")
+    assert not (tmp_path / "out").exists()
+
+
+def test_discovery_optical_lookup_and_config_layers(tmp_path):
+    src = tmp_path / "in"
+    (src / "s1").mkdir(parents=True)
+    (src / ".snap").mkdir()
+    for rel in ("s1/x.h5", "s1/y.h5", "z.h5", ".snap/old.h5", "s1/.x.h5.abcd1234.tmp.h5"):
+        (src / rel).write_bytes(b"")
+    out = src / "out"  # the output folder inside the input: never searched
+    out.mkdir()
+    (out / "w.h5").write_bytes(b"")
+    assert [p.relative_to(src).as_posix() for p in batch.discover(src, out)] == \
+        ["s1/x.h5", "s1/y.h5", "z.h5"]
+    opt = tmp_path / "optical"
+    (opt / "s1").mkdir(parents=True)
+    (opt / "s1" / "x.csv").write_text("time_s,elbow_flexion_deg\n")
+    (opt / "y.optical.csv").write_text("time_s,elbow_flexion_deg\n")
+    (opt / "y.optical_extra.csv").write_text("time_s,ref_ok\n")
+    (src / "z.optical.csv").write_text("time_s,elbow_flexion_deg\n")
+    (src / "z.optical_extra.csv").write_text("time_s,other\n")  # no ref_ok: not used
+    (src / "s1" / "y.toml").write_text("[arm]\nforearm_length = 0.25\n")
+    study = tmp_path / "study.toml"
+    study.write_text("[arm]\nforearm_length = 0.27\nupper_arm_length = 0.31\n")
+    jobs = {j.key: j for j in batch.plan_jobs(src, out, config=study, optical_dir=opt)}
+    assert set(jobs) == {"s1/x.h5", "s1/y.h5", "z.h5"}
+    assert jobs["s1/x.h5"].optical == str(opt / "s1" / "x.csv")  # mirrored folder, NAME.csv
+    assert (jobs["s1/y.h5"].optical, jobs["s1/y.h5"].optical_valid) == (
+        str(opt / "y.optical.csv"), str(opt / "y.optical_extra.csv"))  # flat, with ref_ok
+    assert (jobs["z.h5"].optical, jobs["z.h5"].optical_valid) == (str(src / "z.optical.csv"),
+                                                                  None)  # beside it
+    assert jobs["s1/y.h5"].config_files == (str(study), str(src / "s1" / "y.toml"))
+    assert jobs["s1/x.h5"].out_stem == str(out / "s1" / "x")
+    cfg = load_config_layers(jobs["s1/y.h5"].config_files)
+    assert (cfg.arm.forearm_length, cfg.arm.upper_arm_length) == (0.25, 0.31)  # y.toml wins
+    assert cfg.source == f"{study} + {src / 's1' / 'y.toml'}"
+    (src / "s1" / "y.toml").write_text("[filter]\nalpha = 2.0\n")
+    with pytest.raises(ConfigError, match=re.escape(str(src / "s1" / "y.toml")) + r": "
+                       r"'filter\.alpha' must be between 0\.0 and 1\.0"):
+        load_config_layers(jobs["s1/y.h5"].config_files)  # the error names the file
+
+
+@dataclass(frozen=True)
+class CrashingJob(batch.Job):
+    """A job that kills its worker process (as a segfault or the OOM killer would)."""
+
+    @property
+    def manifest(self) -> Path:  # run_job reads it early on
+        os._exit(9)
+
+
+def test_a_recording_that_kills_its_worker_fails_alone(tmp_path):
+    src = tmp_path / "in"
+    src.mkdir()
+    for name in ("a", "b", "c"):
+        make_recording(src / f"{name}.h5", 5.0, seed=ord(name))
+    jobs = batch.plan_jobs(src, tmp_path / "out")
+    jobs[1] = CrashingJob(**{f.name: getattr(jobs[1], f.name) for f in fields(batch.Job)})
+    rows = batch.run_local(jobs, 2, lambda row: None)
+    by = {r["recording"]: r for r in rows}
+    assert sorted(by) == ["a.h5", "b.h5", "c.h5"]
+    assert by["b.h5"]["status"] == "failed"
+    assert by["b.h5"]["error"] == ("the worker process exited with code 9 while processing "
+                                   "this recording")
+    assert by["a.h5"]["status"] == by["c.h5"]["status"] == "ok"  # the others are not harmed
+    assert (tmp_path / "out" / "c.manifest.json").is_file()
+
+
+def test_summary_angle_names_match_the_contract():
+    assert batch._ANGLES == ANGLE_COLUMNS  # armtrack.batch avoids importing numpy
