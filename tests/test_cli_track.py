@@ -122,3 +122,19 @@ def test_debug_shows_traceback(tmp_path):
     r = CliRunner().invoke(main, ["--debug", "track", str(tmp_path / "nope.h5")], env=ENV)
     assert r.exit_code == 2
     assert "Traceback" in r.stderr
+
+
+def test_smooth_option_equals_the_library_smoother(tmp_path):
+    from armtrack.io.configfile import load_config
+    from armtrack.io.opal import read_recording
+    from armtrack.tracker import track_recording
+
+    out = tmp_path / "s.csv"
+    r = run("track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", out, "--smooth")
+    assert r.exit_code == 0, r.output
+    cfg = load_config(f"{SAMPLE}.toml")
+    rec = read_recording(f"{SAMPLE}.h5", cfg.sensors.upper_arm.label, cfg.sensors.forearm.label)
+    ref = track_recording(rec, cfg, smooth=True)
+    got = pd.read_csv(out)[list(ANGLE_COLUMNS)].to_numpy()
+    np.testing.assert_allclose(got, ref.angles_deg, atol=1e-6)  # the CSV's 6 decimals
+    assert json.loads(out.with_suffix(".json").read_text())["stats"]["smoothed"] is True

@@ -33,11 +33,14 @@ from .common import (
               show_default=True,
               help="Measurement model: compiled kernel (fast) or Pinocchio per sigma point "
                    "(reference, ~30x slower).")
+@click.option("--smooth", is_flag=True,
+              help="Offline: a Rauch-Tung-Striebel smoother behind the filter (more "
+                   "accurate, ~2x the time, memory still bounded).")
 @click.option("--progress/--no-progress", default=None,
               help="Progress bar (default: only when stderr is a terminal).")
 def command(recording: Path, config_path: Path | None, calibration_path: Path | None,
             output: Path | None, initial_pose: str | None, initial_pose_from: Path | None,
-            engine: str, progress: bool | None) -> None:
+            engine: str, smooth: bool, progress: bool | None) -> None:
     """Track shoulder and elbow angles of RECORDING with the unscented Kalman filter.
 
     Writes the contract's CSV (time_s, five angles in degrees, one-sigma columns
@@ -63,6 +66,7 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
             res = track_to_files(stream, cfg, out, calibration=cal,
                                  calibration_source=str(calibration_path) if calibration_path
                                  else None, initial_pose_deg=pose, engine=engine,
+                                 smooth=smooth,
                                  progress=cb, started=t_start)
     elapsed = time.perf_counter() - t_start
     dur = res.duration_s
