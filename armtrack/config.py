@@ -10,8 +10,8 @@ Keys beyond the contract (all optional, documented in the README):
 ``[arm]``: ``elbow_axis``, ``pronation_axis``;
 ``[filter]``: ``initial_angle_sd_deg``, ``initial_rate_sd_deg_s``,
 ``initial_accel_sd_deg_s2``, ``gate_sigma``, ``gyro_bias_states``, ``bias_walk_var``,
-``initial_bias_sd_deg_s``, ``mounting_states``, ``mounting_sd_deg``, ``rom_limits``, ``rom_min_deg``,
-``rom_max_deg``, ``rest_detection``,
+``initial_bias_sd_deg_s``, ``mounting_states``, ``mounting_sd_deg``, ``rom_limits``,
+``rom_min_deg``, ``rom_max_deg``, ``rest_detection``,
 ``rest_window_s``,
 ``use_magnetometer``,
 ``mag_noise_var``, ``mag_gate_sigma``, ``mag_norm_tolerance``;
