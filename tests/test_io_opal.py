@@ -303,8 +303,7 @@ def test_half_sample_offset_is_interpolated(tmp_path):
 
 
 def test_real_xsens_dot_file():
-    if not REAL.exists():
-        pytest.skip("real example file not available")
+    assert REAL.exists(), f"the real example file is missing: {REAL} (../shared/real-arm-dot)"
     rec = read_recording(REAL, "Right Upper Arm", "Right Wrist")
     with h5py.File(REAL, "r") as f:
         t = {f[f"Sensors/{sid}/Configuration"].attrs["Label 0"].decode():

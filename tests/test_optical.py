@@ -32,8 +32,14 @@ from armtrack.optical import (
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "real-arm-dot"
 ENV = {"NO_COLOR": "1", "COLUMNS": "120"}
-needs_data = pytest.mark.skipif(not (DATA / "raw" / "OPTO").is_dir(),
-                                reason=f"real-arm-dot data not found at {DATA}")
+# The real recordings sit beside the repository as ../shared/real-arm-dot (CI copies shared/
+# there too). They are required, not optional: a missing copy fails these tests loudly.
+needs_data = pytest.mark.usefixtures("real_data_present")
+
+
+@pytest.fixture
+def real_data_present():
+    assert (DATA / "raw" / "OPTO").is_dir(), f"real-arm-dot data not found at {DATA}"
 C3D = {11: "11._elbowFlexion.c3d", 13: "13.shoulderFlexion.c3d", 1: "1.N_cali.c3d"}
 CONVERTED = {11: "11_elbowFlexion", 13: "13_shoulderFlexion", 1: "01_N_cali"}
 

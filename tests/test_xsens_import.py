@@ -33,8 +33,14 @@ ENV = {"NO_COLOR": "1", "COLUMNS": "120"}
 TRIALS = {1: ("01_N_cali", "154846"), 11: ("11_elbowFlexion", "155835"),
           13: ("13_shoulderFlexion", "160121")}
 
-needs_data = pytest.mark.skipif(not (DATA / "raw" / "IMU").is_dir(),
-                                reason=f"real-arm-dot data not found at {DATA}")
+# The real recordings sit beside the repository as ../shared/real-arm-dot (CI copies shared/
+# there too). They are required, not optional: a missing copy fails these tests loudly.
+needs_data = pytest.mark.usefixtures("real_data_present")
+
+
+@pytest.fixture
+def real_data_present():
+    assert (DATA / "raw" / "IMU").is_dir(), f"real-arm-dot data not found at {DATA}"
 
 
 def run(*args):
