@@ -22,14 +22,20 @@ b+ = b + w. It is linear, so the prediction is the exact x = F x, P = F P F^T + 
 2n+1 sigma points x +- c L[:, i] with L the lower Cholesky factor of P and
 c = sqrt(n + lambda). Because of the state order and L's triangular shape, the
 sigma points of columns 5..n-1 keep the mean q: the kernel computes the
-q-dependent poses only 11 times per sample instead of 2n+1 (see ``_update``).
+q-dependent poses only 11 times per sample instead of 2n+1 (see ``_measure_sigma``).
+With magnetometers the measurement has 18 rows (12:18 the two field directions).
 
 Robustness: P is symmetrised after each update; if its Cholesky factor fails
 (never seen in tests, kept for hours-long runs) a small diagonal load is added.
 Measurements that are NaN are left out of the update (a whole NaN row = predict
-only). With ``gate > 0`` an innovation beyond ``gate`` standard deviations has
-its R entry inflated so that it counts as exactly ``gate`` sigma (Huber-type
-robust update), which absorbs violent movement onsets and sensor spikes.
+only). A row whose gate g > 0 (accelerometers: ``[filter] gate_sigma``; magnetometers:
+``mag_gate_sigma``; gyroscopes: never) has its R entry inflated when its innovation lies
+beyond g standard deviations, so that it counts as exactly g sigma (Huber-type robust
+update): it absorbs violent movement onsets, soft-tissue spikes and magnetic disturbance.
+After each update the angles are wrapped to (-pi, pi] and, with range-of-motion limits,
+projected back inside them. The summed innovation negative log-likelihood is returned
+(model fit: the mounting self-calibration minimises it). The Rauch-Tung-Striebel smoother
+(:func:`rts_backward`) runs over stored filtered covariances.
 """
 
 from __future__ import annotations
@@ -613,7 +619,8 @@ def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams,
                store_covariance: bool = False) -> FilterResult:
     """Filter a block of measurements.
 
-    Z: (N, 12) IMU readings (NaN = missing), model column order, bias-corrected or not;
+    Z: (N, 12) IMU readings, or (N, 18) with the two magnetometers (normalised field, see
+    ``mag_ref``) (NaN = missing), model column order, bias-corrected or not;
     x0: (n,) and P0: (n, n) the state before the first sample's update (the first sample is
     updated without a prediction when ``first_is_prior``; a chunk that continues a run passes
     the previous ``x_end, P_end`` with ``first_is_prior=False`` so that it is predicted first,
@@ -621,7 +628,9 @@ def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams,
     model: an :class:`armtrack.model.ArmModel`; engine: "compiled" (numba kernel) or
     "pinocchio" (Pinocchio forward kinematics per sigma point, slow, reference).
     still: (N,) bool, samples known to be at rest (zero-rate pseudo-measurement, variance
-    ``still_var`` (rad/s)^2; 0 = off).
+    ``still_var`` (rad/s)^2; 0 = off); mag_ref: (2, 3) the still-period field of each sensor
+    written in T (unit vectors), for the magnetometer rows; store_covariance: keep every
+    filtered P (for the smoother).
     """
     Z = np.ascontiguousarray(Z, dtype=float)
     N = Z.shape[0]

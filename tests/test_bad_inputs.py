@@ -18,6 +18,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from _helpers import corrupt, corruption
 from _recordings import make_recording, make_sensors
 from click.testing import CliRunner
 from hypothesis import HealthCheck, given, settings
@@ -309,30 +310,13 @@ def valid_bytes(tmp_path_factory) -> bytes:
     return good(tmp_path_factory.mktemp("fuzz"), seconds=4.0).read_bytes()
 
 
-corruption = st.one_of(
-    st.tuples(st.just("truncate"), st.floats(0.0, 1.0)),
-    st.tuples(st.just("overwrite"), st.floats(0.0, 1.0), st.binary(min_size=1, max_size=64)),
-    st.tuples(st.just("flip"), st.floats(0.0, 1.0), st.integers(0, 7)),
-)
-
-
 @settings(max_examples=60, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(ops=st.lists(corruption, min_size=1, max_size=4))
 def test_random_corruptions_raise_only_project_errors(tmp_path, valid_bytes, ops):
-    data = bytearray(valid_bytes)
-    for op in ops:
-        if not data:
-            break
-        pos = min(int(op[1] * len(data)), len(data) - 1)
-        if op[0] == "truncate":
-            del data[pos:]
-        elif op[0] == "overwrite":
-            data[pos:pos + len(op[2])] = op[2]
-        else:
-            data[pos] ^= 1 << op[2]
+    data = corrupt(valid_bytes, ops)
     path = tmp_path / "fuzz.h5"
-    path.write_bytes(bytes(data))
+    path.write_bytes(data)
     try:
         with open_recording(path, "Right Upper Arm", "Right Wrist") as stream:
             blocks = list(stream.blocks(100))

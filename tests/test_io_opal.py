@@ -10,6 +10,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from _helpers import corrupt, corruption
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -586,30 +587,13 @@ def small_file_bytes(tmp_path_factory) -> bytes:
     return path.read_bytes()
 
 
-corruption = st.one_of(
-    st.tuples(st.just("truncate"), st.floats(0.0, 1.0)),
-    st.tuples(st.just("overwrite"), st.floats(0.0, 1.0), st.binary(min_size=1, max_size=64)),
-    st.tuples(st.just("flip"), st.floats(0.0, 1.0), st.integers(0, 7)),
-)
-
-
 @settings(max_examples=40, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(ops=st.lists(corruption, min_size=1, max_size=4))
 def test_corrupt_files_raise_only_armtrack_errors(tmp_path, small_file_bytes, ops):
-    data = bytearray(small_file_bytes)
-    for op in ops:
-        if not data:
-            break
-        pos = min(int(op[1] * len(data)), len(data) - 1)
-        if op[0] == "truncate":
-            del data[pos:]
-        elif op[0] == "overwrite":
-            data[pos:pos + len(op[2])] = op[2]
-        else:
-            data[pos] ^= 1 << op[2]
+    data = corrupt(small_file_bytes, ops)
     path = tmp_path / "fuzz.h5"  # rewritten for every example
-    path.write_bytes(bytes(data))
+    path.write_bytes(data)
     try:
         rec = read_recording(path, UA, FA)
     except ArmtrackError as exc:

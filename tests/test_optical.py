@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from _helpers import ENV, one_error_line
 from _rotations import Rx, Ry, Rz
 from click.testing import CliRunner
 
@@ -31,7 +32,6 @@ from armtrack.optical import (
 )
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "real-arm-dot"
-ENV = {"NO_COLOR": "1", "COLUMNS": "120"}
 # The real recordings sit beside the repository as ../shared/real-arm-dot (CI copies shared/
 # there too). They are required, not optional: a missing copy fails these tests loudly.
 needs_data = pytest.mark.usefixtures("real_data_present")
@@ -48,12 +48,6 @@ def run(*args):
     return CliRunner(env=ENV).invoke(main, [str(a) for a in args], catch_exceptions=False)
 
 
-def one_error_line(result) -> str:
-    assert result.exit_code == 2, (result.exit_code, result.output)
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("armtrack: error: "), result.stderr
-    assert "Traceback" not in result.output
-    return lines[0]
 
 
 # --------------------------------------------------------------------------- synthetic markers

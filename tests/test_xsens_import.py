@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _helpers import ENV, one_error_line
 from click.testing import CliRunner
 
 from armtrack.cli import main
@@ -29,7 +30,6 @@ from armtrack.io.xsens import (
 )
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "real-arm-dot"
-ENV = {"NO_COLOR": "1", "COLUMNS": "120"}
 TRIALS = {1: ("01_N_cali", "154846"), 11: ("11_elbowFlexion", "155835"),
           13: ("13_shoulderFlexion", "160121")}
 
@@ -47,12 +47,6 @@ def run(*args):
     return CliRunner(env=ENV).invoke(main, [str(a) for a in args], catch_exceptions=False)
 
 
-def one_error_line(result) -> str:
-    assert result.exit_code == 2, (result.exit_code, result.output)
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("armtrack: error: "), result.stderr
-    assert "Traceback" not in result.output
-    return lines[0]
 
 
 def raw_files(trial: int) -> list[Path]:

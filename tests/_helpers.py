@@ -1,0 +1,40 @@
+"""Shared test helpers: CLI invocation with a fixed terminal, file corruption for fuzzing."""
+
+from __future__ import annotations
+
+from hypothesis import strategies as st
+
+ENV = {"NO_COLOR": "1", "COLUMNS": "120"}
+
+
+def one_error_line(result) -> str:
+    """Assert exit code 2 with exactly one 'armtrack: error:' line on stderr; return it."""
+    assert result.exit_code == 2, (result.exit_code, result.output)
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("armtrack: error: "), result.stderr
+    assert "Traceback" not in result.output
+    return lines[0]
+
+
+# a random corruption: truncate at, overwrite at, or flip a bit at a relative position
+corruption = st.one_of(
+    st.tuples(st.just("truncate"), st.floats(0.0, 1.0)),
+    st.tuples(st.just("overwrite"), st.floats(0.0, 1.0), st.binary(min_size=1, max_size=64)),
+    st.tuples(st.just("flip"), st.floats(0.0, 1.0), st.integers(0, 7)),
+)
+
+
+def corrupt(data: bytes, ops) -> bytes:
+    """Apply a list of ``corruption`` draws to ``data``."""
+    out = bytearray(data)
+    for op in ops:
+        if not out:
+            break
+        pos = min(int(op[1] * len(out)), len(out) - 1)
+        if op[0] == "truncate":
+            del out[pos:]
+        elif op[0] == "overwrite":
+            out[pos:pos + len(op[2])] = op[2]
+        else:
+            out[pos] ^= 1 << op[2]
+    return bytes(out)
