@@ -226,6 +226,30 @@ def _rodrigues(u: np.ndarray, angle: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------------------------
 
 
+@njit(cache=True, inline="always")
+def rodrigues(x, y, z, angle):
+    """The 9 entries (row-major) of the rotation by ``angle`` rad about the unit axis
+    (x, y, z): scalars, so the compiled loops need no temporary arrays."""
+    c = np.cos(angle)
+    s = np.sin(angle)
+    C = 1.0 - c
+    return (c + x * x * C, x * y * C - z * s, x * z * C + y * s,
+            y * x * C + z * s, c + y * y * C, y * z * C - x * s,
+            z * x * C - y * s, z * y * C + x * s, c + z * z * C)
+
+
+@njit(cache=True, inline="always")
+def sensor_axis_in_T(Rj, j, sensor_R, k, i):
+    """Column i of R_T_sensor = Rj[j] @ sensor_R[k][:, i]: sensor k's axis i in T."""
+    g0 = Rj[j, 0, 0] * sensor_R[k, 0, i] + Rj[j, 0, 1] * sensor_R[k, 1, i] \
+        + Rj[j, 0, 2] * sensor_R[k, 2, i]
+    g1 = Rj[j, 1, 0] * sensor_R[k, 0, i] + Rj[j, 1, 1] * sensor_R[k, 1, i] \
+        + Rj[j, 1, 2] * sensor_R[k, 2, i]
+    g2 = Rj[j, 2, 0] * sensor_R[k, 0, i] + Rj[j, 2, 1] * sensor_R[k, 1, i] \
+        + Rj[j, 2, 2] * sensor_R[k, 2, i]
+    return g0, g1, g2
+
+
 @njit(cache=True)
 def chain_poses(q, joint_R, joint_p, axis, Rj, rj, ej):
     """Orientation-dependent part of the kernel (depends on q only).
@@ -261,18 +285,7 @@ def chain_poses(q, joint_R, joint_p, axis, Rj, rj, ej):
         ej[j, 1] = a10 * x + a11 * y + a12 * z
         ej[j, 2] = a20 * x + a21 * y + a22 * z
         # Rodrigues rotation about the unit axis u = (x, y, z) by q[j]
-        c = np.cos(q[j])
-        s = np.sin(q[j])
-        C = 1.0 - c
-        r00 = c + x * x * C
-        r01 = x * y * C - z * s
-        r02 = x * z * C + y * s
-        r10 = y * x * C + z * s
-        r11 = c + y * y * C
-        r12 = y * z * C - x * s
-        r20 = z * x * C - y * s
-        r21 = z * y * C + x * s
-        r22 = c + z * z * C
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rodrigues(x, y, z, q[j])
         p00 = a00 * r00 + a01 * r10 + a02 * r20
         p01 = a00 * r01 + a01 * r11 + a02 * r21
         p02 = a00 * r02 + a01 * r12 + a02 * r22
@@ -337,13 +350,8 @@ def chain_measure(X, s, Rj, rj, ej, sensor_R, sensor_p, sensor_joint, gravity, k
         f1 = kin[j, 7] + m2 * r0 - m0 * r2 + v2 * c0 - v0 * c2 - gravity[1]
         f2 = kin[j, 8] + m0 * r1 - m1 * r0 + v0 * c1 - v1 * c0 - gravity[2]
         for i in range(3):
-            # column i of R_T_sensor = Rj[j] @ sensor_R[k][:, i]; reading = column . vector
-            g0 = Rj[j, 0, 0] * sensor_R[k, 0, i] + Rj[j, 0, 1] * sensor_R[k, 1, i] \
-                + Rj[j, 0, 2] * sensor_R[k, 2, i]
-            g1 = Rj[j, 1, 0] * sensor_R[k, 0, i] + Rj[j, 1, 1] * sensor_R[k, 1, i] \
-                + Rj[j, 1, 2] * sensor_R[k, 2, i]
-            g2 = Rj[j, 2, 0] * sensor_R[k, 0, i] + Rj[j, 2, 1] * sensor_R[k, 1, i] \
-                + Rj[j, 2, 2] * sensor_R[k, 2, i]
+            # reading i = (sensor axis i in T) . (vector in T)
+            g0, g1, g2 = sensor_axis_in_T(Rj, j, sensor_R, k, i)
             out[s, 6 * k + i] = g0 * v0 + g1 * v1 + g2 * v2
             out[s, 6 * k + 3 + i] = g0 * f0 + g1 * f1 + g2 * f2
 
@@ -359,12 +367,7 @@ def chain_mag(s, Rj, sensor_R, sensor_joint, mag_ref, out):
         j = sensor_joint[k]
         m0, m1, m2 = mag_ref[k, 0], mag_ref[k, 1], mag_ref[k, 2]
         for i in range(3):
-            g0 = Rj[j, 0, 0] * sensor_R[k, 0, i] + Rj[j, 0, 1] * sensor_R[k, 1, i] \
-                + Rj[j, 0, 2] * sensor_R[k, 2, i]
-            g1 = Rj[j, 1, 0] * sensor_R[k, 0, i] + Rj[j, 1, 1] * sensor_R[k, 1, i] \
-                + Rj[j, 1, 2] * sensor_R[k, 2, i]
-            g2 = Rj[j, 2, 0] * sensor_R[k, 0, i] + Rj[j, 2, 1] * sensor_R[k, 1, i] \
-                + Rj[j, 2, 2] * sensor_R[k, 2, i]
+            g0, g1, g2 = sensor_axis_in_T(Rj, j, sensor_R, k, i)
             out[s, 12 + 3 * k + i] = g0 * m0 + g1 * m1 + g2 * m2
 
 

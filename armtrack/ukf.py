@@ -45,7 +45,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from .model import chain_mag, chain_measure, chain_poses
+from .model import chain_mag, chain_measure, chain_poses, rodrigues
 
 N_BASE = 15
 ROM_SD_RAD = 0.0  # range-of-motion limits are hard (estimate projection, see _rom_update)
@@ -380,20 +380,9 @@ def apply_sensor_states(Zs, X, s, bias_off, mount_off):
             a2 = X[s, mount_off + 3 * k + 2]
             th = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
             if th > 1e-12:
-                u0, u1, u2 = a0 / th, a1 / th, a2 / th
-                c = np.cos(th)
-                sn = np.sin(th)
-                C = 1.0 - c
                 # R = Exp(m); reading_true = R^T reading_nominal
-                r00 = c + u0 * u0 * C
-                r01 = u0 * u1 * C - u2 * sn
-                r02 = u0 * u2 * C + u1 * sn
-                r10 = u1 * u0 * C + u2 * sn
-                r11 = c + u1 * u1 * C
-                r12 = u1 * u2 * C - u0 * sn
-                r20 = u2 * u0 * C - u1 * sn
-                r21 = u2 * u1 * C + u0 * sn
-                r22 = c + u2 * u2 * C
+                r00, r01, r02, r10, r11, r12, r20, r21, r22 = rodrigues(a0 / th, a1 / th,
+                                                                        a2 / th, th)
                 nb = 3 if Zs.shape[1] >= 18 else 2
                 for b in range(nb):
                     o = 6 * k + 3 * b if b < 2 else 12 + 3 * k
