@@ -341,9 +341,9 @@ def _process(job: Job) -> dict[str, Any]:
 
 def _compare(job: Job, cfg) -> dict[str, float | None]:
     """The compare report of the angles with the optical CSV; {angle: RMSE deg or None}."""
-    from .cli.cmd_compare import write_report
     from .compare import compare
     from .io.csvfiles import read_angles_csv, read_flag_csv, read_optical_csv
+    from .reporting.report import write_report
 
     assert job.optical is not None
     inertial = read_angles_csv(job.angles_csv)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import functools
 from pathlib import Path
 
@@ -100,45 +99,10 @@ def command(angles_csv: Path, optical_csv: Path, out_dir: Path | None, skip_s: f
         click.echo(f"armtrack: warning: {w}", err=True)
     _print_summary(result)
     if out_dir is not None:
+        from ..reporting.report import write_report
+
         written = write_report(result, out_dir, figures=not no_figures)
         click.echo(f"wrote {len(written)} files to {out_dir}: {', '.join(written)}")
-
-
-def write_report(result: CompareResult, out_dir: Path, figures: bool = True) -> list[str]:
-    """Write the figures, ``report.md`` and, last, ``report.json``, each atomically.
-
-    report.json comes last, so its presence marks a complete report. If anything fails,
-    the files this call wrote are removed again (and ``out_dir`` too if this call created
-    it), so a failed run leaves no partial report. Returns the file names written.
-    """
-    from ..io.atomic import atomic_write, write_json
-    from ..reporting.tables import report_markdown
-
-    report = result.to_json_dict()
-    created = not out_dir.exists()
-    written: list[Path] = []
-    try:
-        if figures:
-            from ..reporting.figures import plot_angle, plot_overview
-
-            for c in result.columns:
-                plot_angle(result, c, out_dir / f"{c}.png")
-                written.append(out_dir / f"{c}.png")
-            plot_overview(result, out_dir / "overview.png")
-            written.append(out_dir / "overview.png")
-        with atomic_write(out_dir / "report.md", "w", encoding="utf-8") as fh:
-            fh.write(report_markdown(report, figures=[p.name for p in written]))
-        written.append(out_dir / "report.md")
-        write_json(out_dir / "report.json", report)
-        written.append(out_dir / "report.json")
-    except BaseException:
-        for p in written:
-            p.unlink(missing_ok=True)
-        if created:
-            with contextlib.suppress(OSError):
-                out_dir.rmdir()
-        raise
-    return [p.name for p in written]
 
 
 def _read_annotations(path: Path) -> list[tuple[float, str]]:
