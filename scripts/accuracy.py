@@ -54,6 +54,8 @@ SCENARIOS = [
      dict(speed_dps=180.0)),
     ("planar 420 deg/s, left", "planar", "left", SensorErrors.realistic(),
      dict(speed_dps=420.0)),
+    ("planar flexion 150 deg, moving shoulder centre 6 cm", "planar", "right",
+     SensorErrors(shoulder_shift_m=0.06), dict(joint="flexion", amplitude_deg=150.0)),
     ("touch-nose, paper noise", "touch-nose", "right", SensorErrors(), {}),
     ("touch-nose", "touch-nose", "right", SensorErrors.realistic(), {}),
     ("touch-nose, left", "touch-nose", "left", SensorErrors.realistic(), {}),

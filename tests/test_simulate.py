@@ -423,3 +423,27 @@ def test_cli_bad_option_exits_2_with_one_line(tmp_path, args):
     assert len(lines) == 1 and lines[0].startswith("armtrack: error: "), res.stderr
     assert "Traceback" not in res.output
     assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_shoulder_shift_adds_the_centre_acceleration_only_to_the_accelerometers():
+    """The moving shoulder centre changes the accelerometers by the second derivative of
+    d(t) rotated into each sensor (checked here against finite differences of the sensor
+    positions built from the model's poses, 2 ms step: ~1e-4 m/s^2), gyros not at all."""
+    from armtrack.config import default_config as dc
+    from armtrack.model import ArmModel
+    from armtrack.simulate import simulate as sim_
+    from armtrack.simulate.sensors import SensorErrors as SE
+    from armtrack.simulate.sensors import shoulder_shift
+
+    a = sim_("planar", dc(), seed=0, errors=SE.none(), joint="flexion", repetitions=1)
+    b = sim_("planar", dc(), seed=0, errors=SE.none().replace(shoulder_shift_m=0.05),
+             joint="flexion", repetitions=1)
+    np.testing.assert_array_equal(a.imu[:, [0, 1, 2, 6, 7, 8]], b.imu[:, [0, 1, 2, 6, 7, 8]])
+    m = ArmModel(dc())
+    h = 2e-3
+    t = a.time_s[600:610]
+    d = [shoulder_shift(m, a.trajectory.evaluate(t + s)[0], 0.05) for s in (-h, 0.0, h)]
+    dd = (d[0] - 2 * d[1] + d[2]) / h ** 2
+    R_TH, _ = m.segment_rotations_batch(a.q[600:610])
+    expected = np.einsum("nji,nj->ni", R_TH @ dc().sensors.upper_arm.R, dd)
+    np.testing.assert_allclose(b.imu[600:610, 3:6] - a.imu[600:610, 3:6], expected, atol=1e-3)

@@ -280,3 +280,15 @@ def test_pose_from_gravity_recovers_what_gravity_can_tell():
     est, note = estimate_pose_from_gravity(sim.recording(), default_config())
     np.testing.assert_allclose(est, pose, atol=1.0)
     assert "heading" in note and "rotation" in note
+
+
+def test_a_moving_shoulder_centre_does_not_break_the_accelerometer_model():
+    """Issue 8: the glenohumeral centre rises by up to 6 cm with elevation (scapulohumeral
+    rhythm, simulated); the fixed-centre model absorbs it through the robust accelerometer
+    update: RMSE <= 1.5 deg per angle at 150 deg flexion (measured 0.85 deg, against 0.45 deg
+    with a fixed centre; 1.08 deg without the gate)."""
+    sim = simulate("planar", default_config(), seed=0,
+                   errors=SensorErrors(shoulder_shift_m=0.06), joint="flexion",
+                   speed_dps=180.0, amplitude_deg=150.0)
+    res = track_recording(sim.recording(), sim.nominal_config)
+    assert rmse_after_still(sim, res).max() <= 1.5

@@ -83,6 +83,9 @@ class _OneLineCommand(click.Command):
               help="Segment length error, uniform in +-this fraction (default 0).")
 @click.option("--position-error-m", type=float, default=None,
               help="Sensor position error, uniform in +-this per coordinate, m (default 0).")
+@click.option("--shoulder-shift-cm", type=float, default=None,
+              help="The shoulder centre rises (and moves a little forward) with arm "
+                   "elevation by up to this much at 180 deg, cm (default 0: fixed).")
 @click.option("--soft-tissue/--no-soft-tissue", default=None,
               help="Soft-tissue wobble of the sensors on their segments (default off; on "
                    "with --realistic).")
@@ -102,7 +105,8 @@ def command(motion: str, out_stem: str, config_path: Path | None, side: str | No
             gyro_noise_var: float | None, accel_noise_var: float | None,
             gyro_bias_dps: float | None, bias_walk: float | None, accel_bias: float | None,
             mounting_error_deg: float | None, length_error: float | None,
-            position_error_m: float | None, soft_tissue: bool | None, no_noise: bool,
+            position_error_m: float | None, shoulder_shift_cm: float | None,
+            soft_tissue: bool | None, no_noise: bool,
             optical_fs: float, optical_noise_deg: float, no_optical_gaps: bool,
             no_sternum: bool, no_mag: bool) -> None:
     """Simulate a recording of MOTION with known truth.
@@ -145,7 +149,9 @@ def command(motion: str, out_stem: str, config_path: Path | None, side: str | No
     changes = {"gyro_noise_var": gyro_noise_var, "accel_noise_var": accel_noise_var,
                "gyro_bias_dps": gyro_bias_dps, "gyro_bias_walk": bias_walk,
                "accel_bias": accel_bias, "mounting_error_deg": mounting_error_deg,
-               "length_error": length_error, "position_error_m": position_error_m}
+               "length_error": length_error, "position_error_m": position_error_m,
+               "shoulder_shift_m": (None if shoulder_shift_cm is None
+                                    else shoulder_shift_cm / 100.0)}
     changes = {k: v for k, v in changes.items() if v is not None}
     if no_noise:
         changes.update(gyro_noise_var=0.0, accel_noise_var=0.0, mag_noise_ut=0.0)

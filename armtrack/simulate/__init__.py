@@ -330,6 +330,13 @@ def simulate(motion: str | Trajectory, config: Config | None = None, *, fs: floa
         true_cfg, geom = perturb_geometry(config, errors, rngs["geometry"])
     imu_ideal, mag_ideal, wobble = ideal_readings(true_cfg, q, dq, ddq, time_s,
                                                   errors.soft_tissue)
+    if errors.shoulder_shift_m > 0:
+        from .sensors import shoulder_shift_specific_force
+
+        extra = shoulder_shift_specific_force(true_cfg, traj, time_s, errors.shoulder_shift_m)
+        imu_ideal = imu_ideal.copy()
+        imu_ideal[:, 3:6] += extra[:, 0:3]
+        imu_ideal[:, 9:12] += extra[:, 3:6]
     st_g, st_a, st_m = sternum_ideal(n)
     gyro = [imu_ideal[:, 0:3], imu_ideal[:, 6:9], st_g]
     acc = [imu_ideal[:, 3:6], imu_ideal[:, 9:12], st_a]

@@ -105,6 +105,9 @@ class SensorErrors:
     length_error:       fraction; each true segment length is nominal (1 + e), e in +-this
     position_error_m:   m; each coordinate of each true sensor position is off by +-this
     soft_tissue:        :class:`SoftTissue` or None (rigidly attached sensors)
+    shoulder_shift_m:   m; the glenohumeral centre moves with humeral elevation e (the
+                        scapula rotates): d(t) = shift (1 - cos e) / 2 u, u = (0.3, 1, 0)
+                        normalised (up, a little forward) in T; 0: fixed centre
     gyro_range_dps, accel_range: full scales (deg/s, m/s^2) the readings are clipped to;
                         None: no clipping
     """
@@ -119,6 +122,7 @@ class SensorErrors:
     length_error: float = 0.0
     position_error_m: float = 0.0
     soft_tissue: SoftTissue | None = None
+    shoulder_shift_m: float = 0.0
     gyro_range_dps: float | None = GYRO_RANGE_DPS
     accel_range: float | None = ACCEL_RANGE
 
@@ -139,6 +143,8 @@ class SensorErrors:
             raise UsageError(f"length_error must be < 0.5 (a fraction), got {self.length_error}")
         if self.mounting_error_deg > 45.0:
             raise UsageError(f"mounting_error_deg must be <= 45, got {self.mounting_error_deg}")
+        if self.shoulder_shift_m > 0.1:
+            raise UsageError(f"shoulder_shift_m must be <= 0.1 m, got {self.shoulder_shift_m}")
         if self.position_error_m > 0.1:
             raise UsageError(f"position_error_m must be <= 0.1 m, got {self.position_error_m}")
 
@@ -457,6 +463,39 @@ def ideal_readings(true_config: Config, q: np.ndarray, dq: np.ndarray, ddq: np.n
         imu[:, 6 * k + 3: 6 * k + 6] = np.einsum("nji,nj->ni", rw, f_seg @ rt.T)
         mag[:, 3 * k: 3 * k + 3] = np.einsum("nji,nj->ni", rw, kk["field"] @ rt.T)
     return imu, mag, wob
+
+
+SHOULDER_SHIFT_DIR = np.array([0.3, 1.0, 0.0]) / np.hypot(0.3, 1.0)  # in T
+
+
+def shoulder_shift(model, q: np.ndarray, shift_m: float) -> np.ndarray:
+    """(N, 3) m, displacement of the glenohumeral centre in T for q (N, 5) rad."""
+    R_TH, _ = model.segment_rotations_batch(q)
+    cos_e = R_TH[:, 1, 1]  # humerus long axis against the vertical
+    return shift_m * 0.5 * (1.0 - cos_e)[:, None] * SHOULDER_SHIFT_DIR[None]
+
+
+def shoulder_shift_specific_force(true_config: Config, traj, time_s: np.ndarray,
+                                  shift_m: float, h: float = 1e-3) -> np.ndarray:
+    """(N, 6) m/s^2: what a moving shoulder centre adds to the two accelerometers.
+
+    The whole arm translates by d(t) (:func:`shoulder_shift`); its acceleration (central
+    second difference of the analytic trajectory, step h s: error ~ h^2/12 times the fourth
+    derivative, ~1e-6 m/s^2) is seen by both sensors, rotated into their frames; the
+    gyroscopes see nothing.
+    """
+    from ..model import ArmModel
+
+    model = ArmModel(true_config)
+    d = [shoulder_shift(model, traj.evaluate(time_s + dt)[0], shift_m) for dt in (-h, 0, h)]
+    dd = (d[0] - 2 * d[1] + d[2]) / h ** 2  # (N, 3) in T
+    q = traj.evaluate(time_s)[0]
+    R_TH, R_HF = model.segment_rotations_batch(q)
+    out = np.empty((q.shape[0], 6))
+    for k, (name, R_seg) in enumerate((("upper_arm", R_TH), ("forearm", R_TH @ R_HF))):
+        R_TS = R_seg @ getattr(true_config.sensors, name).R
+        out[:, 3 * k: 3 * k + 3] = np.einsum("nji,nj->ni", R_TS, dd)
+    return out
 
 
 def sternum_ideal(n: int, field_T: np.ndarray | None = None
