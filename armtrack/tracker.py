@@ -306,6 +306,9 @@ class StreamingTracker:
                 "smoothed": self.smooth,
                 "gyro_bias_states": self.config.filter.gyro_bias_states,
                 "rest_samples": self.n_rest,
+                # model fit: summed innovation negative log-likelihood (lower = the model
+                # explains the readings better; compare configurations on one recording)
+                "innovation_nll": self.nll, "innovation_nll_gyro": self.nll_gyro,
                 "magnetometer_used": self.uses_magnetometer,
                 "magnetometer_samples_rejected": self.n_mag_rejected,
                 "residual_gyro_bias_deg_s": (np.rad2deg(self.x[15:21]).tolist()
