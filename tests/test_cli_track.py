@@ -138,3 +138,16 @@ def test_smooth_option_equals_the_library_smoother(tmp_path):
     got = pd.read_csv(out)[list(ANGLE_COLUMNS)].to_numpy()
     np.testing.assert_allclose(got, ref.angles_deg, atol=1e-6)  # the CSV's 6 decimals
     assert json.loads(out.with_suffix(".json").read_text())["stats"]["smoothed"] is True
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["track"], "Missing argument 'RECORDING'"),
+    (["track", "x.h5", "--engine", "foo"], "Invalid value for '--engine'"),
+    (["nosuch"], "No such command"),
+])
+def test_click_usage_errors_are_one_line_exit_2(args, needle):
+    r = run(*args)
+    assert r.exit_code == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("armtrack: error: ") and needle in lines[0]
+    assert "--help" in lines[0]

@@ -22,7 +22,29 @@ _COMMANDS = ("simulate", "calibrate", "track", "compare", "summarize", "batch", 
 
 
 class _Group(click.Group):
-    """A click group whose commands turn ArmtrackError into one line and exit 2."""
+    """A click group whose commands turn ArmtrackError into one line and exit 2.
+
+    click's own usage errors (a missing argument, a bad option value) get the same one-line
+    form: ``armtrack: error: <what> (see 'armtrack CMD --help')``, exit 2.
+    """
+
+    def main(self, *args, standalone_mode: bool = True, **kwargs):
+        if not standalone_mode:
+            return super().main(*args, standalone_mode=False, **kwargs)
+        try:
+            rv = super().main(*args, standalone_mode=False, **kwargs)
+        except click.UsageError as exc:
+            where = exc.ctx.command_path if exc.ctx is not None else "armtrack"
+            click.echo(f"armtrack: error: {exc.format_message()} (see '{where} --help')",
+                       err=True)
+            sys.exit(2)
+        except click.exceptions.Abort:
+            click.echo("armtrack: aborted", err=True)
+            sys.exit(1)
+        except click.ClickException as exc:
+            click.echo(f"armtrack: error: {exc.format_message()}", err=True)
+            sys.exit(exc.exit_code)
+        sys.exit(rv if isinstance(rv, int) else 0)
 
     def invoke(self, ctx: click.Context):
         try:
