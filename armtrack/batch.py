@@ -48,6 +48,8 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from . import __version__
 from .errors import ArmtrackError, UsageError
 
@@ -91,7 +93,10 @@ class Job:
     recording: its absolute path; out_stem: OUTPUT_DIR/<relative dir>/<NAME> (outputs are
     ``out_stem + ".angles.csv"`` etc.); config_files: TOML files merged in order over the
     defaults; optical / optical_valid: the optical CSV and its ref_ok file, or None;
-    size_bytes: of the recording (the largest go first).
+    size_bytes: of the recording (the largest go first); calibration: a calibration JSON
+    (e.g. a session's N-pose and functional trials) used instead of each recording's own
+    still period; pose_from_optical: take each recording's start pose from its optical CSV
+    (the mean over the still period, or over the first 0.25 s with a calibration).
     """
 
     key: str
@@ -104,6 +109,8 @@ class Job:
     figures: bool = True
     size_bytes: int = 0
     argv: tuple[str, ...] = ()
+    calibration: str | None = None  # a session calibration JSON for every recording
+    pose_from_optical: bool = False  # start pose: the optical CSV's first samples
 
     @property
     def angles_csv(self) -> Path:
@@ -186,7 +193,9 @@ def _csv_has_column(path: Path, column: str) -> bool:
 def plan_jobs(input_dir: str | os.PathLike, output_dir: str | os.PathLike, *,
               config: str | os.PathLike | None = None,
               optical_dir: str | os.PathLike | None = None, force: bool = False,
-              figures: bool = True, argv: Sequence[str] = ()) -> list[Job]:
+              figures: bool = True, argv: Sequence[str] = (),
+              calibration: str | os.PathLike | None = None,
+              pose_from_optical: bool = False) -> list[Job]:
     """One :class:`Job` per recording below ``input_dir`` (see :func:`discover`).
 
     config: the study's TOML; a ``NAME.toml`` beside a recording is merged over it for that
@@ -213,7 +222,10 @@ def plan_jobs(input_dir: str | os.PathLike, output_dir: str | os.PathLike, *,
                         out_stem=str(out_root / rel.parent / name), config_files=tuple(layers),
                         optical=str(optical) if optical else None,
                         optical_valid=str(valid) if valid else None, force=force,
-                        figures=figures, size_bytes=size, argv=tuple(argv)))
+                        figures=figures, size_bytes=size, argv=tuple(argv),
+                        calibration=(str(Path(calibration).absolute()) if calibration
+                                     else None),
+                        pose_from_optical=pose_from_optical))
     return jobs
 
 
@@ -249,7 +261,9 @@ def _fingerprint(job: Job, input_sha256: str, config_sha256: str) -> dict[str, A
     return {"armtrack_version": __version__, "input_sha256": input_sha256,
             "config_sha256": config_sha256, "optical_sha256": sha(job.optical),
             "optical_valid_sha256": sha(job.optical_valid),
-            "options": {"figures": job.figures if job.optical else None}}
+            "calibration_sha256": sha(job.calibration),
+            "options": {"figures": job.figures if job.optical else None,
+                        "pose_from_optical": job.pose_from_optical}}
 
 
 def read_manifest(path: str | os.PathLike) -> dict[str, Any] | None:
@@ -319,10 +333,24 @@ def _process(job: Job) -> dict[str, Any]:
     with contextlib.suppress(FileNotFoundError):
         job.manifest.unlink()
     t_start = time.perf_counter()
+    cal = None
+    if job.calibration is not None:
+        from .io.calibfile import read_calibration
+
+        cal = read_calibration(job.calibration)
     with open_recording(job.recording, cfg.sensors.upper_arm.label, cfg.sensors.forearm.label,
                         identity=identity) as stream:
+        pose = None
+        if job.pose_from_optical and job.optical is not None:
+            from .io.optical_pose import FIRST_POSE_S, pose_from_optical
+
+            pose = pose_from_optical(Path(job.optical), float(stream.time_s_block(0, 1)[0]),
+                                     cfg.calibration.duration_s if cal is None
+                                     else FIRST_POSE_S,
+                                     np.asarray(cfg.calibration.initial_pose_deg))
         res = track_to_files(stream, cfg, job.angles_csv, command="batch", started=t_start,
-                             argv=job.argv)
+                             argv=job.argv, calibration=cal,
+                             calibration_source=job.calibration, initial_pose_deg=pose)
     rmse = report = None
     if job.optical is not None:
         rmse = _compare(job, cfg)

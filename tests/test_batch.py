@@ -345,3 +345,47 @@ def test_a_recording_that_kills_its_worker_fails_alone(tmp_path):
 
 def test_summary_angle_names_match_the_contract():
     assert batch._ANGLES == ANGLE_COLUMNS  # armtrack.batch avoids importing numpy
+
+
+def test_session_calibration_and_optical_start_pose(tmp_path):
+    """A real trial that moves at once fails on its own still period; with the session
+    calibration and the optical start pose it is tracked (elbow RMSE against the optical
+    reference 4.9 deg here, without --align); a changed calibration file redoes it."""
+    import json
+    import shutil
+
+    samples = Path(__file__).resolve().parents[1] / "data-samples"
+    inp = tmp_path / "in"
+    inp.mkdir()
+    for suffix in (".h5", ".toml", ".optical.csv", ".optical_extra.csv"):
+        shutil.copy(samples / f"real_elbow_flexion{suffix}", inp / f"real_elbow_flexion{suffix}")
+    cal = tmp_path / "session.json"
+    shutil.copy(samples / "real_session.calib.json", cal)
+    out = tmp_path / "out"
+    r = run(inp, "-o", out, "--jobs", "1", "--no-figures", "--no-progress")
+    assert r.exit_code == 1  # the trial's first 3 s are not still
+    r = run(inp, "-o", out, "--jobs", "1", "--no-figures", "--no-progress",
+            "--calibration", cal, "--initial-pose-from-optical")
+    assert r.exit_code == 0, r.output + r.stderr
+    rows = json.loads((out / "batch-summary.json").read_text())["recordings"]
+    assert rows[0]["status"] == "ok"
+    assert rows[0]["rmse_deg"]["elbow_flexion_deg"] < 6.0  # measured 4.9
+    r = run(inp, "-o", out, "--jobs", "1", "--no-figures", "--no-progress",
+            "--calibration", cal, "--initial-pose-from-optical")
+    assert json.loads((out / "batch-summary.json").read_text())["recordings"][0]["status"] \
+        == "skipped"
+    d = json.loads(cal.read_text())
+    d["sensors"]["upper_arm"]["gyro_bias_rad_s"][0] += 1e-4
+    cal.write_text(json.dumps(d))
+    r = run(inp, "-o", out, "--jobs", "1", "--no-figures", "--no-progress",
+            "--calibration", cal, "--initial-pose-from-optical")
+    assert json.loads((out / "batch-summary.json").read_text())["recordings"][0]["status"] \
+        == "ok"
+
+
+def test_bad_session_calibration_is_bad_usage(tmp_path):
+    bad = tmp_path / "c.json"
+    bad.write_text("{}")
+    r = run(tmp_path, "-o", tmp_path / "out", "--calibration", bad)
+    assert r.exit_code == 2
+    assert "calibration" in r.stderr and str(bad) in r.stderr

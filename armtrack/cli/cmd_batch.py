@@ -132,12 +132,21 @@ def _sigterm_as_interrupt():
 @click.option("--scheduler", default=None, metavar="ADDRESS",
               help="Run on this Dask distributed scheduler (tcp://host:8786) instead of local "
                    "worker processes; needs armtrack[dask] (--jobs is then ignored).")
+@click.option("--calibration", "calibration_path", default=None,
+              type=click.Path(dir_okay=False, path_type=Path), metavar="CALIB.json",
+              help="A session calibration (from 'armtrack calibrate', e.g. on an N-pose with "
+                   "--functional trials) for every recording, instead of each one's own "
+                   "still period (for trials that move at once).")
+@click.option("--initial-pose-from-optical", is_flag=True,
+              help="Start each recording from its optical CSV's pose (mean over the still "
+                   "period; over the first 0.25 s with --calibration).")
 @click.option("--no-figures", is_flag=True,
               help="Compare reports without the PNG figures (faster).")
 @click.option("--progress/--no-progress", default=None,
               help="Progress bar [default: when stderr is a terminal; else log lines].")
 def command(input_dir: Path, output_dir: Path | None, config_path: Path | None,
             jobs: int | None, optical_dir: Path | None, force: bool, scheduler: str | None,
+            calibration_path: Path | None, initial_pose_from_optical: bool,
             no_figures: bool, progress: bool | None) -> None:
     """Track every *.h5 recording below INPUT_DIR into OUTPUT_DIR, safe to rerun (cron).
 
@@ -169,6 +178,10 @@ def command(input_dir: Path, output_dir: Path | None, config_path: Path | None,
         from ..io.configfile import load_config
 
         load_config(config_path)  # a bad study config is bad usage (exit 2), not N failures
+    if calibration_path is not None:
+        from ..io.calibfile import read_calibration
+
+        read_calibration(calibration_path)  # likewise a bad session calibration
     n_jobs = jobs if jobs is not None else batch.default_jobs()
     try:
         output_dir.mkdir(parents=True, exist_ok=True)
@@ -199,7 +212,9 @@ def command(input_dir: Path, output_dir: Path | None, config_path: Path | None,
             log(f"removed {len(removed)} temporary file(s) left by an interrupted run")
         job_list = batch.plan_jobs(input_dir, output_dir, config=config_path,
                                    optical_dir=optical_dir, force=force,
-                                   figures=not no_figures, argv=sys.argv)
+                                   figures=not no_figures, argv=sys.argv,
+                                   calibration=calibration_path,
+                                   pose_from_optical=initial_pose_from_optical)
         where = f"Dask scheduler {scheduler}" if scheduler else f"{n_jobs} worker process(es)"
         log(f"armtrack batch {__version__}: {len(job_list)} recording(s) in {input_dir} -> "
             f"{output_dir}, {where}")
@@ -225,6 +240,8 @@ def command(input_dir: Path, output_dir: Path | None, config_path: Path | None,
         meta = {"input_dir": str(input_dir.absolute()), "output_dir": str(output_dir.absolute()),
                 "config": str(config_path) if config_path else None,
                 "optical_dir": str(optical_dir) if optical_dir else None, "force": force,
+                "calibration": str(calibration_path) if calibration_path else None,
+                "initial_pose_from_optical": initial_pose_from_optical,
                 "jobs": None if scheduler else n_jobs, "scheduler": scheduler,
                 "started": started, "finished": _now(),
                 "wall_time_s": time.perf_counter() - t0, "interrupted": interrupted}

@@ -1,0 +1,39 @@
+"""Start poses from an optical reference CSV (for trials that start in a pose other than
+the zero pose; the seed paper aligned the two systems this way)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..config import ANGLE_COLUMNS
+from ..errors import InputError
+
+FIRST_POSE_S = 0.25  # s of optical data that give the start pose of a trial that moves at once
+
+
+def pose_from_optical(path: Path, t0: float, duration_s: float,
+                      default_deg: np.ndarray) -> np.ndarray:
+    """(5,) deg: mean optical angle over [t0, t0 + duration_s) per column, else the default.
+
+    When the optical file has no row in that window, its first 0.25 s are used.
+    """
+    from .csvfiles import read_optical_csv
+
+    df = read_optical_csv(path)
+    t = df["time_s"].to_numpy()
+    sel = (t >= t0) & (t < t0 + duration_s)
+    if not sel.any():
+        sel = t < t[0] + 0.25
+    if t[sel].size == 0 or t[0] > t0 + duration_s + 5.0:
+        raise InputError(f"no optical rows in the still period {t0:.2f}-{t0 + duration_s:.2f} s "
+                         "(is it on the recording's clock?)", path)
+    pose = np.asarray(default_deg, dtype=float).copy()
+    for i, c in enumerate(ANGLE_COLUMNS):
+        if c in df.columns:
+            v = df[c].to_numpy()[sel]
+            v = v[np.isfinite(v)]
+            if v.size:
+                pose[i] = float(v.mean())
+    return pose
