@@ -8,8 +8,9 @@ clock offset estimated by `compare --align`, scored on ref_ok rows only.
 
 Tolerances: the measured values plus a margin for the platform's floating point (the run is
 deterministic; 0.3 deg covers BLAS and libm differences between machines). The issue's
-targets are elbow <= 5 deg (r >= 0.97), pronation <= 7, shoulder flexion <= 7: flexion and
-r are met, elbow (5.5) and pronation (7.4) are not yet (see the README's real-data section).
+targets are elbow <= 5 deg (r >= 0.97), pronation <= 7, shoulder flexion <= 7: on this
+8 s sample elbow (4.7), r and flexion are met, pronation (7.5) is not yet (on the whole trials
+see the README's real-data section).
 """
 
 from __future__ import annotations
@@ -44,11 +45,11 @@ def test_real_trial_agrees_with_optical_capture():
     m = out.to_json_dict()["angles"]
     rmse = {k: v["rmse"] for k, v in m.items()}
     r = {k: v["r"] for k, v in m.items()}
-    # measured: flexion 3.38, abduction 4.09, rotation 3.52, elbow 5.48 (r 0.999), pronation 7.43
-    assert rmse["shoulder_flexion_deg"] <= 3.7
+    # measured: flexion 3.13, abduction 4.10, rotation 3.34, elbow 4.72 (r 0.999), pronation 7.48
+    assert rmse["shoulder_flexion_deg"] <= 3.45
     assert rmse["shoulder_abduction_deg"] <= 4.4
-    assert rmse["shoulder_rotation_deg"] <= 3.9
-    assert rmse["elbow_flexion_deg"] <= 5.8
+    assert rmse["shoulder_rotation_deg"] <= 3.65
+    assert rmse["elbow_flexion_deg"] <= 5.0  # the issue's target
     assert r["elbow_flexion_deg"] >= 0.99
     assert rmse["forearm_pronation_deg"] <= 7.8
     # the clock offset between the systems is small (no hardware sync; README: within a sample)
