@@ -1,0 +1,43 @@
+"""The notebook API: armtrack.load_config / armtrack.calibrate / armtrack.track."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+import armtrack
+from armtrack.config import ANGLE_COLUMNS
+from armtrack.tracker import track_recording
+
+SAMPLE = Path(__file__).resolve().parents[1] / "data-samples" / "elbow_flexion_right"
+
+
+def test_track_from_paths_returns_the_contract_dataframe():
+    cfg = armtrack.load_config(f"{SAMPLE}.toml")
+    df = armtrack.track(f"{SAMPLE}.h5", cfg)
+    assert isinstance(df, pd.DataFrame)
+    sd = [c.replace("_deg", "_sd_deg") for c in ANGLE_COLUMNS]
+    assert list(df.columns) == ["time_s", *ANGLE_COLUMNS, *sd]
+    truth = pd.read_csv(f"{SAMPLE}.truth.csv")
+    k = df["time_s"] >= 3.0
+    err = df.loc[k, list(ANGLE_COLUMNS)].to_numpy() - truth.loc[k, list(ANGLE_COLUMNS)].to_numpy()
+    # the noise-only sample: well under a degree (no magnetometer in the sample: 0.8 bound,
+    # see tests/test_tracker.py)
+    assert np.sqrt((err ** 2).mean(axis=0)).max() < 0.8
+
+
+def test_calibrate_then_track_with_objects_and_a_config_path():
+    cal = armtrack.calibrate(f"{SAMPLE}.h5", f"{SAMPLE}.toml")
+    assert cal.n_samples == 384  # 3 s at 128 Hz
+    a = armtrack.track(f"{SAMPLE}.h5", f"{SAMPLE}.toml", cal)
+    # the same as the in-memory pipeline with that calibration (no still-period updates,
+    # since the calibration is given): equal to the last bit
+    from armtrack.io.configfile import load_config
+    from armtrack.io.opal import read_recording
+
+    cfg = load_config(f"{SAMPLE}.toml")
+    rec = read_recording(f"{SAMPLE}.h5", cfg.sensors.upper_arm.label, cfg.sensors.forearm.label)
+    b = track_recording(rec, cfg, cal)
+    assert np.array_equal(a[list(ANGLE_COLUMNS)].to_numpy(), b.angles_deg)
