@@ -12,6 +12,7 @@ from pathlib import Path
 import click
 
 from ..errors import UsageError
+from .common import add_options
 
 _FILE = click.Path(path_type=Path)  # existence is checked by the readers (one-line errors)
 _CTX = {"help_option_names": ["-h", "--help"]}
@@ -96,16 +97,8 @@ _common = [
 ]
 
 
-def _add(options):
-    def deco(f):
-        for o in reversed(options):
-            f = o(f)
-        return f
-    return deco
-
-
 @command.command("xsens-dot", cls=_OneLineCommand, context_settings=_CTX)
-@_add(_common)
+@add_options(_common)
 def xsens_dot(files: tuple[Path, ...], output: Path, labels: tuple[str, ...],
               start_utc: str | None, rate: float | None) -> None:
     """Xsens/Movella DOT CSV exports (one .csv or .csv.gz per sensor) to REC.h5.
@@ -130,7 +123,7 @@ def xsens_dot(files: tuple[Path, ...], output: Path, labels: tuple[str, ...],
 
 
 @command.command("csv", cls=_OneLineCommand, context_settings=_CTX)
-@_add(_common)
+@add_options(_common)
 @click.option("--time", "time_col", required=True, metavar="COL", help="The time column.")
 @click.option("--time-unit", type=click.Choice(["us", "ms", "s"]), default="s",
               show_default=True, help="Unit of the time column.")

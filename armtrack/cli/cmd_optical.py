@@ -13,17 +13,7 @@ from ..errors import UsageError
 _FILE = click.Path(path_type=Path)  # existence is checked by the readers (one-line errors)
 
 
-class _OneLineCommand(click.Command):
-    """Click's own usage errors (missing option, bad number) as armtrack's one-line error."""
-
-    def make_context(self, info_name, args, parent=None, **extra):
-        try:
-            return super().make_context(info_name, args, parent=parent, **extra)
-        except click.UsageError as exc:
-            raise UsageError(f"optical: {exc.format_message()}") from None
-
-
-@click.command(cls=_OneLineCommand, context_settings={"help_option_names": ["-h", "--help"]})
+@click.command(context_settings={"help_option_names": ["-h", "--help"]})
 @click.argument("c3d_path", type=_FILE, metavar="MARKERS.c3d")
 @click.option("-o", "--output", "output", required=True, type=_FILE, metavar="OPTICAL.csv",
               help="The optical reference CSV to write (atomically).")

@@ -20,17 +20,7 @@ _MOTION_OPTIONS = {"--duration-s": "duration_s", "--amplitude-deg": "amplitude_d
                    "--joint": "joint"}
 
 
-class _OneLineCommand(click.Command):
-    """Click's own usage errors (bad number, missing option) as armtrack's one-line error."""
-
-    def make_context(self, info_name, args, parent=None, **extra):
-        try:
-            return super().make_context(info_name, args, parent=parent, **extra)
-        except click.UsageError as exc:
-            raise UsageError(f"simulate: {exc.format_message()}") from None
-
-
-@click.command(cls=_OneLineCommand, context_settings={"help_option_names": ["-h", "--help"]})
+@click.command(context_settings={"help_option_names": ["-h", "--help"]})
 @click.argument("motion", metavar="MOTION")
 @click.option("-o", "--output", "out_stem", required=True, metavar="STEM",
               help="Output stem: writes STEM.h5, STEM.truth.csv, STEM.optical.csv, STEM.toml "
