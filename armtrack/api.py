@@ -26,7 +26,8 @@ def _as_recording(rec: str | os.PathLike | Recording, config: Config) -> Recordi
         return rec
     from .io.opal import read_recording
 
-    return read_recording(rec, config.sensors.upper_arm.label, config.sensors.forearm.label)
+    return read_recording(rec, config.sensors.upper_arm.label, config.sensors.forearm.label,
+                          thorax_label=config.trunk_label)
 
 
 def _as_config(config: Config | str | os.PathLike | None) -> Config:

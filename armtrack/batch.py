@@ -339,7 +339,7 @@ def _process(job: Job) -> dict[str, Any]:
 
         cal = read_calibration(job.calibration)
     with open_recording(job.recording, cfg.sensors.upper_arm.label, cfg.sensors.forearm.label,
-                        identity=identity) as stream:
+                        identity=identity, thorax_label=cfg.trunk_label) as stream:
         pose = None
         if job.pose_from_optical and job.optical is not None:
             from .io.optical_pose import FIRST_POSE_S, pose_from_optical

@@ -95,6 +95,7 @@ class Calibration:
     self_calibration: dict[str, Any] | None = None  # mounting estimate from movement, if any
     joint_axes: dict[str, Any] | None = None  # functional axes: elbow_axis (H), pronation_axis
     # (F), with their one-sigma; they replace the config's [arm] axes when tracking
+    thorax: SensorCalibration | None = None  # the trunk sensor (bias; mounting = R_T_sensor)
 
     def sensor(self, name: str) -> SensorCalibration:
         return getattr(self, name)
@@ -125,7 +126,8 @@ class Calibration:
             "initial_pose_deg": [float(v) for v in self.initial_pose_deg],
             "still_period": {"start_s": self.start_s, "duration_s": self.duration_s,
                              "n_samples": self.n_samples},
-            "sensors": {n: self.sensor(n).to_dict() for n in SENSOR_NAMES},
+            "sensors": {n: self.sensor(n).to_dict() for n in SENSOR_NAMES}
+            | ({"thorax": self.thorax.to_dict()} if self.thorax is not None else {}),
             "input": self.source,
             "mounting_self_calibration": self.self_calibration,
             "joint_axes": self.joint_axes,
@@ -142,6 +144,8 @@ class Calibration:
             n_samples=int(sp["n_samples"]), source=dict(d.get("input", {})),
             self_calibration=d.get("mounting_self_calibration"),
             joint_axes=d.get("joint_axes"),
+            thorax=(SensorCalibration.from_dict(d["sensors"]["thorax"])
+                    if d["sensors"].get("thorax") else None),
         )
 
 
@@ -204,37 +208,8 @@ def calibrate(recording: Recording, config: Config,
     sensors = {}
     for k, name in enumerate(SENSOR_NAMES):
         s = getattr(recording, name)
-        gyro = s.gyro[win]
-        acc = s.acc[win]
-        valid = np.isfinite(gyro).all(axis=1) & np.isfinite(acc).all(axis=1)
-        if valid.sum() < max(10, 0.8 * n_need):
-            raise CalibrationError(
-                f"{name} sensor has only {int(valid.sum())} of {n_need} samples in the still "
-                "period; the calibration needs at least 80 % of them", recording.source)
-        gyro = gyro[valid]
-        acc = acc[valid]
-        g_std = gyro.std(axis=0)
-        a_std = acc.std(axis=0)
-        a_mean = acc.mean(axis=0)
-        a_norm = float(np.linalg.norm(a_mean))
-        t_start = float(recording.time_s[win.start])
-        where = f"in the still period ({t_start:.2f}-{t_start + cal.duration_s:.2f} s)"
-        if g_std.max() > cal.gyro_still_std:
-            raise CalibrationError(
-                f"the {name} sensor moved {where}: gyro spread {np.rad2deg(g_std.max()):.1f} "
-                f"deg/s (limit {np.rad2deg(cal.gyro_still_std):.1f} deg/s, "
-                "[calibration] gyro_still_std); record a still period, calibrate on another "
-                "recording (--calibration), or raise the limit", recording.source)
-        if a_std.max() > cal.accel_still_std:
-            raise CalibrationError(
-                f"the {name} sensor moved {where}: accelerometer spread {a_std.max():.2f} "
-                f"m/s^2 (limit {cal.accel_still_std:g}, [calibration] accel_still_std); "
-                "record a still period or calibrate on another recording", recording.source)
-        if abs(a_norm - GRAVITY) > cal.gravity_tolerance:
-            raise CalibrationError(
-                f"the {name} accelerometer reads |acc| = {a_norm:.2f} m/s^2 {where}, expected "
-                f"{GRAVITY} +- {cal.gravity_tolerance:g}; check the units (m/s^2, not g) and "
-                "that the sensor was still", recording.source)
+        gyro, acc, g_std, a_std, a_mean, a_norm = _still_readings(name, s, win, n_need,
+                                                                  recording, cal)
         bias = gyro.mean(axis=0)
         sc: SensorConfig = getattr(config.sensors, name)
         up_pred = predicted[6 * k + 3: 6 * k + 6]  # specific force at rest, sensor frame
@@ -250,10 +225,61 @@ def calibrate(recording: Recording, config: Config,
         sensors[name] = SensorCalibration(gyro_bias=bias, mounting=mounting,
                                           tilt_correction_deg=tilt, gyro_std=g_std,
                                           acc_std=a_std, acc_norm=a_norm, mag_mean=mag_mean)
+    thorax = None
+    if recording.thorax is not None and config.filter.trunk_sensor:
+        from .trunk import mounting_from_gravity
+
+        gyro, acc, g_std, a_std, a_mean, a_norm = _still_readings(
+            "trunk", recording.thorax, win, n_need, recording, cal)
+        given = config.sensors.thorax.R
+        anterior = np.array([0.0, 0.0, 1.0]) if given is None else given.T @ [1.0, 0.0, 0.0]
+        mounting = mounting_from_gravity(a_mean, anterior)
+        tilt = 0.0 if given is None else float(np.rad2deg(np.arccos(np.clip(
+            (np.trace(mounting @ given.T) - 1) / 2, -1, 1))))
+        thorax = SensorCalibration(gyro_bias=gyro.mean(axis=0), mounting=mounting,
+                                   tilt_correction_deg=tilt, gyro_std=g_std, acc_std=a_std,
+                                   acc_norm=a_norm)
     return Calibration(upper_arm=sensors["upper_arm"], forearm=sensors["forearm"],
                        initial_pose_deg=tuple(float(v) for v in pose),
                        start_s=float(recording.time_s[win.start]), duration_s=cal.duration_s,
-                       n_samples=n_need, source=dict(recording.identity))
+                       n_samples=n_need, source=dict(recording.identity), thorax=thorax)
+
+
+def _still_readings(name: str, s, win: slice, n_need: int, recording: Recording, cal):
+    """One sensor's still-period readings, checked: (gyro (n, 3) rad/s, acc (n, 3) m/s^2,
+    gyro sd (3,), acc sd (3,), mean acc (3,), |mean acc|). Raises CalibrationError."""
+    gyro = s.gyro[win]
+    acc = s.acc[win]
+    valid = np.isfinite(gyro).all(axis=1) & np.isfinite(acc).all(axis=1)
+    if valid.sum() < max(10, 0.8 * n_need):
+        raise CalibrationError(
+            f"{name} sensor has only {int(valid.sum())} of {n_need} samples in the still "
+            "period; the calibration needs at least 80 % of them", recording.source)
+    gyro = gyro[valid]
+    acc = acc[valid]
+    g_std = gyro.std(axis=0)
+    a_std = acc.std(axis=0)
+    a_mean = acc.mean(axis=0)
+    a_norm = float(np.linalg.norm(a_mean))
+    t_start = float(recording.time_s[win.start])
+    where = f"in the still period ({t_start:.2f}-{t_start + cal.duration_s:.2f} s)"
+    if g_std.max() > cal.gyro_still_std:
+        raise CalibrationError(
+            f"the {name} sensor moved {where}: gyro spread {np.rad2deg(g_std.max()):.1f} "
+            f"deg/s (limit {np.rad2deg(cal.gyro_still_std):.1f} deg/s, "
+            "[calibration] gyro_still_std); record a still period, calibrate on another "
+            "recording (--calibration), or raise the limit", recording.source)
+    if a_std.max() > cal.accel_still_std:
+        raise CalibrationError(
+            f"the {name} sensor moved {where}: accelerometer spread {a_std.max():.2f} "
+            f"m/s^2 (limit {cal.accel_still_std:g}, [calibration] accel_still_std); "
+            "record a still period or calibrate on another recording", recording.source)
+    if abs(a_norm - GRAVITY) > cal.gravity_tolerance:
+        raise CalibrationError(
+            f"the {name} accelerometer reads |acc| = {a_norm:.2f} m/s^2 {where}, expected "
+            f"{GRAVITY} +- {cal.gravity_tolerance:g}; check the units (m/s^2, not g) and "
+            "that the sensor was still", recording.source)
+    return gyro, acc, g_std, a_std, a_mean, a_norm
 
 
 def estimate_pose_from_gravity(recording: Recording, config: Config,

@@ -66,6 +66,10 @@ def default_dict(side: str = "right") -> dict[str, Any]:
                 "position": [0.0, -0.234, s * 0.03],
                 "mounting": copy.deepcopy(mount),
             },
+            "thorax": {
+                "label": "Sternum",
+                "mounting": "gravity",
+            },
         },
         "filter": {
             "process_noise_var": 1.0,
@@ -90,6 +94,7 @@ def default_dict(side: str = "right") -> dict[str, Any]:
             "mag_noise_var": 0.002,
             "mag_gate_sigma": 3.0,
             "mag_norm_tolerance": 0.15,
+            "trunk_sensor": True,
         },
         "calibration": {
             "duration_s": 3.0,
@@ -139,9 +144,24 @@ class SensorConfig:
 
 
 @dataclass(frozen=True)
+class TrunkSensorConfig:
+    """The optional trunk (sternum) sensor: when the file has a sensor with this label and
+    ``[filter] trunk_sensor`` is on, the thorax is tracked as a moving frame."""
+
+    label: str
+    mounting: tuple[tuple[float, float, float], ...] | None  # R_T_sensor, or None = from
+    # the still period's gravity, sensor z (out of the skin) taken as anterior
+
+    @property
+    def R(self) -> np.ndarray | None:
+        return None if self.mounting is None else np.array(self.mounting, dtype=float)
+
+
+@dataclass(frozen=True)
 class SensorsConfig:
     upper_arm: SensorConfig
     forearm: SensorConfig
+    thorax: TrunkSensorConfig = TrunkSensorConfig("Sternum", None)
 
 
 @dataclass(frozen=True)
@@ -171,6 +191,8 @@ class FilterConfig:
     mag_gate_sigma: float  # robust update of the magnetometer rows (0 = off)
     mag_norm_tolerance: float  # fraction: samples whose |m| differs more from the still
     # period's are taken as disturbed and left out
+    trunk_sensor: bool = True  # track the thorax as a moving frame with [sensors.thorax]
+    # when the recording has that sensor (see armtrack.trunk)
 
 
 @dataclass(frozen=True)
@@ -197,8 +219,15 @@ class Config:
         for s in ("upper_arm", "forearm"):
             d["sensors"][s]["position"] = list(d["sensors"][s]["position"])
             d["sensors"][s]["mounting"] = [list(r) for r in d["sensors"][s]["mounting"]]
+        tm = d["sensors"]["thorax"]["mounting"]
+        d["sensors"]["thorax"]["mounting"] = "gravity" if tm is None else [list(r) for r in tm]
         d["calibration"]["initial_pose_deg"] = list(d["calibration"]["initial_pose_deg"])
         return d
+
+    @property
+    def trunk_label(self) -> str | None:
+        """The trunk sensor's label to read, or None when ``[filter] trunk_sensor`` is off."""
+        return self.sensors.thorax.label if self.filter.trunk_sensor else None
 
     def replace(self, **sections: Any) -> Config:
         """A copy with whole sections replaced (dataclasses.replace on the top level)."""
@@ -328,6 +357,18 @@ def config_from_dict(user: dict[str, Any] | None = None, source: str = "<default
             position=_vector(s["position"], 3, f"{path}.position", source),
             mounting=_rotation(s["mounting"], f"{path}.mounting", source),
         )
+    t = d["sensors"]["thorax"]
+    if not isinstance(t["label"], str) or not t["label"].strip():
+        raise ConfigError(f"'sensors.thorax.label' must be a non-empty string, got "
+                          f"{t['label']!r}", source)
+    if isinstance(t["mounting"], str):
+        if t["mounting"] != "gravity":
+            raise ConfigError(f"'sensors.thorax.mounting' must be \"gravity\" or a 3x3 "
+                              f"rotation matrix, got {t['mounting']!r}", source)
+        t_mount = None
+    else:
+        t_mount = _rotation(t["mounting"], "sensors.thorax.mounting", source)
+    sensors["thorax"] = TrunkSensorConfig(label=t["label"], mounting=t_mount)
     f = d["filter"]
     filt = FilterConfig(
         process_noise_var=_number(f, "process_noise_var", "filter", source, positive=True),
@@ -355,6 +396,7 @@ def config_from_dict(user: dict[str, Any] | None = None, source: str = "<default
         mag_noise_var=_number(f, "mag_noise_var", "filter", source, positive=True),
         mag_gate_sigma=_number(f, "mag_gate_sigma", "filter", source, nonneg=True),
         mag_norm_tolerance=_number(f, "mag_norm_tolerance", "filter", source, positive=True),
+        trunk_sensor=_boolean(f, "trunk_sensor", "filter", source),
     )
     if any(a >= b for a, b in zip(filt.rom_min_deg, filt.rom_max_deg, strict=True)):
         raise ConfigError(f"'filter.rom_min_deg' must be below 'filter.rom_max_deg' for every "

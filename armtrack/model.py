@@ -301,17 +301,21 @@ def chain_poses(q, joint_R, joint_p, axis, Rj, rj, ej):
 
 
 @njit(cache=True)
-def chain_measure(X, s, Rj, rj, ej, sensor_R, sensor_p, sensor_joint, gravity, kin, out):
+def chain_measure(X, s, Rj, rj, ej, sensor_R, sensor_p, sensor_joint, base, kin, out):
     """Rate-dependent part: IMU readings of state row ``s`` into ``out[s, 0:12]``.
 
     X: (M, >=15) states (q, dq, ddq first, SI units); Rj, rj, ej from chain_poses for
-    X[s, 0:5]; kin: (5, 9) scratch. Everything is in T until the final rotation into each
-    sensor frame. Scalar code on purpose: no temporaries, no views.
+    X[s, 0:5]; base: (>=12,) the thorax's motion, all in T: 0:3 angular velocity rad/s,
+    3:6 angular acceleration rad/s^2, 6:9 linear acceleration of T's origin m/s^2 (gravity
+    excluded), 9:12 gravity m/s^2 (zeros and (0, -9.81, 0) for a still, upright trunk; see
+    :func:`still_base`); kin: (5, 9) scratch. Everything is in T until the final rotation
+    into each sensor frame. Scalar code on purpose: no temporaries, no views.
     """
-    # angular velocity w, angular acceleration l, origin acceleration a, all in T
-    w0 = w1 = w2 = 0.0
-    l0 = l1 = l2 = 0.0
-    a0 = a1 = a2 = 0.0
+    # angular velocity w, angular acceleration l, origin acceleration a, all in T; the
+    # recursion starts from the thorax's own motion (T is a moving frame)
+    w0, w1, w2 = base[0], base[1], base[2]
+    l0, l1, l2 = base[3], base[4], base[5]
+    a0, a1, a2 = base[6], base[7], base[8]
     for j in range(5):
         r0, r1, r2 = rj[j, 0], rj[j, 1], rj[j, 2]
         # a_j = a + l x r + w x (w x r), with the parent's w and l
@@ -346,9 +350,9 @@ def chain_measure(X, s, Rj, rj, ej, sensor_R, sensor_p, sensor_joint, gravity, k
         c1 = v2 * r0 - v0 * r2
         c2 = v0 * r1 - v1 * r0
         # specific force in T: classical acceleration of the sensor point minus gravity
-        f0 = kin[j, 6] + m1 * r2 - m2 * r1 + v1 * c2 - v2 * c1 - gravity[0]
-        f1 = kin[j, 7] + m2 * r0 - m0 * r2 + v2 * c0 - v0 * c2 - gravity[1]
-        f2 = kin[j, 8] + m0 * r1 - m1 * r0 + v0 * c1 - v1 * c0 - gravity[2]
+        f0 = kin[j, 6] + m1 * r2 - m2 * r1 + v1 * c2 - v2 * c1 - base[9]
+        f1 = kin[j, 7] + m2 * r0 - m0 * r2 + v2 * c0 - v0 * c2 - base[10]
+        f2 = kin[j, 8] + m0 * r1 - m1 * r0 + v0 * c1 - v1 * c0 - base[11]
         for i in range(3):
             # reading i = (sensor axis i in T) . (vector in T)
             g0, g1, g2 = sensor_axis_in_T(Rj, j, sensor_R, k, i)
@@ -357,18 +361,31 @@ def chain_measure(X, s, Rj, rj, ej, sensor_R, sensor_p, sensor_joint, gravity, k
 
 
 @njit(cache=True)
-def chain_mag(s, Rj, sensor_R, sensor_joint, mag_ref, out):
+def chain_mag(s, Rj, sensor_R, sensor_joint, base, out):
     """Magnetometer readings of state row ``s`` into ``out[s, 12:18]`` (given chain_poses).
 
-    mag_ref: (2, 3) uT, the field each sensor sees, written in T (constant while the
-    trunk is still); reading = R_T_sensor^T mag_ref.
+    base: (18,) as in :func:`chain_measure`, with 12:15 and 15:18 the field each sensor
+    sees (upper arm, forearm), written in T (constant while the trunk is still, rotated
+    with it otherwise); reading = R_T_sensor^T field.
     """
     for k in range(2):
         j = sensor_joint[k]
-        m0, m1, m2 = mag_ref[k, 0], mag_ref[k, 1], mag_ref[k, 2]
+        m0, m1, m2 = base[12 + 3 * k], base[13 + 3 * k], base[14 + 3 * k]
         for i in range(3):
             g0, g1, g2 = sensor_axis_in_T(Rj, j, sensor_R, k, i)
             out[s, 12 + 3 * k + i] = g0 * m0 + g1 * m1 + g2 * m2
+
+
+@njit(cache=True)
+def still_base(gravity, mag_ref):
+    """(18,) base row of a still trunk: no motion, ``gravity`` (3,) m/s^2 in T and the
+    magnetometer references ``mag_ref`` (2, 3) in T (see :func:`chain_measure`)."""
+    base = np.zeros(18)
+    for i in range(3):
+        base[9 + i] = gravity[i]
+        base[12 + i] = mag_ref[0, i]
+        base[15 + i] = mag_ref[1, i]
+    return base
 
 
 @njit(cache=True)
@@ -383,6 +400,7 @@ def measure_kernel_batch(q, dq, ddq, joint_R, joint_p, axis, sensor_R, sensor_p,
     X = np.empty((1, 15))
     qv = np.empty(5)
     tmp = np.empty((1, 12))
+    base = still_base(gravity, np.zeros((2, 3)))
     for n in range(N):
         for j in range(5):
             qv[j] = q[n, j]
@@ -390,6 +408,6 @@ def measure_kernel_batch(q, dq, ddq, joint_R, joint_p, axis, sensor_R, sensor_p,
             X[0, 5 + j] = dq[n, j]
             X[0, 10 + j] = ddq[n, j]
         chain_poses(qv, joint_R, joint_p, axis, Rj, rj, ej)
-        chain_measure(X, 0, Rj, rj, ej, sensor_R, sensor_p, sensor_joint, gravity, kin, tmp)
+        chain_measure(X, 0, Rj, rj, ej, sensor_R, sensor_p, sensor_joint, base, kin, tmp)
         for i in range(12):
             out[n, i] = tmp[0, i]

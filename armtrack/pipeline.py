@@ -112,7 +112,7 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
 
         fed = 0
         for block in stream.blocks(block_size):
-            emit(*tracker.process(block.imu_matrix(), block.mag_matrix()))
+            emit(*tracker.process(block.imu_matrix(), block.mag_matrix(), block.trunk_matrix()))
             fed += len(block)
             if progress is not None:
                 progress(fed, n)

@@ -42,7 +42,7 @@ class SensorData:
 
 @dataclass(frozen=True)
 class Recording:
-    """Two arm sensors on one time base.
+    """Two arm sensors (and optionally the trunk sensor) on one time base.
 
     time_s: (N,) s since the earliest time stamp of any sensor in the file
     fs:     nominal sample rate, Hz (the file's ``Sample Rate``)
@@ -58,6 +58,7 @@ class Recording:
     identity: dict[str, Any] = field(default_factory=dict)
     gaps: tuple[Gap, ...] = ()
     annotations: tuple[tuple[float, float, str], ...] = ()  # (start_s, end_s, name)
+    thorax: SensorData | None = None  # the trunk (sternum) sensor, when read (mag not kept)
 
     def __post_init__(self) -> None:
         if self.dt is None:
@@ -92,4 +93,11 @@ class Recording:
                               None if s.mag is None else s.mag[start:stop])
         return Recording(self.time_s[start:stop], self.fs, cut(self.upper_arm),
                          cut(self.forearm), self.dt, self.source, self.identity, self.gaps,
-                         self.annotations)
+                         self.annotations,
+                         None if self.thorax is None else cut(self.thorax))
+
+    def trunk_matrix(self) -> np.ndarray | None:
+        """(N, 6) the trunk sensor's gyro (rad/s) and acc (m/s^2), its own frame; or None."""
+        if self.thorax is None:
+            return None
+        return np.hstack([self.thorax.gyro, self.thorax.acc]).astype(float)

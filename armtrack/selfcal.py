@@ -99,7 +99,8 @@ def _nll(recording: Recording, config: Config, calibration: Calibration, still: 
     config = config.replace(filter=replace(f, accel_noise_var=f.accel_noise_var * ACCEL_WEIGHT))
     trk = StreamingTracker(config, cal, recording.dt, initial_pose_deg=pose,
                            still_samples=still)
-    angles, _ = trk.process(recording.imu_matrix(), recording.mag_matrix())
+    angles, _ = trk.process(recording.imu_matrix(), recording.mag_matrix(),
+                            recording.trunk_matrix())
     return trk.nll, angles
 
 

@@ -21,12 +21,14 @@ from .config import ANGLE_COLUMNS, Config
 from .errors import CalibrationError
 from .model import ArmModel
 from .recording import Recording
+from .trunk import TrunkMotion
 from .ukf import FilterResult, make_params, rts_backward, run_filter
 
 PAPER_FS = 128.0  # Hz, the rate at which the paper's process noise variance was set
 STILL_RATE_SD = 0.005  # rad/s, zero-rate pseudo-measurement during the calibration period
 SMOOTH_SEGMENT = 8192  # samples smoothed per backward pass (fixed: results do not depend on
 SMOOTH_LAG = 2560  # the read block size); samples of look-ahead beyond each segment (20 s)
+TRUNK_LEVEL_S = 0.5  # s: the trunk sensor's first samples define T's up axis
 MOUNT_WALK_VAR = 1e-10  # rad^2/s: mountings are constant; a trace of noise keeps P regular
 
 
@@ -150,6 +152,7 @@ class StreamingTracker:
         self.calibration = calibration
         self.config = calibration.apply_to_config(config)
         self.model = ArmModel(self.config)
+        self.dt = float(dt)
         self.params = filter_params(self.config, dt)
         pose = np.asarray(calibration.initial_pose_deg if initial_pose_deg is None
                           else initial_pose_deg, dtype=float)
@@ -164,6 +167,11 @@ class StreamingTracker:
         self.history = np.full((max(self.rest_window - 1, 0), 12), np.nan)
         self.n_rest = 0
         self.mag_ref = self._mag_reference()
+        # the moving thorax (armtrack.trunk): built at the first block that brings trunk
+        # readings, when the calibration has the trunk sensor (compiled engine only)
+        self.trunk: TrunkMotion | None = None
+        self.trunk_cal = (calibration.thorax if config.filter.trunk_sensor
+                          and engine == "compiled" else None)
         self.engine = engine
         self.n_done = 0
         self.last_used = 1
@@ -197,20 +205,39 @@ class StreamingTracker:
             ref[k] = self.model.frame_pose(q0, name).rotation @ (m / self.mag_scale[k])
         return ref
 
+    def _start_trunk(self, trunk_imu: np.ndarray) -> TrunkMotion:
+        """The thorax tracker, its mounting re-levelled on the first 0.5 s of this recording.
+
+        T at the first sample is upright by definition (as for the arm model), so the
+        calibrated R_T_sensor is turned by the smallest rotation that maps the trunk
+        sensor's first specific force onto T's up axis; its heading is kept.
+        """
+        from .calibration import rotation_between
+
+        R = self.trunk_cal.mounting
+        first = trunk_imu[: max(1, int(round(TRUNK_LEVEL_S / self.dt))), 3:6]
+        first = first[np.isfinite(first).all(axis=1)]
+        if first.shape[0]:
+            R = rotation_between(R @ first.mean(axis=0), np.array([0.0, 1.0, 0.0])) @ R
+        return TrunkMotion(R, self.trunk_cal.gyro_bias, self.dt, mag_ref=self.mag_ref,
+                           gyro_noise_var=self.config.filter.gyro_noise_var)
+
     @property
     def uses_magnetometer(self) -> bool:
         return self.mag_ref is not None
 
-    def process(self, imu: np.ndarray, mag: np.ndarray | None = None
-                ) -> tuple[np.ndarray, np.ndarray]:
+    def process(self, imu: np.ndarray, mag: np.ndarray | None = None,
+                trunk_imu: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Filter the next block.
 
         imu: (n, 12) raw readings (model column order: gyro rad/s and acc m/s^2 of the upper
         arm, then of the forearm; NaN = missing); mag: (n, 6) upper-arm then forearm
-        magnetometer (any unit), or None. Returns angles_deg (m, 5) and sd_deg (m, 5) of the
-        next m samples: m = n without smoothing; with it, whatever the smoother has finished.
+        magnetometer (any unit), or None; trunk_imu: (n, 6) the trunk sensor's gyro rad/s and
+        acc m/s^2 (its own frame), used when the tracker was given a ``trunk``. Returns
+        angles_deg (m, 5) and sd_deg (m, 5) of the next m samples: m = n without smoothing;
+        with it, whatever the smoother has finished.
         """
-        res = self._forward(imu, mag)
+        res = self._forward(imu, mag, trunk_imu)
         if not self.smooth:
             return self._angles(res.x, res.sd)
         self._buf.append((res.x, res.P, res.hold))
@@ -261,7 +288,8 @@ class StreamingTracker:
             return np.empty((0, 5)), np.empty((0, 5))
         return np.concatenate(out_a), np.concatenate(out_s)
 
-    def _forward(self, imu: np.ndarray, mag: np.ndarray | None) -> FilterResult:
+    def _forward(self, imu: np.ndarray, mag: np.ndarray | None,
+                 trunk_imu: np.ndarray | None = None) -> FilterResult:
         Z = np.array(imu, dtype=float, copy=True)
         Z[:, 0:3] -= self.bias[0:3]
         Z[:, 6:9] -= self.bias[3:6]
@@ -285,12 +313,17 @@ class StreamingTracker:
             self.n_rest += int((rest & ~still).sum())
             still = still | rest
             self.history = buf[buf.shape[0] - (self.rest_window - 1):]
+        base = None
+        if self.trunk_cal is not None and trunk_imu is not None and n:
+            if self.trunk is None:
+                self.trunk = self._start_trunk(trunk_imu)
+            base = self.trunk.process(trunk_imu[:, 0:3], trunk_imu[:, 3:6])
         res: FilterResult = run_filter(Z, self.x, self.P, self.params, self.model,
                                        engine=self.engine, still=still,
                                        still_var=STILL_RATE_SD ** 2,
                                        first_is_prior=self.n_done == 0,
                                        last_used=self.last_used, mag_ref=self.mag_ref,
-                                       store_covariance=self.smooth)
+                                       store_covariance=self.smooth, base=base)
         if n:
             self.x, self.P, self.last_used = res.x_end, res.P_end, res.last_used
         self.n_done += n
@@ -311,6 +344,9 @@ class StreamingTracker:
                 "innovation_nll": self.nll, "innovation_nll_gyro": self.nll_gyro,
                 "magnetometer_used": self.uses_magnetometer,
                 "magnetometer_samples_rejected": self.n_mag_rejected,
+                "trunk_sensor_used": self.trunk is not None,
+                "trunk_max_tilt_deg": (self.trunk.max_tilt_deg if self.trunk is not None
+                                       else None),
                 "residual_gyro_bias_deg_s": (np.rad2deg(self.x[15:21]).tolist()
                                              if self.x.size > 15 else None)}
 
@@ -375,13 +411,15 @@ def track_recording(recording: Recording, config: Config,
                                engine=engine, smooth=smooth)
     Z = recording.imu_matrix()
     M = recording.mag_matrix()
+    T = recording.trunk_matrix()
     N = len(recording)
     angles = np.empty((N, 5))
     sd = np.empty((N, 5))
     done = 0
     for start in range(0, N, chunk_size):
         stop = min(N, start + chunk_size)
-        a, s = tracker.process(Z[start:stop], None if M is None else M[start:stop])
+        a, s = tracker.process(Z[start:stop], None if M is None else M[start:stop],
+                               None if T is None else T[start:stop])
         angles[done:done + len(a)], sd[done:done + len(a)] = a, s
         done += len(a)
         if progress is not None:

@@ -45,7 +45,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from .model import chain_mag, chain_measure, chain_poses, rodrigues
+from .model import chain_mag, chain_measure, chain_poses, rodrigues, still_base
 
 N_BASE = 15
 ROM_SD_RAD = 0.0  # range-of-motion limits are hard (estimate projection, see _rom_update)
@@ -397,9 +397,12 @@ def apply_sensor_states(Zs, X, s, bias_off, mount_off):
 
 
 @njit(cache=True)
-def _measure_sigma(X, joint_R, joint_p, axis, sensor_R, sensor_p, sensor_joint, gravity,
-                   mag_ref, bias_off, mount_off, Zs, Zk0, Rj, rj, ej, Rj0, rj0, ej0, kin, qv):
-    """IMU predictions Zs (2n+1, 12) of all sigma points X with the compiled kernel.
+def _measure_sigma(X, joint_R, joint_p, axis, sensor_R, sensor_p, sensor_joint, base,
+                   bias_off, mount_off, Zs, Zk0, Rj, rj, ej, Rj0, rj0, ej0, kin, qv):
+    """IMU predictions Zs (2n+1, 12 or 18) of all sigma points X with the compiled kernel.
+
+    base: (18,) the thorax's motion, gravity and magnetometer references in T at this
+    sample (see :func:`armtrack.model.chain_measure`).
 
     Sigma points 1+i and 1+n+i for i >= 5 share the mean q (triangular L): their
     q-dependent poses are computed once; for i >= 15 (bias and mounting states) they share
@@ -410,17 +413,17 @@ def _measure_sigma(X, joint_R, joint_p, axis, sensor_R, sensor_p, sensor_joint, 
     for j in range(5):
         qv[j] = X[0, j]
     chain_poses(qv, joint_R, joint_p, axis, Rj0, rj0, ej0)
-    chain_measure(X, 0, Rj0, rj0, ej0, sensor_R, sensor_p, sensor_joint, gravity, kin, Zk0)
+    chain_measure(X, 0, Rj0, rj0, ej0, sensor_R, sensor_p, sensor_joint, base, kin, Zk0)
     width = Zs.shape[1]
     if width >= 18:
-        chain_mag(0, Rj0, sensor_R, sensor_joint, mag_ref, Zk0)
+        chain_mag(0, Rj0, sensor_R, sensor_joint, base, Zk0)
     for s in range(ns):
         i = (s - 1) % n if s > 0 else -1
         if s == 0 or i >= 15:
             for r in range(width):
                 Zs[s, r] = Zk0[0, r]
         elif i >= 5:
-            chain_measure(X, s, Rj0, rj0, ej0, sensor_R, sensor_p, sensor_joint, gravity, kin,
+            chain_measure(X, s, Rj0, rj0, ej0, sensor_R, sensor_p, sensor_joint, base, kin,
                           Zs)
             for r in range(12, width):
                 Zs[s, r] = Zk0[0, r]
@@ -428,15 +431,15 @@ def _measure_sigma(X, joint_R, joint_p, axis, sensor_R, sensor_p, sensor_joint, 
             for j in range(5):
                 qv[j] = X[s, j]
             chain_poses(qv, joint_R, joint_p, axis, Rj, rj, ej)
-            chain_measure(X, s, Rj, rj, ej, sensor_R, sensor_p, sensor_joint, gravity, kin, Zs)
+            chain_measure(X, s, Rj, rj, ej, sensor_R, sensor_p, sensor_joint, base, kin, Zs)
             if width >= 18:
-                chain_mag(s, Rj, sensor_R, sensor_joint, mag_ref, Zs)
+                chain_mag(s, Rj, sensor_R, sensor_joint, base, Zs)
         apply_sensor_states(Zs, X, s, bias_off, mount_off)
 
 
 @njit(cache=True)
 def _run_compiled(Z, x0, P0, F, Q, F_hold, R, Wm, Wc, c, gate, still, still_var, used0,
-                  mag_ref, bias_off, mount_off, Pf_out, hold_out, rom_lo, rom_hi, rom_var,
+                  B, bias_off, mount_off, Pf_out, hold_out, rom_lo, rom_hi, rom_var,
                   joint_R, joint_p, axis, sensor_R, sensor_p, sensor_joint, gravity):
     N = Z.shape[0]
     store = Pf_out.shape[0] == N
@@ -468,9 +471,8 @@ def _run_compiled(Z, x0, P0, F, Q, F_hold, R, Wm, Wc, c, gate, still, still_var,
                 hold_out[k] = used == 0
             x, P = _predict(x, P, F if used > 0 else F_hold, Q)
         X = sigma_points(x, P, c)
-        _measure_sigma(X, joint_R, joint_p, axis, sensor_R, sensor_p, sensor_joint, gravity,
-                       mag_ref, bias_off, mount_off, Zs, Zk0, Rj, rj, ej, Rj0, rj0, ej0, kin,
-                       qv)
+        _measure_sigma(X, joint_R, joint_p, axis, sensor_R, sensor_p, sensor_joint, B[k],
+                       bias_off, mount_off, Zs, Zk0, Rj, rj, ej, Rj0, rj0, ej0, kin, qv)
         x, P, used, g, nl, nlg = unscented_update(x, P, X, Zs, Z[k], R, Wm, Wc, gate)
         nll_total += nl
         nll_gyro += nlg
@@ -605,7 +607,7 @@ def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams,
                engine: str = "compiled", still: np.ndarray | None = None,
                still_var: float = 0.0, first_is_prior: bool = True,
                last_used: int = 1, mag_ref: np.ndarray | None = None,
-               store_covariance: bool = False) -> FilterResult:
+               store_covariance: bool = False, base: np.ndarray | None = None) -> FilterResult:
     """Filter a block of measurements.
 
     Z: (N, 12) IMU readings, or (N, 18) with the two magnetometers (normalised field, see
@@ -619,7 +621,11 @@ def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams,
     still: (N,) bool, samples known to be at rest (zero-rate pseudo-measurement, variance
     ``still_var`` (rad/s)^2; 0 = off); mag_ref: (2, 3) the still-period field of each sensor
     written in T (unit vectors), for the magnetometer rows; store_covariance: keep every
-    filtered P (for the smoother).
+    filtered P (for the smoother); base: (N, 18) the thorax's motion per sample, in T
+    (angular velocity rad/s, angular acceleration rad/s^2, origin acceleration m/s^2,
+    gravity m/s^2, the two magnetometer references; see
+    :func:`armtrack.model.chain_measure`), from a trunk sensor; None = a still, upright
+    trunk (the model's gravity and ``mag_ref`` on every row). Compiled engine only.
     """
     Z = np.ascontiguousarray(Z, dtype=float)
     N = Z.shape[0]
@@ -643,10 +649,17 @@ def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams,
         raise ValueError("Z must have 12 columns (IMU) or 18 (IMU + magnetometers)")
     mag_ref = np.zeros((2, 3)) if mag_ref is None else np.ascontiguousarray(mag_ref, float)
     R_all = params.R[:width]
+    if base is not None and engine != "compiled":
+        raise ValueError("a moving trunk (base) needs the compiled engine")
     if engine == "compiled":
+        if base is None:
+            base = np.broadcast_to(still_base(model.constants.gravity, mag_ref), (N, 18))
+        elif base.shape != (N, 18):
+            raise ValueError(f"base must be ({N}, 18), got {base.shape}")
+        base = np.ascontiguousarray(base, dtype=float)
         xs, sds, x, P, ng, nsk, used, nll, nllg = _run_compiled(
             Z, x0, P0, params.F, params.Q, params.F_hold, R_all, params.Wm, params.Wc,
-            params.c, params.gate[:width], still, still_var, 1, mag_ref, params.bias_off,
+            params.c, params.gate[:width], still, still_var, 1, base, params.bias_off,
             params.mount_off, Pf, hold, params.rom_lo, params.rom_hi, params.rom_var, *kc)
         return FilterResult(xs, sds, x, P, int(ng), int(nsk), int(used),
                             Pf if store_covariance else None, hold if store_covariance else None,

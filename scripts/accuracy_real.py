@@ -23,6 +23,10 @@ C3D = {1: "1.N_cali.c3d", 11: "11._elbowFlexion.c3d", 13: "13.shoulderFlexion.c3
 NAME = {1: "01_N_cali", 11: "11_elbowFlexion", 13: "13_shoulderFlexion"}
 # optical start on the imported files' time base, s (docs/real-data.md, "time base")
 START = {1: -0.812337, 11: -0.434833, 13: 1.830998}
+# (label, calibration file, trunk sensor, smoother): before and after each model change
+RUNS = (("plain", "plain", False, False), ("functional", "functional", False, False),
+        ("functional + trunk", "functional", True, False),
+        ("functional + trunk, smoothed", "functional", True, True))
 COLS = ("shoulder_flexion_deg", "shoulder_abduction_deg", "shoulder_rotation_deg",
         "elbow_flexion_deg", "forearm_pronation_deg")
 
@@ -52,23 +56,29 @@ def main() -> int:
              "| trial | calibration | " + " | ".join(f"{c[:-4]} RMSE (r, peak)" for c in COLS)
              + " |", "|---|---|" + "---|" * 5]
     for t in (11, 13):
-        tcfg = OUT / f"{t:02d}.toml"  # the trial's config, magnetometers off (disturbed lab)
-        tcfg.write_text((conv / f"{NAME[t]}.toml").read_text()
-                        + "\n[filter]\nuse_magnetometer = false\n")
-        for kind in ("plain", "functional"):
-            ang = OUT / f"{t:02d}.{kind}.angles.csv"
+        for trunk in (False, True):
+            # the trial's config, magnetometers off (disturbed lab), trunk sensor on or off
+            (OUT / f"{t:02d}.trunk-{str(trunk).lower()}.toml").write_text(
+                (conv / f"{NAME[t]}.toml").read_text() + "\n[filter]\nuse_magnetometer = "
+                f"false\ntrunk_sensor = {str(trunk).lower()}\n")
+        for kind, calib, trunk, smooth in RUNS:
+            tcfg = OUT / f"{t:02d}.trunk-{str(trunk).lower()}.toml"
+            tag = kind.replace(" + ", "-").replace(", ", "-").replace(" ", "-")
+            ang = OUT / f"{t:02d}.{tag}.angles.csv"
             arm("track", OUT / f"{t:02d}.h5", "-c", tcfg, "--calibration",
-                OUT / f"{kind}.calib.json", "--initial-pose-from", OUT / f"{t:02d}.optical.csv",
-                "-o", ang, "--no-progress")
-            rep = OUT / f"{t:02d}.{kind}.report"
+                OUT / f"{calib}.calib.json", "--initial-pose-from", OUT / f"{t:02d}.optical.csv",
+                "-o", ang, "--no-progress", *(["--smooth"] if smooth else []))
+            rep = OUT / f"{t:02d}.{tag}.report"
             arm("compare", ang, conv / f"{NAME[t]}.optical.csv", "--align", "--skip-s", "0",
                 "--ref-ok", conv / f"{NAME[t]}.optical_extra.csv", "-o", rep, "--no-figures")
             m = json.loads((rep / "report.json").read_text())["angles"]
             cells = [f"{m[c]['rmse']:.1f} ({m[c]['r']:.3f}, {m[c]['peak']:.0f})" for c in COLS]
             lines.append(f"| {t} | {kind} | " + " | ".join(cells) + " |")
             print(lines[-1], flush=True)
-    lines += ["", "plain: N-pose biases and tilt, contract axes. functional: plus the pronation "
-              "axis from trial 3 (hinge fit). Tracking uses the converted trial's config (its "
+    lines += ["", "plain: N-pose biases and tilt, contract axes, the thorax taken as still. "
+              "functional: plus the pronation axis from trial 3 (hinge fit). + trunk: the "
+              "thorax tracked as a moving frame with the sternum sensor (armtrack.trunk). "
+              "smoothed: `track --smooth`. Tracking uses the converted trial's config (its "
               "mountings); the optical reference is the converted one (the C3D chain above "
               "reproduces it within 3e-4 deg on ref_ok rows, see tests/test_optical.py)."]
     (OUT / "accuracy-real.md").write_text("\n".join(lines) + "\n")

@@ -94,11 +94,11 @@ def test_failure_while_tracking_leaves_no_file(tmp_path, long_recording, monkeyp
     calls = []
     real = StreamingTracker.process
 
-    def fail_on_second_block(self, imu, mag=None):
+    def fail_on_second_block(self, imu, mag=None, trunk_imu=None):
         calls.append(len(imu))
         if len(calls) == 2:
             raise RuntimeError("simulated crash in the middle of the recording")
-        return real(self, imu, mag)
+        return real(self, imu, mag, trunk_imu)
 
     monkeypatch.setattr(StreamingTracker, "process", fail_on_second_block)
     out_dir = tmp_path / "out"

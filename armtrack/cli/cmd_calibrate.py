@@ -52,7 +52,8 @@ def command(recording: Path, config_path: Path | None, output: Path | None,
     from ..io.opal import read_recording
 
     cfg = load_config_option(config_path)
-    rec = read_recording(recording, cfg.sensors.upper_arm.label, cfg.sensors.forearm.label)
+    rec = read_recording(recording, cfg.sensors.upper_arm.label, cfg.sensors.forearm.label,
+                         thorax_label=cfg.trunk_label)
     pose = resolve_pose(cfg, initial_pose, initial_pose_from, float(rec.time_s[0]),
                         first=lambda: rec)
     cal = calibrate(rec, cfg, pose)

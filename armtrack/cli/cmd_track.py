@@ -57,8 +57,8 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
     cfg = load_config_option(config_path)
     cal = read_calibration(calibration_path) if calibration_path else None
     out = output or default_output(recording, ".angles.csv")
-    with open_recording(recording, cfg.sensors.upper_arm.label,
-                        cfg.sensors.forearm.label) as stream:
+    with open_recording(recording, cfg.sensors.upper_arm.label, cfg.sensors.forearm.label,
+                        thorax_label=cfg.trunk_label) as stream:
         pose = resolve_pose(cfg, initial_pose, initial_pose_from,
                             float(stream.time_s_block(0, 1)[0]), still=cal is None,
                             first=lambda: stream.block(0, min(stream.n, 512)))

@@ -918,10 +918,11 @@ class RecordingStream:
 
     def __init__(self, path: Path, file: h5py.File, arms: tuple[_Arm, _Arm], origin: int,
                  first: int, dt_us: float, n: int, fs: float, max_bridge: int,
-                 identity: dict[str, Any] | None = None):
+                 identity: dict[str, Any] | None = None, trunk: _Arm | None = None):
         self.path = path
         self._file = file
         self._arms = arms
+        self._trunk = trunk  # the optional trunk sensor, on the arms' grid
         self._origin = origin
         self._first = first
         self.dt_us = dt_us  # µs, the sample period of the common time base
@@ -962,8 +963,10 @@ class RecordingStream:
 
     @property
     def labels(self) -> dict[str, tuple[str, str]]:
-        """{"upper_arm": (label, sensor id), "forearm": (label, sensor id)}."""
-        return {a.name: (a.label, a.sensor_id) for a in self._arms}
+        """{"upper_arm": (label, sensor id), "forearm": (label, sensor id)} and "thorax" when
+        the file has the trunk sensor that was asked for."""
+        arms = self._arms + ((self._trunk,) if self._trunk is not None else ())
+        return {a.name: (a.label, a.sensor_id) for a in arms}
 
     # -- reading -------------------------------------------------------------------------
     def time_s_block(self, a: int, b: int) -> np.ndarray:
@@ -992,10 +995,17 @@ class RecordingStream:
                 sensors[arm.name] = SensorData(arm.label, arm.sensor_id, arrays[0][cut],
                                                arrays[1][cut],
                                                arrays[2][cut] if len(arrays) > 2 else None)
+            if self._trunk is not None:
+                # the trunk sensor's short gaps are bridged like the arms'; longer ones stay
+                # NaN (the thorax is then held still) and are not listed in ``gaps``
+                arrays, missing = self._placed(self._trunk, wa, wb, values=True)
+                _fill_gaps(arrays[:2], missing, time_w, "thorax", self.max_bridge)
+                sensors["thorax"] = SensorData(self._trunk.label, self._trunk.sensor_id,
+                                               arrays[0][cut], arrays[1][cut], None)
         gaps = tuple(g for s, e, g in self._gaps if s < b and e > a)
         return Recording(time_s=time_w[cut], fs=self.fs, upper_arm=sensors["upper_arm"],
                          forearm=sensors["forearm"], dt=self.dt, source=self.source,
-                         identity=self.identity, gaps=gaps)
+                         identity=self.identity, gaps=gaps, thorax=sensors.get("thorax"))
 
     def blocks(self, size: int, start: int = 0) -> Iterator[Recording]:
         """Consecutive blocks of ``size`` samples (the last may be shorter), from ``start``."""
@@ -1110,30 +1120,34 @@ def _check_bridge(max_bridge_samples: Any) -> int:
 
 
 def open_recording(path: str | os.PathLike, upper_arm_label: str, forearm_label: str, *,
-                   max_bridge_samples: int = 5,
-                   identity: dict[str, Any] | None = None) -> RecordingStream:
+                   max_bridge_samples: int = 5, identity: dict[str, Any] | None = None,
+                   thorax_label: str | None = None) -> RecordingStream:
     """Check an Opal file and open its two arm sensors for block-wise reading.
 
     The whole file is checked first, block by block (layout, units, time stamps, NaN/inf,
     gyroscope saturation: every problem :func:`read_recording` reports), so a caller learns
     of a bad file before it starts work; see :class:`RecordingStream` for the time base and
     :func:`read_recording` for the alignment rules. ``identity``: a precomputed
-    :func:`file_identity` of the file (saves hashing it twice). Raises :class:`InputError`
-    naming the file.
+    :func:`file_identity` of the file (saves hashing it twice). ``thorax_label``: the trunk
+    sensor's label or id; when the file has such a sensor it is read too (on the arms' time
+    base, ``Recording.thorax``), when it has none that is not an error. Raises
+    :class:`InputError` naming the file.
     """
     bridge = _check_bridge(max_bridge_samples)
     p = Path(path)
     f = _open_file(p)
     try:
         with _guard(p):
-            return _make_stream(p, f, upper_arm_label, forearm_label, bridge, identity)
+            return _make_stream(p, f, upper_arm_label, forearm_label, bridge, identity,
+                                thorax_label)
     except BaseException:
         f.close()
         raise
 
 
 def _make_stream(p: Path, f: h5py.File, upper_arm_label: str, forearm_label: str,
-                 bridge: int, identity: dict[str, Any] | None) -> RecordingStream:
+                 bridge: int, identity: dict[str, Any] | None,
+                 thorax_label: str | None = None) -> RecordingStream:
     entries = _parse_entries(f, p)
     ua_e = find_sensor(entries, upper_arm_label, path=p)  # type: ignore[arg-type]
     fa_e = find_sensor(entries, forearm_label, path=p)  # type: ignore[arg-type]
@@ -1188,12 +1202,34 @@ def _make_stream(p: Path, f: h5py.File, upper_arm_label: str, forearm_label: str
         lz = cast(_Lazy, e.lazy)
         exact = _placement_is_exact(p, name.replace("_", "-"), e.label, lz, first, origin, dt, n)
         arms.append(_Arm(name, e.label, e.sensor_id, lz, exact))
+    trunk = None
+    tr_e = _find_optional(entries, thorax_label) if thorax_label else None
+    if tr_e is not None and tr_e is not ua_e and tr_e is not fa_e:
+        if tr_e.error is not None:
+            raise tr_e.error
+        _check_content(p, tr_e, origin)
+        lz = cast(_Lazy, tr_e.lazy)
+        if not math.isclose(lz.fs, ua.fs, rel_tol=1e-9):
+            raise InputError(f"the trunk sensor '{tr_e.label}' records at {lz.fs:g} Hz but the "
+                             f"arm sensors at {ua.fs:g} Hz; expected one Sample Rate: record "
+                             "all sensors at the same rate, or set [filter] trunk_sensor = "
+                             "false", p)
+        exact = _placement_is_exact(p, "trunk", tr_e.label, lz, first, origin, dt, n)
+        trunk = _Arm("thorax", tr_e.label, tr_e.sensor_id, lz, exact)
     return RecordingStream(p, f, (arms[0], arms[1]), origin, first, dt, n, float(ua.fs),
-                           bridge, identity)
+                           bridge, identity, trunk)
+
+
+def _find_optional(entries: Sequence[Any], key: str) -> Any:
+    """The entry ``find_sensor`` would select for ``key``, or None when none matches."""
+    try:
+        return find_sensor(entries, key)
+    except InputError:
+        return None
 
 
 def read_recording(path: str | os.PathLike, upper_arm_label: str, forearm_label: str, *,
-                   max_bridge_samples: int = 5) -> Recording:
+                   max_bridge_samples: int = 5, thorax_label: str | None = None) -> Recording:
     """The two arm sensors of an Opal file on one common time base.
 
     The time base covers the overlap of the two sensors (later first stamp to earlier last
@@ -1207,7 +1243,8 @@ def read_recording(path: str | os.PathLike, upper_arm_label: str, forearm_label:
     block; a gyroscope that saturates (see :class:`SaturationScan`) is an InputError.
     """
     with open_recording(path, upper_arm_label, forearm_label,
-                        max_bridge_samples=max_bridge_samples) as stream:
+                        max_bridge_samples=max_bridge_samples,
+                        thorax_label=thorax_label) as stream:
         return stream.read()
 
 
