@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_io_opal import sensor
 
 from armtrack.errors import InputError
 from armtrack.io import opal
@@ -28,14 +29,6 @@ T0 = 1_673_366_315_000_000  # µs since the epoch
 UA, FA = "Right Upper Arm", "Right Wrist"
 REAL = sorted(glob.glob("/work/shared/real-arm-dot/converted/*.h5"))
 
-
-def sensor(sid: str, label: str, times: np.ndarray, *, fs: float = 120.0, seed: int = 0,
-           mag: bool = True) -> RawSensor:
-    rng = np.random.default_rng(seed)
-    n = len(times)
-    return RawSensor(sid, label, fs, np.asarray(times, dtype=np.uint64),
-                     rng.normal(0.0, 3.0, (n, 3)), rng.normal(0.0, 1.0, (n, 3)),
-                     rng.normal(0.0, 40.0, (n, 3)) if mag else None)
 
 
 def drop(s: RawSensor, keep: np.ndarray) -> RawSensor:
