@@ -6,6 +6,14 @@ unless marked "paper noise"), tracked with the default configuration, and scored
 truth after the still period: RMSE, Pearson r and peak absolute error per angle. A second
 table shows what each filter option costs and gains on one scenario. Writes out/accuracy.md
 and prints it. Seeds are fixed: the table is reproducible.
+
+The "last 2 min / first 2 min" column (recordings over 10 min): the largest over the angles
+of RMSE(last 120 s) / RMSE(first 120 s after the 3 s still period). On the rows with a
+repeated routine ("2-min routine repeated", motion parameter ``routine_s``) both windows hold
+exactly the same motion, so the ratio measures drift alone (bias walk, heading). On the
+random daily-life rows the two windows hold different motion (other poses, speeds, time near
+the gimbal lock), so the ratio also includes that change of motion content (it ranges about
+1.0-1.7 over seeds even without mounting errors) and is no drift measure by itself.
 """
 
 from __future__ import annotations
@@ -44,6 +52,19 @@ def scores(sim, angles):
     return rmse, r, peak
 
 
+# The repeated-routine rows: 10 routines of ROUTINE_S after the 3 s still period, so that
+# the ratio's two windows (main(): first = samples [k, k + w), k = 3 s, w = 120 s; last = the
+# last w samples) hold exactly the same motion. At 128 Hz the recording has duration*fs + 1
+# samples (both ends included), so the last window starts at duration - 120 s + 1/128 s; it
+# is the first shifted by whole routines only if the routine is 120 s - 1/128 s = 15359
+# samples (the 120 s window is one routine plus one sample, the next routine's first sample,
+# in the initial pose at rest). Then duration = 3 s + 10 routines = 1202.92 s, and the last
+# window is the first one shifted by exactly 9 routines, sample for sample. (The 119.7 s
+# routine in 1200 s would also fill 10 routines, but its windows differ by 0.3 s at each end
+# and 9 routines, 137894.4 samples, are not a whole number of samples.)
+ROUTINE_S = 120.0 - 1.0 / 128.0  # s, 15359 samples at 128 Hz (exact in binary)
+ROUTINE_PARAMS = dict(duration_s=3.0 + 10 * ROUTINE_S, routine_s=ROUTINE_S)
+
 SCENARIOS = [
     # name, motion, side, errors, params
     ("planar 180 deg/s, paper noise", "planar", "right", SensorErrors(),
@@ -68,6 +89,10 @@ SCENARIOS = [
      dict(duration_s=1200.0)),
     ("daily life 20 min, left", "daily", "left", SensorErrors.realistic(),
      dict(duration_s=1200.0)),
+    ("daily life 20 min, 2-min routine repeated", "daily", "right", SensorErrors.realistic(),
+     ROUTINE_PARAMS),
+    ("daily life 20 min, 2-min routine repeated, left", "daily", "left",
+     SensorErrors.realistic(), ROUTINE_PARAMS),
 ]
 
 

@@ -44,6 +44,7 @@ MOTION_CASES = [
     ("touch-nose", {"repetitions": 2}),
     ("doorknob", {"repetitions": 2}),
     ("daily", {"duration_s": 45.0}),
+    ("daily", {"duration_s": 63.0, "routine_s": 20.0}),
     ("still", {"duration_s": 5.0}),
 ]
 
@@ -153,6 +154,108 @@ def test_daily_motion_has_rests_and_mostly_avoids_gimbal_lock():
     assert np.mean(sim.angles_deg[:, 1] > 80.0) < 0.01  # abduction mostly below 80 deg
     speed = np.abs(sim.dq).max(axis=0) / DEG
     assert np.all(speed > 20.0)  # every angle really moves
+
+
+def test_daily_without_a_routine_is_unchanged():
+    # routine_s 0 (the default) must keep the draw order, so existing seeds keep their motion
+    t = np.linspace(0.0, 90.0, 9001)
+    plain = make_motion("daily", rng=np.random.default_rng(7), duration_s=90.0)
+    off = make_motion("daily", rng=np.random.default_rng(7), duration_s=90.0, routine_s=0.0)
+    for a, b in zip(plain.evaluate(t), off.evaluate(t), strict=True):
+        assert np.array_equal(a, b)
+    assert plain.phases == off.phases
+    # pinned values of seed 7 from before routine_s existed; 1e-12 rad (q <= 2.5 rad) only
+    # allows last-bit differences of sin/exp between platforms, not another draw
+    q, _, _ = plain.evaluate(np.array([5.0, 17.25, 42.5, 71.125]))
+    expected = [[7.3227337244836141e-02, 1.0475589333502899e-03],
+                [1.9009353008499397e-01, 1.0556055155275390e+00],
+                [5.2724832779987407e-02, 1.2425760504218946e+00],
+                [-9.7945284886746531e-02, 9.2106928797843868e-01]]
+    assert np.abs(q[:, [0, 3]] - expected).max() < 1e-12
+
+
+def _routine(duration_s=183.0, routine_s=60.0, seed=3):
+    return make_motion("daily", still_s=3.0, rng=np.random.default_rng(seed),
+                       duration_s=duration_s, routine_s=routine_s)
+
+
+def test_daily_routine_repeats_exactly():
+    traj = _routine()
+    assert traj.routine_s == 60.0
+    t = np.concatenate([np.arange(3.0, 123.0, 1e-3), [123.0]])  # s, 1 ms grid over 2 routines
+    # 1e-9: q(t) and q(t + T) differ only by the rounding of the sines' arguments, 2 pi f t
+    # <= 2 pi 1.5 183 ~ 1.7e3 rad, i.e. ~4e-13 rad each; times w^2 <= 90 s^-2 and ten sines
+    # for ddq that is < 1e-9 rad/s^2 (measured: 3e-11)
+    for a, b in zip(traj.evaluate(t), traj.evaluate(t + 60.0), strict=True):
+        assert np.abs(a - b).max() < 1e-9
+    q, _, _ = traj.evaluate(t)
+    assert np.ptp(q, axis=0).min() > 10 * DEG  # and it is not trivially periodic (it moves)
+    bouts = [p for p in traj.phases if p.kind == "bout"]
+    per = len(bouts) // 3
+    assert len(bouts) == 3 * per and per >= 2  # 180 s = three whole routines
+    # the phases list the tiled bouts
+    for p, p2 in zip(bouts[:per], bouts[per:2 * per], strict=True):
+        assert p2.start_s == pytest.approx(p.start_s + 60.0, abs=1e-9)
+        assert p2.end_s == pytest.approx(p.end_s + 60.0, abs=1e-9)
+    assert traj.phases[-1].kind == "rest" and traj.phases[-1].end_s == 183.0
+    assert traj.phases[-1].end_s - traj.phases[-1].start_s >= 2.0  # rest_range_s low
+    kinds = [p.kind for p in traj.phases]
+    # bouts and rests alternate, without gaps
+    assert all(a != b for a, b in zip(kinds[1:-1], kinds[2:], strict=True))
+    assert all(a.end_s == b.start_s
+               for a, b in zip(traj.phases[:-1], traj.phases[1:], strict=True))
+    # frequencies: whole numbers of cycles per routine
+    assert np.abs(traj.freqs_hz * 60.0 - np.round(traj.freqs_hz * 60.0)).max() < 1e-9
+    assert traj.freqs_hz.min() >= 1.0 / 60.0
+
+
+def test_daily_routine_restarts_continuously():
+    traj = _routine()
+    pose0 = traj.initial_pose
+    h = 1e-5  # s
+    for tb in (63.0, 123.0):  # still_s + k T, where a routine restarts
+        # the routine ends at rest in the initial pose: exactly the state of t = still_s
+        q, dq, ddq = traj.evaluate(np.array([tb - 1e-6, tb]))
+        assert np.array_equal(q, np.tile(pose0, (2, 1))) and not dq.any() and not ddq.any()
+        # and across the restart (the last rest and the first bout's ramp) q, dq, ddq are
+        # continuous: central differences over +-h agree with the analytic derivatives
+        t = np.arange(tb - 3.0, tb + 3.0, 1e-3)
+        q, dq, ddq = traj.evaluate(t)
+        qp, dqp, _ = traj.evaluate(t + h)
+        qm, dqm, _ = traj.evaluate(t - h)
+        m3 = _jerk_bound(traj, np.arange(tb - 3.0, tb + 3.0, 1e-4))
+        # as in test_analytic_derivatives_match_finite_differences: truncation h^2 M3 / 6
+        # and h M3 / 2 of a C^2 function, plus rounding 2 eps max|f| / (2h)
+        tol_dq = h * h * m3 / 6.0 + 2.0 * EPS * (np.abs(q).max() + 1.0) / h
+        tol_ddq = h * m3 / 2.0 + 2.0 * EPS * (np.abs(dq).max() + 1.0) / h
+        assert np.abs((qp - qm) / (2 * h) - dq).max() <= tol_dq
+        assert np.abs((dqp - dqm) / (2 * h) - ddq).max() <= tol_ddq
+        assert np.abs(ddq).max() > 1e3 * tol_ddq  # the window does hold motion
+        # no jump: successive 1 ms samples differ by at most max|dq| 1 ms (+ rounding)
+        assert np.all(np.abs(np.diff(q, axis=0)) <= np.abs(dq).max() * 1e-3 + 1e-12)
+        assert np.all(np.abs(np.diff(dq, axis=0)) <= np.abs(ddq).max() * 1e-3 + 1e-12)
+
+
+def test_daily_routine_cut_at_the_end():
+    # 150 s after the still period: two and a half routines; the third is cut at 153 s
+    traj = _routine(duration_s=153.0)
+    full = _routine()
+    t = np.arange(0.0, 153.0, 1e-2)
+    for a, b in zip(traj.evaluate(t), full.evaluate(t), strict=True):
+        assert np.array_equal(a, b)  # the same motion, only shorter
+    assert traj.phases[-1].end_s == 153.0 and traj.duration_s == 153.0
+    assert all(p.end_s <= 153.0 for p in traj.phases)
+
+
+@pytest.mark.parametrize("value,message", [
+    (-1.0, "routine_s must be a finite number >= 0"),
+    ("60", "routine_s must be a finite number >= 0"),
+    (7.0, r"routine_s \(7 s\) must be at least one bout \+ one rest \(.* = 8 s\)"),
+    (181.0, r"routine_s \(181 s\) must be at most duration_s - still_s \(180 s\)"),
+])
+def test_bad_routine_is_a_usage_error(value, message):
+    with pytest.raises(UsageError, match=message):
+        simulate("daily", default_config(), errors=IDEAL, duration_s=183.0, routine_s=value)
 
 
 # --------------------------------------------------------------------------- determinism

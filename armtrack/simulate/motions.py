@@ -235,12 +235,19 @@ class DailyMotion(Trajectory):
     q' = (1-w) r' + w' (v - r) + w v',
     q'' = (1-w) r'' + w'' (v - r) + 2 w' (v' - r') + w v''.
     During rests w = w' = w'' = 0 and r is constant, so the arm is exactly still.
+
+    A repeated routine (``routine_s`` T > 0, built by :func:`_daily`): every frequency f_k is
+    a multiple of 1/T, the bouts and rest poses of [still_s, still_s + T] are repeated at
+    shifts of k T, and the routine's last rest pose is the initial pose, so
+    q(t + T) = q(t) (and dq, ddq) for t >= still_s, within floating point, and the motion
+    is C^2 where a routine restarts. ``routine_s`` 0 (the default) means no repetition.
+    A bout may run past ``duration_s`` (a cut routine); its phase is cut at ``duration_s``.
     """
 
     def __init__(self, initial_pose: np.ndarray, still_s: float, bouts: np.ndarray,
                  rest_poses: np.ndarray, freqs_hz: np.ndarray, amps: np.ndarray,
                  phases_rad: np.ndarray, duration_s: float, ramp_s: float,
-                 limits: np.ndarray, margin: float):
+                 limits: np.ndarray, margin: float, routine_s: float = 0.0):
         self.initial_pose = np.asarray(initial_pose, dtype=float)
         self.still_s = float(still_s)
         self.bouts = np.asarray(bouts, dtype=float)  # (B, 2) s, start and end of each bout
@@ -252,13 +259,15 @@ class DailyMotion(Trajectory):
         self.ramp_s = float(ramp_s)
         self.limits = np.asarray(limits, dtype=float)  # (5, 2) rad
         self.margin = float(margin)  # rad
+        self.routine_s = float(routine_s)  # s, 0 = no repeated routine
         ph = [Phase(0.0, self.still_s, "still", "initial pose")]
         prev = self.still_s
         for b, (a, e) in enumerate(self.bouts):
             if a > prev:
                 ph.append(Phase(prev, float(a), "rest", f"rest {b}"))
-            ph.append(Phase(float(a), float(e), "bout", f"bout {b + 1}"))
-            prev = float(e)
+            e = min(float(e), self.duration_s)  # a routine cut mid-bout at the end
+            ph.append(Phase(float(a), e, "bout", f"bout {b + 1}"))
+            prev = e
         if self.duration_s > prev:
             ph.append(Phase(prev, self.duration_s, "rest", f"rest {len(self.bouts)}"))
         self.phases = tuple(ph)
@@ -358,7 +367,8 @@ MOTION_PARAMS: dict[str, dict[str, Any]] = {
     "touch-nose": {"speed_dps": 120.0, "repetitions": 5, "hold_s": 0.5, "rest_s": 1.0},
     "doorknob": {"speed_dps": 120.0, "repetitions": 5, "hold_s": 0.3, "rest_s": 1.0},
     "daily": {"duration_s": 60.0, "band_hz": (0.1, 1.5), "bout_s": (6.0, 25.0),
-              "rest_range_s": (2.0, 6.0), "ramp_s": 0.5, "amplitude_scale": 1.0},
+              "rest_range_s": (2.0, 6.0), "ramp_s": 0.5, "amplitude_scale": 1.0,
+              "routine_s": 0.0},
     "still": {"duration_s": 10.0},
 }
 """Accepted parameters of each motion and their defaults (``still_s`` and
@@ -548,25 +558,51 @@ def _task(motion: str, pose0: np.ndarray, still_s: float, p: dict[str, Any]) -> 
 
 def _daily(pose0: np.ndarray, still_s: float, p: dict[str, Any],
            rng: np.random.Generator) -> DailyMotion:
+    """The ``daily`` motion: random bouts of band-limited motion separated by random rests.
+
+    Parameters (``p``, :data:`MOTION_PARAMS`): ``duration_s`` (s, total length);
+    ``band_hz`` (low, high) of the sinusoid frequencies (log-uniform); ``bout_s`` (low, high)
+    s of each bout; ``rest_range_s`` (low, high) s of each rest; ``ramp_s`` s of the bout
+    onset/offset windows; ``amplitude_scale`` of the random part (1 = :data:`DAILY_RMS_DEG`);
+    ``routine_s`` (s, default 0 = off): a daily routine of this length repeated over the whole
+    recording. With ``routine_s`` T > 0 the bouts and rests are drawn (in the same order as
+    without it) to fill one routine [still_s, still_s + T], the last bout shortened so the
+    routine ends with a rest of at least ``rest_range_s`` low, that last rest in the initial
+    pose; the frequencies are rounded to the nearest multiple m/T Hz (m >= 1) so the sum of
+    sines has period T; and the routine is repeated at still_s + k T up to ``duration_s``,
+    so q(t + T) = q(t) for still_s <= t <= duration_s - T. ``duration_s - still_s`` should be
+    a multiple of T (else the last routine is cut at ``duration_s``, possibly mid-bout).
+    T must be at least one bout and one rest (``bout_s`` low + ``rest_range_s`` low) and at
+    most ``duration_s - still_s``. Raises UsageError for a bad parameter.
+    """
     duration = _positive("duration_s", p["duration_s"])
     f_lo, f_hi = _interval("band_hz", p["band_hz"])
     bout_lo, bout_hi = _interval("bout_s", p["bout_s"])
     rest_lo, rest_hi = _interval("rest_range_s", p["rest_range_s"])
     ramp = _positive("ramp_s", p["ramp_s"])
     scale = _positive("amplitude_scale", p["amplitude_scale"], allow_zero=True)
+    routine = _positive("routine_s", p["routine_s"], allow_zero=True)
     if bout_lo < 2.5 * ramp:
         raise UsageError(f"bout_s low ({bout_lo:g} s) must be at least 2.5 ramp_s ({ramp:g} s)")
     if duration < still_s + bout_lo + rest_lo:
         raise UsageError(f"duration_s ({duration:g} s) must be at least still_s + one bout + "
                          f"one rest ({still_s + bout_lo + rest_lo:g} s)")
+    if routine > 0:
+        if routine < bout_lo + rest_lo:
+            raise UsageError(f"routine_s ({routine:g} s) must be at least one bout + one rest "
+                             f"(bout_s low + rest_range_s low = {bout_lo + rest_lo:g} s)")
+        if routine > duration - still_s + 1e-9:  # 1e-9 s: rounding of duration - still_s
+            raise UsageError(f"routine_s ({routine:g} s) must be at most duration_s - still_s "
+                             f"({duration - still_s:g} s)")
+    end = still_s + routine if routine > 0 else duration  # where the drawn bouts must end
     # Draw everything from the generator in a fixed order so that a seed fixes the motion.
     bouts = []
     t = still_s
     while True:
         length = rng.uniform(bout_lo, bout_hi)
         rest_after = rng.uniform(rest_lo, rest_hi)
-        if t + length + rest_lo > duration:  # last bout: shorten it to end with a rest
-            length = duration - rest_lo - t
+        if t + length + rest_lo > end:  # last bout: shorten it to end with a rest
+            length = end - rest_lo - t
             if length >= bout_lo:
                 bouts.append((t, t + length))
             break
@@ -581,9 +617,24 @@ def _daily(pose0: np.ndarray, still_s: float, p: dict[str, Any],
         rest_poses.append(rng.uniform(lo, hi) * _DEG)
     k = DAILY_N_SINES
     freqs = np.exp(rng.uniform(np.log(f_lo), np.log(f_hi), size=(5, k)))  # log-uniform, Hz
+    if routine > 0:
+        # periodic with period T: whole numbers of cycles per routine, at least one
+        freqs = np.maximum(np.round(freqs * routine), 1.0) / routine
     phases = rng.uniform(0.0, 2.0 * np.pi, size=(5, k))
     raw = freqs ** -0.5 * rng.uniform(0.5, 1.0, size=(5, k))  # falling spectrum
     rms = np.sqrt(0.5 * np.sum(raw**2, axis=1, keepdims=True))
     amps = raw / rms * (np.array(DAILY_RMS_DEG)[:, None] * _DEG * scale)
-    return DailyMotion(pose0, still_s, np.array(bouts), np.array(rest_poses), freqs, amps,
-                       phases, duration, ramp, RANGES_DEG * _DEG, DAILY_MARGIN_DEG * _DEG)
+    bouts_arr, poses_arr = np.array(bouts), np.array(rest_poses)
+    if routine > 0:
+        # the routine ends in the initial pose, so the next one starts where it ended (C^2:
+        # rests are exactly still); then repeat it at shifts of k T, dropping the bouts that
+        # start at or after the end (1e-9 s: still_s + k T rounded)
+        poses_arr[-1] = pose0
+        n_rep = int(math.ceil((duration - still_s) / routine - 1e-9))
+        tiled = [bouts_arr + r * routine for r in range(n_rep)]
+        keep = [b[:, 0] < duration - 1e-9 for b in tiled]
+        bouts_arr = np.concatenate([b[m] for b, m in zip(tiled, keep, strict=True)])
+        poses_arr = np.concatenate([poses_arr[:1]] + [poses_arr[1:][m] for m in keep])
+    return DailyMotion(pose0, still_s, bouts_arr, poses_arr, freqs, amps,
+                       phases, duration, ramp, RANGES_DEG * _DEG, DAILY_MARGIN_DEG * _DEG,
+                       routine)
