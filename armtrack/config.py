@@ -15,7 +15,8 @@ Keys beyond the contract (all optional, documented in the README):
 ``rest_window_s``,
 ``use_magnetometer``,
 ``mag_noise_var``, ``mag_gate_sigma``, ``mag_norm_tolerance``;
-``[calibration]``: ``gyro_still_std``, ``accel_still_std``, ``gravity_tolerance``.
+``[calibration]``: ``gyro_still_std``, ``accel_still_std``, ``gravity_tolerance``,
+``self_calibration``, ``self_calibration_s``.
 """
 
 from __future__ import annotations
@@ -102,6 +103,8 @@ def default_dict(side: str = "right") -> dict[str, Any]:
             "gyro_still_std": 0.1,
             "accel_still_std": 0.5,
             "gravity_tolerance": 0.6,
+            "self_calibration": "auto",
+            "self_calibration_s": 30.0,
         },
     }
 
@@ -202,6 +205,10 @@ class CalibrationConfig:
     gyro_still_std: float  # rad/s, largest gyro std per axis accepted as still
     accel_still_std: float  # m/s^2, largest accelerometer std per axis accepted as still
     gravity_tolerance: float  # m/s^2, largest | |acc| - 9.81 | accepted
+    # long-axis mounting estimated from the recording's movement before tracking:
+    # "auto" (when the calibration is the recording's own still period), "on", "off"
+    self_calibration: str = "auto"
+    self_calibration_s: float = 30.0  # s of the recording's start the estimate looks at
 
 
 @dataclass(frozen=True)
@@ -410,9 +417,24 @@ def config_from_dict(user: dict[str, Any] | None = None, source: str = "<default
         gyro_still_std=_number(c, "gyro_still_std", "calibration", source, positive=True),
         accel_still_std=_number(c, "accel_still_std", "calibration", source, positive=True),
         gravity_tolerance=_number(c, "gravity_tolerance", "calibration", source, positive=True),
+        self_calibration=_choice(c, "self_calibration", "calibration", source,
+                                 SELF_CALIBRATION_MODES),
+        self_calibration_s=_number(c, "self_calibration_s", "calibration", source,
+                                   positive=True),
     )
     return Config(arm=arm_cfg, sensors=SensorsConfig(**sensors), filter=filt, calibration=cal,
                   source=str(source))
+
+
+SELF_CALIBRATION_MODES = ("auto", "on", "off")
+
+
+def _choice(d: dict, key: str, section: str, source: str, choices: tuple[str, ...]) -> str:
+    v = d[key]
+    if v not in choices:
+        raise ConfigError(f"'{section}.{key}' must be one of "
+                          f"{', '.join(repr(c) for c in choices)}, got {v!r}", source)
+    return v
 
 
 def default_config(side: str = "right") -> Config:

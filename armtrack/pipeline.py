@@ -32,6 +32,7 @@ from .calibration import Calibration, calibrate
 from .config import Config
 from .errors import CalibrationError, UsageError
 from .io.opal import RecordingStream
+from .selfcal import calibration_for_tracking
 
 DEFAULT_BLOCK = 16384  # samples per block (= track_recording's chunk_size; 2 min at 128 Hz)
 
@@ -99,6 +100,8 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
         # (and the message, if the recording is shorter) a whole-file call gives
         calibration = calibrate(stream.block(0, min(n, max(n_need, 1))), config,
                                 initial_pose_deg)
+    calibration, self_cal = calibration_for_tracking(
+        config, calibration, own, n, stream.dt, lambda k: stream.block(0, k), initial_pose_deg)
     tracker = StreamingTracker(config, calibration, stream.dt, initial_pose_deg=initial_pose_deg,
                                still_samples=calibration.n_samples if own else 0, engine=engine,
                                smooth=smooth)
@@ -121,6 +124,7 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
             raise RuntimeError(f"the tracker returned {writer.n_rows} rows for {n} samples")
     stats = tracker.stats()
     stats["sample_period_s"] = stream.dt
+    stats["self_calibration"] = self_cal
     pose = initial_pose_deg if initial_pose_deg is not None else calibration.initial_pose_deg
     elapsed = time.perf_counter() - t_start
     sidecar = {

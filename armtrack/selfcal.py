@@ -16,6 +16,7 @@ Arrays in, arrays out: the recording is a :class:`Recording`, nothing is read fr
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -81,11 +82,18 @@ class MountingEstimate:
 ACCEL_WEIGHT = 100.0  # accelerometer variance factor during the search (see below)
 FLAT_NLL = 2.0  # a scan whose NLL varies less than this (nats) cannot tell the rotation
 MAX_SD_DEG = 0.5  # an estimate less sharp than this is reported but not applied
+# The scan trusts the likelihood only where the filter is consistent: mean normalised
+# innovation squared per row about 1. Measured on the simulated scenarios (first 60 s,
+# realistic sensors): 0.4-1.8 at up to 180 deg/s, 50-100 at 420 deg/s, where the
+# constant-acceleration model lags the movement and the scan's optimum is off by up to 8 deg.
+MAX_NIS_PER_ROW = 5.0
 
 
 def _nll(recording: Recording, config: Config, calibration: Calibration, still: int,
-         deg: tuple[float, float], pose: np.ndarray | None) -> tuple[float, np.ndarray]:
-    """Innovation NLL of one filter run with the mountings turned by ``deg``.
+         deg: tuple[float, float], pose: np.ndarray | None
+         ) -> tuple[float, np.ndarray, float]:
+    """Innovation NLL, angles (N, 5) deg and NIS per row of one filter run with the
+    mountings turned by ``deg``.
 
     The accelerometers are down-weighted by ACCEL_WEIGHT: segment-length and sensor-position
     errors of a few percent bias what they say about a rotation (measured: 2 deg with +-5 %
@@ -101,7 +109,7 @@ def _nll(recording: Recording, config: Config, calibration: Calibration, still: 
                            still_samples=still)
     angles, _ = trk.process(recording.imu_matrix(), recording.mag_matrix(),
                             recording.trunk_matrix())
-    return trk.nll, angles
+    return trk.nll, angles, trk.nis_per_row
 
 
 def estimate_long_axis_mounting(recording: Recording, config: Config,
@@ -120,17 +128,24 @@ def estimate_long_axis_mounting(recording: Recording, config: Config,
     A rotation the movement cannot tell (flat likelihood) is reported with sd = inf and left
     at 0; one less sharp than MAX_SD_DEG is reported but not applied. Raises
     :class:`CalibrationError` when the recording hardly moves (joint excursions summed below
-    ``min_movement_rad``).
+    ``min_movement_rad``) or when the filter does not fit it (mean normalised innovation
+    squared per row above MAX_NIS_PER_ROW: movement too fast for the motion model).
     """
     still = calibration.n_samples if own_still_period else 0
     pose = initial_pose_deg
-    nll0, angles = _nll(recording, config, calibration, still, (0.0, 0.0), pose)
+    nll0, angles, nis0 = _nll(recording, config, calibration, still, (0.0, 0.0), pose)
     movement = float(np.deg2rad(np.ptp(angles, axis=0)).sum())
     if movement < min_movement_rad:
         raise CalibrationError(
             f"the recording moves too little to estimate the mountings (joint excursions "
             f"sum to {np.rad2deg(movement):.0f} deg, need {np.rad2deg(min_movement_rad):.0f}); "
             "record elbow flexion/extension and pronation/supination", recording.source)
+    if not nis0 <= MAX_NIS_PER_ROW:
+        raise CalibrationError(
+            f"the filter does not follow this movement closely enough to estimate the "
+            f"mountings (innovations {nis0:.0f} times their predicted variance, need at most "
+            f"{MAX_NIS_PER_ROW:g}): use a recording of slower movement (up to about "
+            "180 deg/s)", recording.source)
     cache: dict[tuple[float, float], float] = {(0.0, 0.0): nll0}
 
     def f(v: np.ndarray) -> float:
@@ -190,3 +205,60 @@ def estimate_long_axis_mounting(recording: Recording, config: Config,
                             n_samples=len(recording), movement_rad=movement,
                             applied_deg=applied_d,
                             calibration=rotate_long_axis(calibration, applied_d))
+
+
+def _wants(config: Config, own_calibration: bool, calibration: Calibration) -> bool:
+    """Whether tracking should estimate the long-axis mountings first.
+
+    ``[calibration] self_calibration``: "off" never; "on" always, unless the calibration
+    already carries an estimate (``calibrate --self``); "auto" (default) only when the
+    calibration is the recording's own still period (a home recording strapped on by the
+    patient), not with a calibration file from a static trial, whose mountings the user chose.
+    """
+    mode = config.calibration.self_calibration
+    if mode == "off" or calibration.self_calibration is not None:
+        return False
+    return mode == "on" or own_calibration
+
+
+def self_calibrate(head: Recording, config: Config, calibration: Calibration, *,
+                   own_still_period: bool,
+                   initial_pose_deg: np.ndarray | None = None
+                   ) -> tuple[Calibration, dict[str, Any]]:
+    """The calibration with the long-axis mountings estimated from ``head``, for tracking.
+
+    head: the recording's first ``[calibration] self_calibration_s`` seconds (what
+    :func:`estimate_long_axis_mounting` looks at); own_still_period: head starts with the
+    calibration's still period. Returns (calibration, report): the calibration carries the
+    estimate (``self_calibration``) when one was applied; the report (JSON-able) says what was
+    estimated, or why nothing was (too little movement: the calibration is returned as is,
+    the recording is still tracked).
+    """
+    try:
+        est = estimate_long_axis_mounting(head, config, calibration,
+                                          own_still_period=own_still_period,
+                                          initial_pose_deg=initial_pose_deg)
+    except CalibrationError as exc:
+        return calibration, {"applied": False, "why_not": exc.message,
+                             "seconds_used": float(len(head) * head.dt)}
+    report = est.to_dict() | {"applied": any(v != 0.0 for v in est.applied_deg.values()),
+                              "seconds_used": float(len(head) * head.dt)}
+    return replace(est.calibration, self_calibration=report), report
+
+
+def calibration_for_tracking(config: Config, calibration: Calibration, own_calibration: bool,
+                             n_samples: int, dt: float, head: Callable[[int], Recording],
+                             initial_pose_deg: np.ndarray | None = None
+                             ) -> tuple[Calibration, dict[str, Any] | None]:
+    """What ``track`` runs between calibration and filter (in memory and from a file alike).
+
+    head(n): the recording's first n samples as a :class:`Recording`; n_samples, dt (s): the
+    whole recording's length and sample period. Returns the calibration to track with and the
+    self-calibration report (None when ``[calibration] self_calibration`` did not ask for one,
+    see :func:`_wants`).
+    """
+    if not _wants(config, own_calibration, calibration):
+        return calibration, None
+    n = min(n_samples, max(2, int(round(config.calibration.self_calibration_s / dt))))
+    return self_calibrate(head(n), config, calibration, own_still_period=own_calibration,
+                          initial_pose_deg=initial_pose_deg)

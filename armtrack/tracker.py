@@ -21,6 +21,7 @@ from .config import ANGLE_COLUMNS, Config
 from .errors import CalibrationError
 from .model import ArmModel
 from .recording import Recording
+from .selfcal import calibration_for_tracking
 from .trunk import TrunkMotion
 from .ukf import FilterResult, make_params, rts_backward, run_filter
 
@@ -179,7 +180,8 @@ class StreamingTracker:
         self.n_skipped = 0
         self.n_mag_rejected = 0
         self.nll = 0.0  # summed innovation negative log-likelihood (model fit)
-        self.nll_gyro = 0.0  # the same, gyroscope rows alone
+        self.nis = 0.0  # summed normalised innovation squared (filter consistency)
+        self.n_rows = 0  # measurement rows used
         self.smooth = bool(smooth)
         self._buf: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
 
@@ -330,8 +332,16 @@ class StreamingTracker:
         self.n_gated += res.n_gated
         self.n_skipped += res.n_skipped
         self.nll += res.nll
-        self.nll_gyro += res.nll_gyro
+        self.nis += res.nis
+        self.n_rows += res.n_rows
         return res
+
+    @property
+    def nis_per_row(self) -> float:
+        """Mean normalised innovation squared per measurement row: about 1 when the model
+        and the noise variances fit the readings, far above when they do not (too fast a
+        movement for the constant-acceleration model, wrong geometry)."""
+        return self.nis / self.n_rows if self.n_rows else float("nan")
 
     def stats(self) -> dict[str, Any]:
         return {"n_samples": self.n_done, "n_gated_measurements": self.n_gated,
@@ -341,7 +351,7 @@ class StreamingTracker:
                 "rest_samples": self.n_rest,
                 # model fit: summed innovation negative log-likelihood (lower = the model
                 # explains the readings better; compare configurations on one recording)
-                "innovation_nll": self.nll, "innovation_nll_gyro": self.nll_gyro,
+                "innovation_nll": self.nll, "innovation_nis_per_row": self.nis_per_row,
                 "magnetometer_used": self.uses_magnetometer,
                 "magnetometer_samples_rejected": self.n_mag_rejected,
                 "trunk_sensor_used": self.trunk is not None,
@@ -405,6 +415,9 @@ def track_recording(recording: Recording, config: Config,
     own_calibration = calibration is None
     if own_calibration:
         calibration = calibrate(recording, config, initial_pose_deg)
+    calibration, self_cal = calibration_for_tracking(
+        config, calibration, own_calibration, len(recording), recording.dt,
+        lambda n: recording.slice(0, n), initial_pose_deg)
     tracker = StreamingTracker(config, calibration, recording.dt,
                                initial_pose_deg=initial_pose_deg,
                                still_samples=calibration.n_samples if own_calibration else 0,
@@ -429,5 +442,6 @@ def track_recording(recording: Recording, config: Config,
     assert done + len(a) == N  # every sample comes out exactly once
     stats = tracker.stats()
     stats["sample_period_s"] = recording.dt
+    stats["self_calibration"] = self_cal
     return TrackResult(time_s=recording.time_s.copy(), angles_deg=angles, sd_deg=sd,
                        calibration=calibration, stats=stats)

@@ -249,14 +249,18 @@ def _chol_inplace(A, m):
     return True
 
 
+NLL_HUBER = 3.0  # sigma: innovations beyond it count linearly in the NLL (model-fit measure)
+
+
 @njit(cache=True)
 def unscented_update(x, P, X, Zs, z, R, Wm, Wc, gate):
     """Measurement update from sigma points X (2n+1, n) and their predictions Zs (2n+1, 12).
 
     Rows of z that are NaN are left out; gate: (12,) per-row robust threshold in sigma
-    (0 = off). Returns (x, P, n_used, n_gated, nll, nll_gyro) with nll the innovation's
-    negative log-likelihood 0.5 (nu^T S^-1 nu + log det S) (0 without measurements) and
-    nll_gyro that of the gyroscope rows alone. Plain loops:
+    (0 = off). Returns (x, P, n_used, n_gated, nll, nis) with nll the innovation's
+    negative log-likelihood 0.5 (nu^T S^-1 nu + log det S), robust (Huber beyond NLL_HUBER
+    sigma), 0 without measurements, and nis the normalised innovation squared nu^T S^-1 nu
+    (a consistent filter averages 1 per row used). Plain loops:
     the matrices are 12 x 12 and 15 x 12, too small for BLAS calls to pay.
     """
     n = x.shape[0]
@@ -269,7 +273,6 @@ def unscented_update(x, P, X, Zs, z, R, Wm, Wc, gate):
         if i < m_all and np.isfinite(z[i]):
             idx[m] = i
             m += 1
-    m_gyro = m
     for i in range(m_all):
         if (3 <= i < 6 or i >= 9) and np.isfinite(z[i]):
             idx[m] = i
@@ -343,16 +346,17 @@ def unscented_update(x, P, X, Zs, z, R, Wm, Wc, gate):
         x2[r] += t
     # negative log-likelihood of the innovation, 0.5 (nu^T S^-1 nu + log det S) (no 2 pi)
     nll = 0.0
-    nll_gyro = 0.0
+    nis = 0.0
     w = np.empty(m)
     for i in range(m):
         t = nu[i]
         for k in range(i):
             t -= L[i, k] * w[k]
         w[i] = t / L[i, i]
-        nll += 0.5 * w[i] * w[i] + np.log(L[i, i])
-        if i == m_gyro - 1:
-            nll_gyro = nll
+        a = abs(w[i])  # Huber: quadratic to NLL_HUBER sigma, linear beyond (robust fit)
+        nll += (0.5 * a * a if a <= NLL_HUBER else NLL_HUBER * (a - 0.5 * NLL_HUBER)) \
+            + np.log(L[i, i])
+        nis += a * a
     # P - K S K^T = P - K Pxz^T (K S = Pxz); symmetric by construction, kept exactly so
     P2 = P.copy()
     for r in range(n):
@@ -363,7 +367,7 @@ def unscented_update(x, P, X, Zs, z, R, Wm, Wc, gate):
             v = P2[r, c] - t
             P2[r, c] = v
             P2[c, r] = v
-    return x2, P2, m, n_gated, nll, nll_gyro
+    return x2, P2, m, n_gated, nll, nis
 
 
 @njit(cache=True)
@@ -452,7 +456,8 @@ def _run_compiled(Z, x0, P0, F, Q, F_hold, R, Wm, Wc, c, gate, still, still_var,
     n_gated = 0
     n_skipped = 0
     nll_total = 0.0
-    nll_gyro = 0.0
+    nis_total = 0.0
+    rows_total = 0
     width = Z.shape[1]
     Zs = np.empty((ns, width))
     Zk0 = np.empty((1, width))
@@ -473,9 +478,10 @@ def _run_compiled(Z, x0, P0, F, Q, F_hold, R, Wm, Wc, c, gate, still, still_var,
         X = sigma_points(x, P, c)
         _measure_sigma(X, joint_R, joint_p, axis, sensor_R, sensor_p, sensor_joint, B[k],
                        bias_off, mount_off, Zs, Zk0, Rj, rj, ej, Rj0, rj0, ej0, kin, qv)
-        x, P, used, g, nl, nlg = unscented_update(x, P, X, Zs, Z[k], R, Wm, Wc, gate)
+        x, P, used, g, nl, ni = unscented_update(x, P, X, Zs, Z[k], R, Wm, Wc, gate)
         nll_total += nl
-        nll_gyro += nlg
+        nis_total += ni
+        rows_total += used
         _wrap_angles(x)
         n_gated += g
         if used == 0:
@@ -488,7 +494,7 @@ def _run_compiled(Z, x0, P0, F, Q, F_hold, R, Wm, Wc, c, gate, still, still_var,
             Pf_out[k] = P
         for i in range(n):
             sds[k, i] = np.sqrt(max(P[i, i], 0.0))
-    return xs, sds, x, P, n_gated, n_skipped, used, nll_total, nll_gyro
+    return xs, sds, x, P, n_gated, n_skipped, used, nll_total, nis_total, rows_total
 
 
 @njit(cache=True)
@@ -599,8 +605,9 @@ class FilterResult:
     last_used: int = 1
     P: np.ndarray | None = None  # (N, n, n) filtered covariances, with store_covariance
     hold: np.ndarray | None = None  # (N,) bool: prediction into sample k used F_hold
-    nll: float = 0.0  # summed innovation negative log-likelihood (model fit; lower = better)
-    nll_gyro: float = 0.0  # the same for the gyroscope rows alone
+    nll: float = 0.0  # summed robust innovation negative log-likelihood (model fit; lower = better)
+    nis: float = 0.0  # summed normalised innovation squared (consistency: ~n_rows)
+    n_rows: int = 0  # measurement rows used
 
 
 def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams, model,
@@ -657,13 +664,13 @@ def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams,
         elif base.shape != (N, 18):
             raise ValueError(f"base must be ({N}, 18), got {base.shape}")
         base = np.ascontiguousarray(base, dtype=float)
-        xs, sds, x, P, ng, nsk, used, nll, nllg = _run_compiled(
+        xs, sds, x, P, ng, nsk, used, nll, nis, rows = _run_compiled(
             Z, x0, P0, params.F, params.Q, params.F_hold, R_all, params.Wm, params.Wc,
             params.c, params.gate[:width], still, still_var, 1, base, params.bias_off,
             params.mount_off, Pf, hold, params.rom_lo, params.rom_hi, params.rom_var, *kc)
         return FilterResult(xs, sds, x, P, int(ng), int(nsk), int(used),
                             Pf if store_covariance else None, hold if store_covariance else None,
-                            float(nll), float(nllg))
+                            float(nll), float(nis), int(rows))
     if engine != "pinocchio":
         raise ValueError(f"unknown engine {engine!r}")
     n = x0.size
@@ -671,7 +678,8 @@ def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams,
     sds = np.empty((N, n))
     x, P = x0, P0
     ng = nsk = 0
-    nll = nllg = 0.0
+    nll = nis = 0.0
+    rows = 0
     used = 1
     for k in range(N):
         if k > 0:
@@ -687,10 +695,11 @@ def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams,
                     oRf = model.data.oMf[model.frame_ids[name]].rotation
                     Zs[s, 12 + 3 * k2: 15 + 3 * k2] = oRf.T @ mag_ref[k2]
             apply_sensor_states(Zs, X, s, params.bias_off, params.mount_off)
-        x, P, used, g, nl, nlg = unscented_update(x, P, X, Zs, Z[k], R_all, params.Wm,
-                                                  params.Wc, params.gate[:width])
+        x, P, used, g, nl, ni = unscented_update(x, P, X, Zs, Z[k], R_all, params.Wm,
+                                                 params.Wc, params.gate[:width])
         nll += nl
-        nllg += nlg
+        nis += ni
+        rows += used
         _wrap_angles(x)
         ng += g
         nsk += used == 0
@@ -703,4 +712,4 @@ def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams,
             Pf[k] = P
     return FilterResult(xs, sds, x, P, int(ng), int(nsk), int(used),
                         Pf if store_covariance else None, hold if store_covariance else None,
-                        float(nll), float(nllg))
+                        float(nll), float(nis), int(rows))

@@ -96,6 +96,10 @@ SCENARIOS = [
 ]
 
 
+def _no_self_calibration(cfg):
+    return cfg.replace(calibration=dataclasses.replace(cfg.calibration, self_calibration="off"))
+
+
 def fmt_row(name, mode, rmse, r, peak, extra=""):
     cells = [f"{v:.2f}" for v in rmse] + [f"{np.nanmin(r):.3f}", f"{peak.max():.1f}"]
     return f"| {name} | {mode} | " + " | ".join(cells) + f" | {extra} |"
@@ -113,24 +117,27 @@ def main(argv: list[str]) -> int:
     scen = [s for s in SCENARIOS if not (quick and "20 min" in s[0])]
     for name, motion, side, errors, params in scen:
         sim = simulate(motion, default_config(side), seed=11, errors=errors, **params)
-        for mag in (True, False):
+        configured = _no_self_calibration(sim.nominal_config)
+        for mag, smooth, cfg in ((True, False, sim.nominal_config),
+                                 (True, True, sim.nominal_config),
+                                 (True, False, configured), (True, True, configured),
+                                 (False, False, sim.nominal_config)):
             rec = sim.recording() if mag else without_mag(sim.recording())
-            for smooth in (False, True):
-                if not mag and smooth:
-                    continue
-                res = track_recording(rec, sim.nominal_config, smooth=smooth)
-                rmse, r, peak = scores(sim, res.angles_deg)
-                extra = ""
-                if sim.time_s[-1] > 600:
-                    k = int(3 * sim.fs)
-                    w = int(120 * sim.fs)
-                    e = res.angles_deg - np.rad2deg(sim.q)
-                    first = np.sqrt((e[k:k + w] ** 2).mean(axis=0))
-                    last = np.sqrt((e[-w:] ** 2).mean(axis=0))
-                    extra = f"{(last / first).max():.2f}"
-                mode = ("smoother" if smooth else "filter") + ("" if mag else ", no magnetometer")
-                lines.append(fmt_row(name, mode, rmse, r, peak, extra))
-                print(lines[-1], flush=True)
+            res = track_recording(rec, cfg, smooth=smooth)
+            rmse, r, peak = scores(sim, res.angles_deg)
+            extra = ""
+            if sim.time_s[-1] > 600:
+                k = int(3 * sim.fs)
+                w = int(120 * sim.fs)
+                e = res.angles_deg - np.rad2deg(sim.q)
+                first = np.sqrt((e[k:k + w] ** 2).mean(axis=0))
+                last = np.sqrt((e[-w:] ** 2).mean(axis=0))
+                extra = f"{(last / first).max():.2f}"
+            mode = (("smoother" if smooth else "filter")
+                    + ("" if mag else ", no magnetometer")
+                    + (", mountings as configured" if cfg is configured else ""))
+            lines.append(fmt_row(name, mode, rmse, r, peak, extra))
+            print(lines[-1], flush=True)
     # options: cost and effect on one scenario
     lines += ["", "## What each option costs (touch-nose, realistic sensors, right arm)", "",
               "| configuration | RMSE worst angle (deg) | RMSE mean (deg) | us per sample |",
@@ -140,6 +147,8 @@ def main(argv: list[str]) -> int:
         ("default (filter)", {}, False, True),
         ("default + smoother", {}, True, True),
         ("no magnetometer", {}, False, False),
+        ("no mounting self-calibration", {"self_calibration": "off"}, False, True),
+        ("no mounting self-calibration + smoother", {"self_calibration": "off"}, True, True),
         ("no gyro-bias states", {"gyro_bias_states": False}, False, True),
         ("no rest detection", {"rest_detection": False}, False, True),
         ("no accelerometer gate", {"gate_sigma": 0.0}, False, True),
@@ -149,7 +158,8 @@ def main(argv: list[str]) -> int:
     ]
     for label, over, smooth, mag in variants:
         d = sim.nominal_config.to_dict()
-        d["filter"].update(over)
+        for key, value in over.items():
+            d["calibration" if key.startswith("self_cal") else "filter"][key] = value
         cfg = config_from_dict(d)
         rec = sim.recording() if mag else without_mag(sim.recording())
         track_recording(rec.slice(0, 500), cfg, smooth=smooth)  # warm the compiled code

@@ -151,3 +151,20 @@ def test_click_usage_errors_are_one_line_exit_2(args, needle):
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("armtrack: error: ") and needle in lines[0]
     assert "--help" in lines[0]
+
+
+def test_track_reports_the_mounting_self_calibration(tmp_path):
+    """The realistic touch-nose sample (mounting errors of ~3 deg): track estimates the
+    upper arm's long-axis rotation on its own (forearm: not sharp enough in 10 s, left as
+    configured), says so, and records it in the sidecar."""
+    sample = ROOT / "data-samples" / "touch_nose_right"
+    out = tmp_path / "t.angles.csv"
+    r = run("track", f"{sample}.h5", "-c", f"{sample}.toml", "-o", out)
+    assert r.exit_code == 0, r.output
+    assert "mounting self-calibration (first 10 s): rotated about the long axis: upper_arm" \
+        in r.output
+    sc = json.loads(out.with_suffix(".json").read_text())["stats"]["self_calibration"]
+    assert sc["applied"] and sc["applied_deg"]["forearm"] == 0.0
+    assert 1.0 < abs(sc["applied_deg"]["upper_arm"]) < 6.0  # within the +-3 deg x sqrt(3) draw
+    r = run("track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", tmp_path / "e.angles.csv")
+    assert "mounting self-calibration: not applied" in r.output  # elbow only: nothing sharp

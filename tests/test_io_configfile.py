@@ -89,6 +89,8 @@ def test_unknown_key_names_the_key_path_and_file(tmp_path):
     ("[sensors.forearm]\nlabel = 3\n", "sensors.forearm.label"),
     ("[calibration]\ninitial_pose_deg = [0, 0, 0, 0]\n", "calibration.initial_pose_deg"),
     ("arm = 3\n", "arm"),
+    ('[calibration]\nself_calibration = "yes"\n', "calibration.self_calibration"),
+    ("[calibration]\nself_calibration_s = -1.0\n", "calibration.self_calibration_s"),
 ])
 def test_wrong_type_names_the_key(tmp_path, text, key):
     path = write(tmp_path, text)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -11,6 +13,7 @@ from armtrack.errors import CalibrationError
 from armtrack.selfcal import MAX_SD_DEG, estimate_long_axis_mounting
 from armtrack.simulate import simulate
 from armtrack.simulate.sensors import SensorErrors
+from armtrack.tracker import track_recording
 
 
 def long_axis_truth(sim, cal):
@@ -67,3 +70,73 @@ def test_refuses_a_recording_without_movement():
     cal = calibrate(rec, sim.nominal_config)
     with pytest.raises(CalibrationError, match="moves too little"):
         estimate_long_axis_mounting(rec, sim.nominal_config, cal)
+
+
+def _with(cfg, **calibration):
+    return cfg.replace(calibration=dataclasses.replace(cfg.calibration, **calibration))
+
+
+def _rmse(sim, res):
+    k = int(3 * sim.fs)
+    e = res.angles_deg[k:] - np.rad2deg(sim.q[k:])
+    return np.sqrt((e ** 2).mean(axis=0))
+
+
+def test_track_self_calibrates_on_its_own_still_period():
+    """[calibration] self_calibration = "auto": track estimates the long-axis mountings on
+    the recording's first self_calibration_s before filtering. Touch-nose, realistic sensors
+    (+-3 deg mounting about every axis): the worst angle drops from 1.4 deg (the forearm's
+    long-axis error shows as pronation) to 0.5 deg or better (measured 1.40 -> 0.27, seed 11;
+    the bound leaves room for other seeds' mounting draws)."""
+    sim = simulate("touch-nose", default_config(), seed=11, errors=SensorErrors.realistic())
+    rec = sim.recording()
+    off = track_recording(rec, _with(sim.nominal_config, self_calibration="off"))
+    auto = track_recording(rec, sim.nominal_config)
+    assert off.stats["self_calibration"] is None
+    sc = auto.stats["self_calibration"]
+    assert sc["applied"] and sc["seconds_used"] == pytest.approx(len(rec) * rec.dt)
+    assert _rmse(sim, off).max() > 1.0
+    assert _rmse(sim, auto).max() < 0.5
+    # the calibration the filter used carries the estimate (it is in the sidecar JSON)
+    assert auto.calibration.self_calibration["applied_deg"] == sc["applied_deg"]
+    truth = long_axis_truth(sim, calibrate(rec, sim.nominal_config))
+    for name in ("upper_arm", "forearm"):
+        assert abs(sc["applied_deg"][name] - truth[name]) < 1.5  # issue 6's bound
+
+
+def test_a_given_calibration_is_kept_unless_asked():
+    """auto: a calibration file from a static trial keeps its mountings; "on" estimates them
+    (with no still period in the tracked recording); a calibration that already holds an
+    estimate (calibrate --self-calibrate) is not estimated twice."""
+    sim = simulate("touch-nose", default_config(), seed=11, errors=SensorErrors.realistic(),
+                   repetitions=3)
+    rec = sim.recording()
+    cal = calibrate(rec, sim.nominal_config)
+    assert track_recording(rec, sim.nominal_config, cal).stats["self_calibration"] is None
+    on = track_recording(rec, _with(sim.nominal_config, self_calibration="on"), cal)
+    assert on.stats["self_calibration"]["applied"]
+    done = on.calibration
+    again = track_recording(rec, _with(sim.nominal_config, self_calibration="on"), done)
+    assert again.stats["self_calibration"] is None
+    np.testing.assert_array_equal(again.angles_deg, on.angles_deg)
+
+
+def test_too_little_or_too_fast_movement_is_tracked_as_configured():
+    """A still recording: nothing to estimate, tracked with the mountings as configured
+    (identical to "off"). 420 deg/s: the constant-acceleration model lags the movement
+    (normalised innovation squared 50-100 per row, against ~1 for a consistent filter) and
+    the scan's optimum was off by up to 8 deg: refused, with the reason in the report."""
+    sim = simulate("still", default_config(), seed=0, errors=SensorErrors(), duration_s=8.0)
+    rec = sim.recording()
+    res = track_recording(rec, sim.nominal_config)
+    assert not res.stats["self_calibration"]["applied"]
+    assert "moves too little" in res.stats["self_calibration"]["why_not"]
+    off = track_recording(rec, _with(sim.nominal_config, self_calibration="off"))
+    np.testing.assert_array_equal(res.angles_deg, off.angles_deg)
+    fast = simulate("planar", default_config(), seed=1, errors=SensorErrors.realistic(),
+                    speed_dps=420.0, repetitions=2)
+    cal = calibrate(fast.recording(), fast.nominal_config)
+    with pytest.raises(CalibrationError, match="does not follow this movement"):
+        estimate_long_axis_mounting(fast.recording(), fast.nominal_config, cal)
+    res = track_recording(fast.recording(), fast.nominal_config)
+    assert "does not follow" in res.stats["self_calibration"]["why_not"]

@@ -3,6 +3,8 @@ independent of how the recording is cut into blocks."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from armtrack.config import default_config
@@ -67,9 +69,12 @@ def _rmse_pair(errors, **kw):
     sim = simulate("touch-nose", default_config(), seed=0, errors=errors, **kw)
     rec = sim.recording()
     k = int(3 * sim.fs)
+    # the smoother alone: the long-axis self-calibration (tested in test_selfcal.py) off
+    cfg = sim.nominal_config
+    cfg = cfg.replace(calibration=dataclasses.replace(cfg.calibration, self_calibration="off"))
     out = {}
     for smooth in (False, True):
-        res = track_recording(rec, sim.nominal_config, smooth=smooth)
+        res = track_recording(rec, cfg, smooth=smooth)
         e = res.angles_deg[k:] - np.rad2deg(sim.q[k:])
         out[smooth] = np.sqrt((e ** 2).mean(axis=0))
     return out[False], out[True]
@@ -90,10 +95,12 @@ def test_smoothing_does_not_depend_on_the_block_size():
     sim = simulate("daily", default_config(), seed=1, errors=SensorErrors(), duration_s=100.0)
     rec = sim.recording()
     assert len(rec) > SMOOTH_SEGMENT + SMOOTH_LAG  # crosses a segment boundary
-    a = track_recording(rec, sim.nominal_config, smooth=True, chunk_size=1 << 20)
-    b = track_recording(rec, sim.nominal_config, smooth=True, chunk_size=777)
+    cfg = sim.nominal_config  # the smoother alone (the self-calibration has its own tests)
+    cfg = cfg.replace(calibration=dataclasses.replace(cfg.calibration, self_calibration="off"))
+    a = track_recording(rec, cfg, smooth=True, chunk_size=1 << 20)
+    b = track_recording(rec, cfg, smooth=True, chunk_size=777)
     assert np.array_equal(a.angles_deg, b.angles_deg)
     assert np.array_equal(a.sd_deg, b.sd_deg)
-    f = track_recording(rec, sim.nominal_config)
+    f = track_recording(rec, cfg)
     # the smoother's uncertainty is never larger than the filter's (it uses more data)
     assert np.all(a.sd_deg <= f.sd_deg + 1e-9)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -107,7 +108,11 @@ def test_failure_while_tracking_leaves_no_file(tmp_path, long_recording, monkeyp
     old.write_text("the previous complete result\n")
     with open_recording(long_recording, "Right Upper Arm", "Right Wrist") as stream, \
             pytest.raises(RuntimeError, match="simulated crash"):
-        track_to_files(stream, default_config(), old)
+        # self-calibration off: its own filter runs would be counted too
+        cfg = default_config()
+        cfg = cfg.replace(calibration=dataclasses.replace(cfg.calibration,
+                                                          self_calibration="off"))
+        track_to_files(stream, cfg, old)
     assert calls == [DEFAULT_BLOCK, 19200 - DEFAULT_BLOCK]
     assert old.read_text() == "the previous complete result\n"  # untouched
     assert sorted(p.name for p in out_dir.iterdir()) == ["rec.angles.csv"]  # no temp, no json

@@ -68,6 +68,15 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
                                  else None, initial_pose_deg=pose, engine=engine,
                                  smooth=smooth,
                                  progress=cb, started=t_start)
+    sc = res.sidecar["stats"].get("self_calibration")
+    if sc is not None:
+        if sc["applied"]:
+            rot = ", ".join(f"{k} {v:+.2f} deg" for k, v in sc["applied_deg"].items() if v)
+            click.echo(f"mounting self-calibration (first {sc['seconds_used']:.0f} s): "
+                       f"rotated about the long axis: {rot}")
+        else:
+            why = sc.get("why_not") or "no rotation determined to 0.5 deg"
+            click.echo(f"mounting self-calibration: not applied ({why})")
     elapsed = time.perf_counter() - t_start
     dur = res.duration_s
     click.echo(f"tracked {res.n_samples} samples ({dur:.1f} s) in {elapsed:.2f} s "
