@@ -11,6 +11,7 @@ Run pinned to one core (taskset) with single-threaded BLAS, as the target asks.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -98,6 +99,10 @@ def main() -> int:
     print(f"  measurement model    pinocchio {t_pin * 1e6:7.2f} us, compiled {t_k * 1e6:6.3f} us "
           f"per evaluation ({t_pin / t_k:.0f}x)")
 
+    # the filter alone first; the long-axis self-calibration (a fixed cost: a scan of
+    # filter runs over the first [calibration] self_calibration_s) is timed on its own below
+    auto = cfg
+    cfg = cfg.replace(calibration=dataclasses.replace(cfg.calibration, self_calibration="off"))
     track_recording(rec.slice(0, 1000), cfg)  # warm-up: load the compiled filter
     t0 = time.perf_counter()
     track_recording(rec, cfg)
@@ -112,6 +117,12 @@ def main() -> int:
     t_s = time.perf_counter() - t0
     print(f"  track --smooth       {t_s:8.2f} s  {t_s / n * 1e6:6.1f} us/sample  "
           f"{n / FS / t_s:6.0f}x real time  ({t_s / t_trk:.2f}x the filter; target <= 2.5x)")
+    t0 = time.perf_counter()
+    res = track_recording(rec, auto)
+    t_a = time.perf_counter() - t0
+    sc = res.stats["self_calibration"]
+    print(f"  track, self-calibrating {t_a:5.2f} s  (+{t_a - t_trk:.2f} s for the scan of the "
+          f"first {sc['seconds_used']:.0f} s; applied: {sc['applied']})")
     m = int(20 * FS)
     t0 = time.perf_counter()
     track_recording(rec.slice(0, m), cfg, engine="pinocchio")
