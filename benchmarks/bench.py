@@ -34,6 +34,9 @@ FS = 128.0
 MINUTES = 10.0
 
 
+START_POSE_DEG = (40.0, 25.0, 10.0, 60.0, 10.0)  # the pose of the first 3 s (still)
+
+
 def synthetic_motion(n: int, fs: float, seed: int = 0):
     """Smooth multi-sine joint motion after a 3 s rest: q (n, 5) rad, dq, ddq (analytic)."""
     rng = np.random.default_rng(seed)
@@ -41,7 +44,7 @@ def synthetic_motion(n: int, fs: float, seed: int = 0):
     tm = np.maximum(t - 3.0, 0.0)[:, None]
     ramp = (t > 3.0)[:, None]
     amp = np.deg2rad([40, 20, 25, 50, 40])
-    mid = np.deg2rad([40, 25, 10, 60, 10])
+    mid = np.deg2rad(START_POSE_DEG)
     freqs = rng.uniform(0.1, 0.8, size=(3, 5))
     phase = rng.uniform(0, 2 * np.pi, size=(3, 5))
     q = np.zeros((n, 5))
@@ -101,7 +104,10 @@ def main() -> int:
 
     # the filter alone first; the long-axis self-calibration (a fixed cost: a scan of
     # filter runs over the first [calibration] self_calibration_s) is timed on its own below
-    auto = cfg
+    # (the self-calibration is timed with the still pose configured: with the zero pose the
+    # filter does not fit the start and the scan is refused at once)
+    auto = cfg.replace(calibration=dataclasses.replace(cfg.calibration,
+                                                       initial_pose_deg=START_POSE_DEG))
     cfg = cfg.replace(calibration=dataclasses.replace(cfg.calibration, self_calibration="off"))
     track_recording(rec.slice(0, 1000), cfg)  # warm-up: load the compiled filter
     t0 = time.perf_counter()

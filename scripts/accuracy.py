@@ -140,6 +140,10 @@ def main(argv: list[str]) -> int:
             print(lines[-1], flush=True)
     # options: cost and effect on one scenario
     lines += ["", "## What each option costs (touch-nose, realistic sensors, right arm)", "",
+              "us per sample: the whole run over its samples. The mounting self-calibration "
+              "is a fixed cost (a scan of about 35 filter runs over the first 30 s), which "
+              "dominates on this 20 s recording; on long recordings it is a few seconds in "
+              "all (`make bench`).", "",
               "| configuration | RMSE worst angle (deg) | RMSE mean (deg) | us per sample |",
               "|---|---:|---:|---:|"]
     sim = simulate("touch-nose", default_config(), seed=11, errors=SensorErrors.realistic())
