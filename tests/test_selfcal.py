@@ -85,9 +85,11 @@ def _rmse(sim, res):
 def test_track_self_calibrates_on_its_own_still_period():
     """[calibration] self_calibration = "auto": track estimates the long-axis mountings on
     the recording's first self_calibration_s before filtering. Touch-nose, realistic sensors
-    (+-3 deg mounting about every axis): the worst angle drops from 1.4 deg (the forearm's
-    long-axis error shows as pronation) to 0.5 deg or better (measured 1.40 -> 0.27, seed 11;
-    the bound leaves room for other seeds' mounting draws)."""
+    (+-3 deg mounting about every axis), seed 11. The long-axis errors show as abduction,
+    rotation and pronation offsets: measured RMSE 0.85, 0.54, 1.40 deg without, 0.11, 0.25,
+    0.25 deg with it; elbow flexion, which they do not touch, stays at 0.48/0.47 deg. Bounds:
+    the three affected angles below 0.4 deg (half their smallest value without), the worst
+    angle below 0.6 deg (the elbow's 0.47 plus a margin)."""
     sim = simulate("touch-nose", default_config(), seed=11, errors=SensorErrors.realistic())
     rec = sim.recording()
     off = track_recording(rec, _with(sim.nominal_config, self_calibration="off"))
@@ -96,7 +98,8 @@ def test_track_self_calibrates_on_its_own_still_period():
     sc = auto.stats["self_calibration"]
     assert sc["applied"] and sc["seconds_used"] == pytest.approx(len(rec) * rec.dt)
     assert _rmse(sim, off).max() > 1.0
-    assert _rmse(sim, auto).max() < 0.5
+    assert np.all(_rmse(sim, auto)[[1, 2, 4]] < 0.4)
+    assert _rmse(sim, auto).max() < 0.6
     # the calibration the filter used carries the estimate (it is in the sidecar JSON)
     assert auto.calibration.self_calibration["applied_deg"] == sc["applied_deg"]
     truth = long_axis_truth(sim, calibrate(rec, sim.nominal_config))
