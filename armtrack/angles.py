@@ -10,6 +10,11 @@ contract (and an optical reference) defines them:
 
 g, the elbow's rotation about the humerus x axis (the carrying angle's change), has no column
 in the contract; :func:`contract_angles` returns it separately. All angles in radians.
+
+Anatomical reporting: where the reference's segment frames are anatomical (landmark) frames
+that differ from the model's by fixed rotations C_H, C_F (R_H,anat = R_H C_H, R_F,anat =
+R_F C_F, e.g. from a static trial with both systems, :func:`anatomical_offsets`), the
+orientations are turned by them (:func:`to_anatomical`) before the decomposition.
 """
 
 from __future__ import annotations
@@ -59,3 +64,76 @@ def joint_coordinates_for(model, angles_rad: np.ndarray) -> np.ndarray:
 
     sol = least_squares(resid, target[3:5], xtol=1e-12, ftol=1e-12, gtol=1e-12)
     return np.r_[target[0:3], sol.x]
+
+
+def _rot(axis: int, a: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations by a (N,) rad about the x (0), y (1) or z (2) axis."""
+    c, s = np.cos(a), np.sin(a)
+    R = np.zeros((a.size, 3, 3))
+    i, j = [(1, 2), (2, 0), (0, 1)][axis]
+    R[:, axis, axis] = 1.0
+    R[:, i, i], R[:, j, j] = c, c
+    R[:, i, j], R[:, j, i] = -s, s
+    return R
+
+
+def contract_rotations(angles_rad: np.ndarray, side: str) -> tuple[np.ndarray, np.ndarray]:
+    """(R_TH, R_HF), each (N, 3, 3), of contract angles (N, 5) rad (carrying angle 0)."""
+    q = np.atleast_2d(np.asarray(angles_rad, dtype=float))
+    s = 1.0 if side == "right" else -1.0
+    R_TH = _rot(2, q[:, 0]) @ _rot(0, -s * q[:, 1]) @ _rot(1, s * q[:, 2])
+    R_HF = _rot(2, q[:, 3]) @ _rot(1, s * q[:, 4])
+    return R_TH, R_HF
+
+
+def to_anatomical(R_TH: np.ndarray, R_HF: np.ndarray, C_H: np.ndarray, C_F: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Model segment orientations (N, 3, 3) -> anatomical ones: R_TH C_H, C_H^T R_HF C_F."""
+    return R_TH @ C_H, C_H.T @ R_HF @ C_F
+
+
+def anatomical_offsets(R_TH: np.ndarray, R_HF: np.ndarray, anatomical_rad: np.ndarray,
+                       side: str) -> tuple[np.ndarray, np.ndarray]:
+    """C_H, C_F (3, 3) that make a static pose's model orientations read as the reference.
+
+    R_TH, R_HF: (3, 3) the model's segment orientations at the static pose; anatomical_rad:
+    (5,) rad the reference's contract angles at that pose (e.g. the optical mean over the
+    still period). The thorax frames are taken as common (T is defined by both systems the
+    same way: ISB axes, y up).
+    """
+    A_TH, A_HF = contract_rotations(anatomical_rad, side)
+    C_H = R_TH.T @ A_TH[0]
+    C_F = R_HF.T @ C_H @ A_HF[0]
+    return C_H, C_F
+
+
+def rotation_angle_deg(R: np.ndarray) -> float:
+    """The angle (deg) of a rotation matrix (3, 3)."""
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
+
+
+def from_anatomical(angles_rad: np.ndarray, C_H: np.ndarray, C_F: np.ndarray, side: str
+                    ) -> np.ndarray:
+    """Contract angles (N, 5) rad read in the anatomical frames -> the same pose's contract
+    angles in the model's frames (the inverse of :func:`to_anatomical`; the model's carrying
+    angle change, which has no column, is dropped)."""
+    A_TH, A_HF = contract_rotations(angles_rad, side)
+    q, _ = contract_angles(A_TH @ C_H.T, C_H @ A_HF @ C_F.T, side)
+    return q
+
+
+def anatomical_of(arm) -> tuple[np.ndarray, np.ndarray] | None:
+    """(C_H, C_F) of an :class:`ArmConfig`'s ``anatomical_*``, None when both are identity."""
+    C_H, C_F = np.array(arm.anatomical_humerus), np.array(arm.anatomical_forearm)
+    if np.array_equal(C_H, np.eye(3)) and np.array_equal(C_F, np.eye(3)):
+        return None
+    return C_H, C_F
+
+
+def model_pose_deg(arm, pose_deg: np.ndarray) -> np.ndarray:
+    """A pose given by the user (read in the reported, anatomical frames) -> the model's
+    contract angles (5,) deg; unchanged without anatomical offsets."""
+    offsets = anatomical_of(arm)
+    if offsets is None:
+        return np.asarray(pose_deg, dtype=float)
+    return np.rad2deg(from_anatomical(np.deg2rad(pose_deg)[None], *offsets, arm.side)[0])

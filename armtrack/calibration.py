@@ -25,7 +25,7 @@ per axis and its mean |acc| are checked against ``gyro_still_std``,
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -96,14 +96,16 @@ class Calibration:
     joint_axes: dict[str, Any] | None = None  # functional axes: elbow_axis (H), pronation_axis
     # (F), with their one-sigma; they replace the config's [arm] axes when tracking
     thorax: SensorCalibration | None = None  # the trunk sensor (bias; mounting = R_T_sensor)
+    # fixed rotations model -> anatomical frames ("humerus", "forearm": 3x3 lists, from a
+    # static trial with a reference, see with_anatomical_offsets); they replace the config's
+    # [arm] anatomical_* when tracking
+    anatomical: dict[str, Any] | None = None
 
     def sensor(self, name: str) -> SensorCalibration:
         return getattr(self, name)
 
     def apply_to_config(self, config: Config) -> Config:
         """The config with the refined mountings (used to build the tracking model)."""
-        from dataclasses import replace
-
         sensors = config.sensors
         new = {}
         for name in SENSOR_NAMES:
@@ -117,6 +119,13 @@ class Calibration:
                           pronation_axis=tuple(float(v)
                                                for v in self.joint_axes["pronation_axis"]))
             out = replace(out, arm=arm)
+        if self.anatomical:
+            out = replace(out, arm=replace(
+                out.arm,
+                anatomical_humerus=tuple(tuple(float(v) for v in r)
+                                         for r in self.anatomical["humerus"]),
+                anatomical_forearm=tuple(tuple(float(v) for v in r)
+                                         for r in self.anatomical["forearm"])))
         return out
 
     def to_dict(self) -> dict[str, Any]:
@@ -131,6 +140,7 @@ class Calibration:
             "input": self.source,
             "mounting_self_calibration": self.self_calibration,
             "joint_axes": self.joint_axes,
+            "anatomical_offsets": self.anatomical,
         }
 
     @classmethod
@@ -143,7 +153,7 @@ class Calibration:
             start_s=float(sp["start_s"]), duration_s=float(sp["duration_s"]),
             n_samples=int(sp["n_samples"]), source=dict(d.get("input", {})),
             self_calibration=d.get("mounting_self_calibration"),
-            joint_axes=d.get("joint_axes"),
+            joint_axes=d.get("joint_axes"), anatomical=d.get("anatomical_offsets"),
             thorax=(SensorCalibration.from_dict(d["sensors"]["thorax"])
                     if d["sensors"].get("thorax") else None),
         )
@@ -190,6 +200,10 @@ def calibrate(recording: Recording, config: Config,
     cal = config.calibration
     pose = np.asarray(cal.initial_pose_deg if initial_pose_deg is None else initial_pose_deg,
                       dtype=float).reshape(5)
+    if initial_pose_deg is not None:  # given in the reported (anatomical) frames
+        from .angles import model_pose_deg
+
+        pose = model_pose_deg(config.arm, pose)
     n_need = int(round(cal.duration_s / recording.dt))
     i0 = 0 if start_s is None else int(np.searchsorted(recording.time_s, start_s - 1e-9))
     if len(recording) - i0 < n_need:
@@ -342,3 +356,30 @@ def estimate_pose_from_gravity(recording: Recording, config: Config,
     note = (f"gravity fixes 4 of the 5 angles; the heading of the arm about the vertical "
             f"({parts}) is left at the default pose")
     return np.degrees(ang[0]), note
+
+
+def with_anatomical_offsets(calibration: Calibration, config: Config,
+                            reference_pose_deg: np.ndarray, source: str | None = None
+                            ) -> Calibration:
+    """The calibration with the model -> anatomical frame rotations of a static trial.
+
+    reference_pose_deg: (5,) deg, the reference's (e.g. optical, landmark frames) angles over
+    the calibration's still period, in which the model holds ``calibration.initial_pose_deg``.
+    C_H, C_F are then the rotations that make the model's segment orientations at that pose
+    read as the reference (:func:`armtrack.angles.anatomical_offsets`); ``track`` reports
+    every later sample through them.
+    """
+    from .angles import anatomical_offsets, joint_coordinates_for, rotation_angle_deg
+
+    cfg = replace(calibration, anatomical=None).apply_to_config(config)
+    model = ArmModel(cfg)
+    q0 = joint_coordinates_for(model, np.deg2rad(np.asarray(calibration.initial_pose_deg)))
+    R_TH, R_HF = model.segment_rotations_batch(q0[None])
+    C_H, C_F = anatomical_offsets(R_TH[0], R_HF[0], np.deg2rad(reference_pose_deg), model.side)
+    return replace(calibration, anatomical={
+        "humerus": C_H.tolist(), "forearm": C_F.tolist(),
+        "humerus_angle_deg": rotation_angle_deg(C_H),
+        "forearm_angle_deg": rotation_angle_deg(C_F),
+        "reference_pose_deg": [float(v) for v in reference_pose_deg],
+        "model_pose_deg": [float(v) for v in calibration.initial_pose_deg],
+        "source": source})

@@ -7,7 +7,7 @@ and the left arm). Reading TOML files is :mod:`armtrack.io.configfile`'s job;
 this module only turns nested dicts into validated objects.
 
 Keys beyond the contract (all optional, documented in the README):
-``[arm]``: ``elbow_axis``, ``pronation_axis``;
+``[arm]``: ``elbow_axis``, ``pronation_axis``, ``anatomical_humerus``, ``anatomical_forearm``;
 ``[filter]``: ``initial_angle_sd_deg``, ``initial_rate_sd_deg_s``,
 ``initial_accel_sd_deg_s2``, ``gate_sigma``, ``gyro_bias_states``, ``bias_walk_var``,
 ``initial_bias_sd_deg_s``, ``mounting_states``, ``mounting_sd_deg``, ``rom_limits``,
@@ -44,6 +44,9 @@ _RIGHT_MOUNT = [[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
 _LEFT_MOUNT = [[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]
 
 
+_IDENTITY = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+
+
 def default_dict(side: str = "right") -> dict[str, Any]:
     """The built-in defaults for one arm side, as the nested dict a TOML file would give.
 
@@ -55,7 +58,9 @@ def default_dict(side: str = "right") -> dict[str, Any]:
     mount = _RIGHT_MOUNT if side == "right" else _LEFT_MOUNT
     return {
         "arm": {"side": side, "upper_arm_length": 0.30, "forearm_length": 0.26,
-                "elbow_axis": [0.0, 0.0, 1.0], "pronation_axis": [0.0, s, 0.0]},
+                "elbow_axis": [0.0, 0.0, 1.0], "pronation_axis": [0.0, s, 0.0],
+                "anatomical_humerus": [list(r) for r in _IDENTITY],
+                "anatomical_forearm": [list(r) for r in _IDENTITY]},
         "sensors": {
             "upper_arm": {
                 "label": f"{name} Upper Arm",
@@ -116,6 +121,11 @@ class ArmConfig:
     forearm_length: float  # m, elbow centre -> wrist centre
     elbow_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)  # unit, in H: flexion is +
     pronation_axis: tuple[float, float, float] = (0.0, 1.0, 0.0)  # unit, in F: pronation is +
+    # fixed rotations from the model's segment frames to the anatomical (landmark) frames the
+    # angles are reported in: R_H_anatomical = R_H C_H, R_F_anatomical = R_F C_F (identity:
+    # report in the model's frames)
+    anatomical_humerus: tuple[tuple[float, float, float], ...] = _IDENTITY
+    anatomical_forearm: tuple[tuple[float, float, float], ...] = _IDENTITY
 
     @property
     def sign(self) -> float:
@@ -223,6 +233,8 @@ class Config:
         """Nested plain dict (TOML/JSON-able) of every value, without ``source``."""
         d = asdict(self)
         d.pop("source")
+        for k in ("anatomical_humerus", "anatomical_forearm"):
+            d["arm"][k] = [list(r) for r in d["arm"][k]]
         for s in ("upper_arm", "forearm"):
             d["sensors"][s]["position"] = list(d["sensors"][s]["position"])
             d["sensors"][s]["mounting"] = [list(r) for r in d["sensors"][s]["mounting"]]
@@ -351,6 +363,8 @@ def config_from_dict(user: dict[str, Any] | None = None, source: str = "<default
         forearm_length=_number(a, "forearm_length", "arm", source, positive=True),
         elbow_axis=_unit(a["elbow_axis"], "arm.elbow_axis", source),
         pronation_axis=_unit(a["pronation_axis"], "arm.pronation_axis", source),
+        anatomical_humerus=_rotation(a["anatomical_humerus"], "arm.anatomical_humerus", source),
+        anatomical_forearm=_rotation(a["anatomical_forearm"], "arm.anatomical_forearm", source),
     )
     sensors = {}
     for name in ("upper_arm", "forearm"):

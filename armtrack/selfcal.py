@@ -79,13 +79,15 @@ class MountingEstimate:
                 "n_samples": self.n_samples, "movement_rad": self.movement_rad}
 
 
-ACCEL_WEIGHT = 100.0  # accelerometer variance factor during the search (see below)
+ACCEL_WEIGHT = 1.0e3  # accelerometer variance factor during the search (see _nll)
 FLAT_NLL = 2.0  # a scan whose NLL varies less than this (nats) cannot tell the rotation
 MAX_SD_DEG = 0.5  # an estimate less sharp than this is reported but not applied
 # The scan trusts the likelihood only where the filter is consistent: mean normalised
 # innovation squared per row about 1. Measured on the simulated scenarios (first 60 s,
-# realistic sensors): 0.4-1.8 at up to 180 deg/s, 50-100 at 420 deg/s, where the
-# constant-acceleration model lags the movement and the scan's optimum is off by up to 8 deg.
+# realistic sensors): 0.4-1.7 at up to 180 deg/s, 50-95 at 420 deg/s, where the
+# constant-acceleration model lags the movement and the scan's optimum is off by up to 8 deg;
+# 6-7 on the real lab trials 11 and 13 (docs/real-data.md), where the estimate absorbed
+# model error.
 MAX_NIS_PER_ROW = 5.0
 
 
@@ -95,10 +97,13 @@ def _nll(recording: Recording, config: Config, calibration: Calibration, still: 
     """Innovation NLL, angles (N, 5) deg and NIS per row of one filter run with the
     mountings turned by ``deg``.
 
-    The accelerometers are down-weighted by ACCEL_WEIGHT: segment-length and sensor-position
-    errors of a few percent bias what they say about a rotation (measured: 2 deg with +-5 %
-    lengths and +-1 cm positions), while the gyroscopes' hinge constraint is purely
-    kinematic. They still hold the tilt.
+    The accelerometers are down-weighted by ACCEL_WEIGHT: what they say about a rotation is
+    biased by anything the chain gets wrong about linear acceleration (measured: 2 deg with
+    +-5 % lengths and +-1 cm positions at a factor 1; 0.8 deg on both sensors with a 6 cm
+    moving shoulder centre and no mounting error at a factor 100, 0.1 deg at 1e3), while
+    the gyroscopes' hinge constraint is purely kinematic. At 1e3 (one sigma 3 m/s^2) they
+    still hold the tilt; at 1e4 they no longer do where the gyro readings are missing for
+    a while (2.3 s gap: a wrong 14 deg estimate, tests/test_tracker.py).
     """
     from .tracker import StreamingTracker
 
@@ -145,7 +150,8 @@ def estimate_long_axis_mounting(recording: Recording, config: Config,
             f"the filter does not follow this movement closely enough to estimate the "
             f"mountings (innovations {nis0:.0f} times their predicted variance, need at most "
             f"{MAX_NIS_PER_ROW:g}): use a recording of slower movement (up to about "
-            "180 deg/s)", recording.source)
+            "180 deg/s), and check [filter] gyro_noise_var and the initial pose",
+            recording.source)
     cache: dict[tuple[float, float], float] = {(0.0, 0.0): nll0}
 
     def f(v: np.ndarray) -> float:

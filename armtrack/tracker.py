@@ -15,7 +15,13 @@ from typing import Any
 
 import numpy as np
 
-from .angles import contract_angles, joint_coordinates_for
+from .angles import (
+    anatomical_of,
+    contract_angles,
+    joint_coordinates_for,
+    model_pose_deg,
+    to_anatomical,
+)
 from .calibration import Calibration, calibrate
 from .config import ANGLE_COLUMNS, Config
 from .errors import CalibrationError
@@ -159,6 +165,12 @@ class StreamingTracker:
                           else initial_pose_deg, dtype=float)
         self.initial_pose_deg = pose
         self.contract_axes = self.config.arm.contract_axes
+        # model -> anatomical frame rotations, None when the angles are the model's own
+        self.anatomical = anatomical_of(self.config.arm)
+        if initial_pose_deg is not None:
+            # a pose given for tracking is read in the reported (anatomical) frames; the
+            # calibration's own pose is the model's
+            pose = model_pose_deg(self.config.arm, pose)
         q0 = joint_coordinates_for(self.model, np.deg2rad(pose))  # the filter's coordinates
         self.x, self.P = initial_state(self.config, np.rad2deg(q0), calibration.n_samples)
         self.bias = np.r_[calibration.upper_arm.gyro_bias, calibration.forearm.gyro_bias]
@@ -255,12 +267,16 @@ class StreamingTracker:
         """Contract angles (deg) of filter states x (m, n); one-sigma from sd (m, n).
 
         With oblique joint axes the segment orientations are decomposed as the contract
-        defines the angles (see :mod:`armtrack.angles`); the one-sigma columns are then
-        those of the joint coordinates (the map is close to the identity).
+        defines the angles (see :mod:`armtrack.angles`), after turning them into the
+        anatomical frames where ``[arm] anatomical_*`` (or the calibration) give them; the
+        one-sigma columns are then those of the joint coordinates (the map is close to the
+        identity).
         """
-        if self.contract_axes or x.shape[0] == 0:
+        if (self.contract_axes and self.anatomical is None) or x.shape[0] == 0:
             return np.rad2deg(x[:, 0:5]), np.rad2deg(sd[:, 0:5])
         R_TH, R_HF = self.model.segment_rotations_batch(x[:, 0:5])
+        if self.anatomical is not None:
+            R_TH, R_HF = to_anatomical(R_TH, R_HF, *self.anatomical)
         ang, _ = contract_angles(R_TH, R_HF, self.model.side)
         return np.rad2deg(ang), np.rad2deg(sd[:, 0:5])
 

@@ -37,9 +37,17 @@ from .common import (
                    "the pronation axis (in F) by hinge fitting of the two gyroscopes and "
                    "stores them in the calibration, which 'track --calibration' then uses. "
                    "Repeat for several recordings.")
+@click.option("--anatomical-from", "anatomical_from",
+              type=click.Path(dir_okay=False, path_type=Path), default=None,
+              metavar="OPTICAL.csv",
+              help="Reference angles (landmark frames) of this static trial: stores the fixed "
+                   "rotations from the model's segment frames to the reference's, so that "
+                   "'track --calibration' reports angles in the reference's frames (the "
+                   "optical mean over the still period against the model's pose there).")
 def command(recording: Path, config_path: Path | None, output: Path | None,
             initial_pose: str | None, initial_pose_from: Path | None,
-            self_calibrate: bool, functional: tuple[Path, ...]) -> None:
+            self_calibrate: bool, functional: tuple[Path, ...],
+            anatomical_from: Path | None) -> None:
     """Estimate gyro biases and mounting tilt from the still period at the start of RECORDING.
 
     The still period is [calibration] duration_s seconds (default 3) in the initial pose.
@@ -90,6 +98,17 @@ def command(recording: Path, config_path: Path | None, output: Path | None,
                     f"{est.long_axis_deg[name]:+.2f} deg (sd {sd:.2f}): too uncertain, "
                     "not applied")
             click.echo(f"{name:9s} rotation about the long axis: {what}")
+    if anatomical_from is not None:
+        from ..calibration import with_anatomical_offsets
+        from ..io.optical_pose import pose_from_optical
+
+        ref = pose_from_optical(anatomical_from, float(rec.time_s[0]), cfg.calibration.duration_s,
+                                np.asarray(cal.initial_pose_deg))
+        cal = with_anatomical_offsets(cal, cfg, ref, str(anatomical_from))
+        a = cal.anatomical
+        click.echo(f"anatomical frames from {anatomical_from.name}: humerus turned "
+                   f"{a['humerus_angle_deg']:.1f} deg, forearm {a['forearm_angle_deg']:.1f} deg "
+                   f"(reference pose {', '.join(f'{v:.1f}' for v in ref)} deg)")
     out = output or default_output(recording, ".calib.json")
     write_calibration(out, cal, extra={"armtrack_version": __version__,
                                        "config_source": cfg.source})
