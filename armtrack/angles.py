@@ -66,23 +66,15 @@ def joint_coordinates_for(model, angles_rad: np.ndarray) -> np.ndarray:
     return np.r_[target[0:3], sol.x]
 
 
-def _rot(axis: int, a: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) rotations by a (N,) rad about the x (0), y (1) or z (2) axis."""
-    c, s = np.cos(a), np.sin(a)
-    R = np.zeros((a.size, 3, 3))
-    i, j = [(1, 2), (2, 0), (0, 1)][axis]
-    R[:, axis, axis] = 1.0
-    R[:, i, i], R[:, j, j] = c, c
-    R[:, i, j], R[:, j, i] = -s, s
-    return R
-
-
 def contract_rotations(angles_rad: np.ndarray, side: str) -> tuple[np.ndarray, np.ndarray]:
     """(R_TH, R_HF), each (N, 3, 3), of contract angles (N, 5) rad (carrying angle 0)."""
     q = np.atleast_2d(np.asarray(angles_rad, dtype=float))
+    from .model import _rodrigues
+
+    x, y, z = np.eye(3)
     s = 1.0 if side == "right" else -1.0
-    R_TH = _rot(2, q[:, 0]) @ _rot(0, -s * q[:, 1]) @ _rot(1, s * q[:, 2])
-    R_HF = _rot(2, q[:, 3]) @ _rot(1, s * q[:, 4])
+    R_TH = _rodrigues(z, q[:, 0]) @ _rodrigues(x, -s * q[:, 1]) @ _rodrigues(y, s * q[:, 2])
+    R_HF = _rodrigues(z, q[:, 3]) @ _rodrigues(y, s * q[:, 4])
     return R_TH, R_HF
 
 

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from .angles import rotation_angle_deg
 from .config import GRAVITY, Config, SensorConfig
 from .errors import CalibrationError
 from .model import ArmModel
@@ -229,7 +230,7 @@ def calibrate(recording: Recording, config: Config,
         up_pred = predicted[6 * k + 3: 6 * k + 6]  # specific force at rest, sensor frame
         R_corr = rotation_between(a_mean, up_pred)  # R_corr @ measured = predicted
         mounting = sc.R @ R_corr
-        tilt = float(np.rad2deg(np.arccos(np.clip((np.trace(R_corr) - 1) / 2, -1, 1))))
+        tilt = rotation_angle_deg(R_corr)
         mag_mean = None
         if s.mag is not None:
             m = s.mag[win]
@@ -248,8 +249,7 @@ def calibrate(recording: Recording, config: Config,
         given = config.sensors.thorax.R
         anterior = np.array([0.0, 0.0, 1.0]) if given is None else given.T @ [1.0, 0.0, 0.0]
         mounting = mounting_from_gravity(a_mean, anterior)
-        tilt = 0.0 if given is None else float(np.rad2deg(np.arccos(np.clip(
-            (np.trace(mounting @ given.T) - 1) / 2, -1, 1))))
+        tilt = 0.0 if given is None else rotation_angle_deg(mounting @ given.T)
         thorax = SensorCalibration(gyro_bias=gyro.mean(axis=0), mounting=mounting,
                                    tilt_correction_deg=tilt, gyro_std=g_std, acc_std=a_std,
                                    acc_norm=a_norm)
@@ -369,7 +369,7 @@ def with_anatomical_offsets(calibration: Calibration, config: Config,
     read as the reference (:func:`armtrack.angles.anatomical_offsets`); ``track`` reports
     every later sample through them.
     """
-    from .angles import anatomical_offsets, joint_coordinates_for, rotation_angle_deg
+    from .angles import anatomical_offsets, joint_coordinates_for
 
     cfg = replace(calibration, anatomical=None).apply_to_config(config)
     model = ArmModel(cfg)

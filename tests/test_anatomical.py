@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _rotations import Rx, Ry, Rz
 from click.testing import CliRunner
 
 from armtrack.angles import (
@@ -28,20 +29,14 @@ ROOT = Path(__file__).resolve().parents[1]
 ENV = {"NO_COLOR": "1", "COLUMNS": "120"}
 
 
-def _axis_rot(axis, a):
-    u = np.eye(3)[axis]
-    K = np.array([[0, -u[2], u[1]], [u[2], 0, -u[0]], [-u[1], u[0], 0]])
-    return np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K
-
-
 # a landmark humerus frame 6 deg about x and -8 deg about y from the model's; the forearm's
 # frame follows it and turns by another 5 deg about z and 7 deg about y (typical
 # ISB-vs-functional differences). In the zero pose the landmark forearm then has no
 # carrying angle: five angles of a static pose cannot tell that rotation (it has no
 # column), so with_anatomical_offsets takes it as zero, and a reference that had one would
 # leave it unrecovered (with 5 deg of it: about 1 deg of elbow-flexion error when flexed)
-C_H = _axis_rot(0, np.deg2rad(6.0)) @ _axis_rot(1, np.deg2rad(-8.0))
-C_F = C_H @ _axis_rot(2, np.deg2rad(5.0)) @ _axis_rot(1, np.deg2rad(7.0))
+C_H = Rx(np.deg2rad(6.0)) @ Ry(np.deg2rad(-8.0))
+C_F = C_H @ Rz(np.deg2rad(5.0)) @ Ry(np.deg2rad(7.0))
 
 
 @pytest.mark.parametrize("side", ["right", "left"])
