@@ -30,7 +30,7 @@ def long_axis_truth(sim, cal):
 def test_recovers_both_long_axis_rotations_from_30_s_of_movement():
     """Issue 6: within 1.5 deg of the truth after 30 s of movement, on realistic sensors
     (+-3 deg mounting about every axis, +-5 % lengths, +-1 cm positions, soft tissue, bias
-    drift). Measured error: 0.37 deg (upper arm), 0.16 deg (forearm)."""
+    drift). Measured error: 0.46 deg (upper arm), 0.05 deg (forearm)."""
     sim = simulate("daily", default_config(), seed=0, errors=SensorErrors.realistic(),
                    duration_s=33.0)
     rec = sim.recording()
@@ -86,7 +86,7 @@ def test_track_self_calibrates_on_its_own_still_period():
     """[calibration] self_calibration = "auto": track estimates the long-axis mountings on
     the recording's first self_calibration_s before filtering. Touch-nose, realistic sensors
     (+-3 deg mounting about every axis), seed 11. The long-axis errors show as abduction,
-    rotation and pronation offsets: measured RMSE 0.85, 0.54, 1.40 deg without, 0.11, 0.25,
+    rotation and pronation offsets: measured RMSE 0.85, 0.54, 1.40 deg without, 0.12, 0.24,
     0.25 deg with it; elbow flexion, which they do not touch, stays at 0.48/0.47 deg. Bounds:
     the three affected angles below 0.4 deg (half their smallest value without), the worst
     angle below 0.6 deg (the elbow's 0.47 plus a margin)."""
