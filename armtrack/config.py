@@ -15,6 +15,7 @@ Keys beyond the contract (all optional, documented in the README):
 ``rest_window_s``,
 ``use_magnetometer``,
 ``mag_noise_var``, ``mag_gate_sigma``, ``mag_norm_tolerance``;
+``[sensors.thorax]``: ``label``, ``mounting``, ``upright``;
 ``[calibration]``: ``gyro_still_std``, ``accel_still_std``, ``gravity_tolerance``,
 ``self_calibration``, ``self_calibration_s``.
 """
@@ -75,6 +76,7 @@ def default_dict(side: str = "right") -> dict[str, Any]:
             "thorax": {
                 "label": "Sternum",
                 "mounting": "gravity",
+                "upright": "calibration",
             },
         },
         "filter": {
@@ -164,6 +166,10 @@ class TrunkSensorConfig:
     label: str
     mounting: tuple[tuple[float, float, float], ...] | None  # R_T_sensor, or None = from
     # the still period's gravity, sensor z (out of the skin) taken as anterior
+    # where the thorax is upright: "calibration" (its still period: a recording tracked with
+    # another one's calibration starts with the lean it has then) or "recording" (each
+    # recording's first 0.5 s, for a sensor strapped on again since the calibration)
+    upright: str = "calibration"
 
     @property
     def R(self) -> np.ndarray | None:
@@ -389,7 +395,9 @@ def config_from_dict(user: dict[str, Any] | None = None, source: str = "<default
         t_mount = None
     else:
         t_mount = _rotation(t["mounting"], "sensors.thorax.mounting", source)
-    sensors["thorax"] = TrunkSensorConfig(label=t["label"], mounting=t_mount)
+    sensors["thorax"] = TrunkSensorConfig(
+        label=t["label"], mounting=t_mount,
+        upright=_choice(t, "upright", "sensors.thorax", source, TRUNK_UPRIGHT_MODES))
     f = d["filter"]
     filt = FilterConfig(
         process_noise_var=_number(f, "process_noise_var", "filter", source, positive=True),
@@ -441,6 +449,7 @@ def config_from_dict(user: dict[str, Any] | None = None, source: str = "<default
 
 
 SELF_CALIBRATION_MODES = ("auto", "on", "off")
+TRUNK_UPRIGHT_MODES = ("calibration", "recording")
 
 
 def _choice(d: dict, key: str, section: str, source: str, choices: tuple[str, ...]) -> str:

@@ -23,7 +23,7 @@ from .angles import (
     to_anatomical,
 )
 from .calibration import Calibration, calibrate
-from .config import ANGLE_COLUMNS, Config
+from .config import ANGLE_COLUMNS, GRAVITY, Config
 from .errors import CalibrationError
 from .model import ArmModel
 from .recording import Recording
@@ -220,21 +220,32 @@ class StreamingTracker:
         return ref
 
     def _start_trunk(self, trunk_imu: np.ndarray) -> TrunkMotion:
-        """The thorax tracker, its mounting re-levelled on the first 0.5 s of this recording.
+        """The thorax tracker, started from this recording's first 0.5 s.
 
-        T at the first sample is upright by definition (as for the arm model), so the
-        calibrated R_T_sensor is turned by the smallest rotation that maps the trunk
-        sensor's first specific force onto T's up axis; its heading is kept.
+        ``[sensors.thorax] upright = "calibration"``: T is upright in the calibration's still
+        period (where the arm sensors were calibrated too), so the thorax starts with the lean
+        the sternum's first specific force shows against the calibrated R_T_sensor: gravity
+        and the arm magnetometer references are written in that leaning T (heading kept).
+        "recording": T at this recording's first sample is upright by definition, and the
+        calibrated R_T_sensor is turned by the smallest rotation that makes it so.
         """
         from .calibration import rotation_between
 
         R = self.trunk_cal.mounting
         first = trunk_imu[: max(1, int(round(TRUNK_LEVEL_S / self.dt))), 3:6]
         first = first[np.isfinite(first).all(axis=1)]
+        gravity, mag_ref = None, self.mag_ref
         if first.shape[0]:
-            R = rotation_between(R @ first.mean(axis=0), np.array([0.0, 1.0, 0.0])) @ R
-        return TrunkMotion(R, self.trunk_cal.gyro_bias, self.dt, mag_ref=self.mag_ref,
-                           gyro_noise_var=self.config.filter.gyro_noise_var)
+            up = R @ first.mean(axis=0)  # world up in T at the start (at rest: f = -g)
+            level = rotation_between(up, np.array([0.0, 1.0, 0.0]))  # T0 -> upright T
+            if self.config.sensors.thorax.upright == "recording":
+                R = level @ R
+            else:
+                gravity = -GRAVITY * up / np.linalg.norm(up)
+                if mag_ref is not None:
+                    mag_ref = mag_ref @ level  # rows: level^T m, the references in T0
+        return TrunkMotion(R, self.trunk_cal.gyro_bias, self.dt, mag_ref=mag_ref,
+                           gravity=gravity, gyro_noise_var=self.config.filter.gyro_noise_var)
 
     @property
     def uses_magnetometer(self) -> bool:

@@ -16,7 +16,7 @@ import pytest
 from _rotations import Rx, Rz
 from test_model import odd_config, sensor_poses, trajectory, vee
 
-from armtrack.calibration import Calibration
+from armtrack.calibration import Calibration, calibrate
 from armtrack.config import GRAVITY, config_from_dict
 from armtrack.errors import CalibrationError, ConfigError
 from armtrack.io.opal import read_recording, write_opal
@@ -183,3 +183,27 @@ def test_thorax_config_and_calibration_round_trip(tmp_path, flexion_sim):
     back = Calibration.from_dict(cal.to_dict())
     np.testing.assert_array_equal(back.thorax.mounting, cal.thorax.mounting)
     np.testing.assert_array_equal(back.thorax.gyro_bias, cal.thorax.gyro_bias)
+
+
+def test_a_trial_that_starts_leaning_keeps_its_lean_with_a_session_calibration():
+    """A session: the calibration's still period with the trunk upright, then a trial that
+    starts with the arm raised 60 deg and the trunk already leaning back 5 deg (20 deg lean at
+    full elevation). [sensors.thorax] upright = "calibration" (default) starts the thorax
+    from the lean the sternum shows; "recording" takes the trial's start as upright and puts
+    the 5 deg into the shoulder flexion. Measured (paper noise): flexion RMSE 0.21 deg vs
+    4.87 deg, worst angle 0.41 deg; bounds 0.5 deg (the paper's noise-only figure) and 3 deg."""
+    still = simulate("still", seed=3, duration_s=5.0)
+    cal = calibrate(with_trunk_lean(still, 0.0), config_with(still, True))
+    trial = simulate("planar", joint="shoulder_flexion", amplitude_deg=60, speed_dps=60,
+                     repetitions=2, seed=4, initial_pose_deg=(60.0, 0, 0, 0, 0))
+    rec = with_trunk_lean(trial, 20.0)
+    cfg = config_with(trial, True)
+    pose = np.array([60.0, 0, 0, 0, 0])
+    kept = rmse(track_recording(rec, cfg, cal, initial_pose_deg=pose), trial)
+    relevel = cfg.replace(sensors=replace(cfg.sensors, thorax=replace(cfg.sensors.thorax,
+                                                                      upright="recording")))
+    lost = rmse(track_recording(rec, relevel, cal, initial_pose_deg=pose), trial)
+    assert kept.max() < 0.5
+    assert lost[0] > 3.0
+    with pytest.raises(ConfigError, match=r"'sensors\.thorax\.upright' must be one of"):
+        config_from_dict({"sensors": {"thorax": {"upright": "yes"}}})
