@@ -267,8 +267,8 @@ def unscented_update(x, P, X, Zs, z, R, Wm, Wc, gate):
     m_all = z.shape[0]
     idx = np.empty(m_all, dtype=np.int64)
     m = 0
-    # gyro rows first: then the first terms of the likelihood's chain rule below are the
-    # gyroscopes' own marginal likelihood (the update itself does not depend on the order)
+    # gyro rows first, then the others: a fixed order, since the robust NLL below whitens
+    # the innovation in it (the update itself does not depend on the order)
     for i in (0, 1, 2, 6, 7, 8):
         if i < m_all and np.isfinite(z[i]):
             idx[m] = i
