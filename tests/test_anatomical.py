@@ -151,3 +151,17 @@ def test_calibrate_anatomical_from_cli(tmp_path):
     assert r.exit_code == 0, r.output
     side = json.loads(out.with_suffix(".json").read_text())
     assert side["calibration"]["anatomical_offsets"]["humerus"] == a["humerus"]
+
+
+def test_calibrate_anatomical_from_a_bad_file_is_one_line_and_no_output(tmp_path):
+    s = ROOT / "data-samples" / "touch_nose_right"
+    bad = tmp_path / "bad.csv"
+    bad.write_text("time_s,foo\n1,2\n")
+    for ref, why in ((tmp_path / "missing.csv", "file not found"),
+                     (bad, "wrong header for an optical reference CSV")):
+        out = tmp_path / "c.json"
+        r = CliRunner().invoke(main, ["calibrate", f"{s}.h5", "-c", f"{s}.toml", "-o", str(out),
+                                      "--anatomical-from", str(ref)], env=ENV)
+        assert r.exit_code == 2
+        assert why in r.output and str(ref) in r.output
+        assert not out.exists()
