@@ -168,3 +168,23 @@ def test_track_reports_the_mounting_self_calibration(tmp_path):
     assert 1.0 < abs(sc["applied_deg"]["upper_arm"]) < 6.0  # within the +-3 deg x sqrt(3) draw
     r = run("track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", tmp_path / "e.angles.csv")
     assert "mounting self-calibration: not applied" in r.output  # elbow only: nothing sharp
+
+
+def test_self_calibration_option_overrides_the_config(tmp_path):
+    """--self-calibration off: no estimate, the sidecar says so; on with --calibration: the
+    given calibration's mountings are estimated too."""
+    sample = ROOT / "data-samples" / "touch_nose_right"
+    out = tmp_path / "t.angles.csv"
+    r = run("track", f"{sample}.h5", "-c", f"{sample}.toml", "-o", out,
+            "--self-calibration", "off")
+    assert r.exit_code == 0, r.output
+    assert "mounting self-calibration" not in r.output
+    assert json.loads(out.with_suffix(".json").read_text())["stats"]["self_calibration"] is None
+    cal = tmp_path / "c.json"
+    assert run("calibrate", f"{sample}.h5", "-c", f"{sample}.toml", "-o", cal).exit_code == 0
+    r = run("track", f"{sample}.h5", "-c", f"{sample}.toml", "--calibration", cal, "-o", out,
+            "--self-calibration", "on")
+    assert r.exit_code == 0, r.output
+    assert "mounting self-calibration (first 10 s)" in r.output
+    r = run("track", f"{sample}.h5", "--self-calibration", "sometimes")
+    assert r.exit_code == 2 and "sometimes" in r.output

@@ -36,11 +36,19 @@ from .common import (
 @click.option("--smooth", is_flag=True,
               help="Offline: a Rauch-Tung-Striebel smoother behind the filter (more "
                    "accurate, ~2x the time, memory still bounded).")
+@click.option("--self-calibration", "self_calibration",
+              type=click.Choice(["auto", "on", "off"]), default=None,
+              help="Estimate the sensors' rotation about the segments' long axes from the "
+                   "recording's first [calibration] self_calibration_s seconds before "
+                   "tracking: auto (when calibrating on its own still period), on (also with "
+                   "--calibration), off. Default: the config's [calibration] "
+                   "self_calibration (auto).")
 @click.option("--progress/--no-progress", default=None,
               help="Progress bar (default: only when stderr is a terminal).")
 def command(recording: Path, config_path: Path | None, calibration_path: Path | None,
             output: Path | None, initial_pose: str | None, initial_pose_from: Path | None,
-            engine: str, smooth: bool, progress: bool | None) -> None:
+            engine: str, smooth: bool, self_calibration: str | None,
+            progress: bool | None) -> None:
     """Track shoulder and elbow angles of RECORDING with the unscented Kalman filter.
 
     Writes the contract's CSV (time_s, five angles in degrees, one-sigma columns
@@ -55,6 +63,10 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
 
     t_start = time.perf_counter()
     cfg = load_config_option(config_path)
+    if self_calibration is not None:
+        from dataclasses import replace
+
+        cfg = cfg.replace(calibration=replace(cfg.calibration, self_calibration=self_calibration))
     cal = read_calibration(calibration_path) if calibration_path else None
     out = output or default_output(recording, ".angles.csv")
     with open_recording(recording, cfg.sensors.upper_arm.label, cfg.sensors.forearm.label,
