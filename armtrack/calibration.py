@@ -101,6 +101,10 @@ class Calibration:
     # static trial with a reference, see with_anatomical_offsets); they replace the config's
     # [arm] anatomical_* when tracking
     anatomical: dict[str, Any] | None = None
+    # deg, the [arm] carrying_angle_deg the still pose was fitted with (None in files written
+    # before it existed); it replaces the config's when tracking, so that model and
+    # mountings agree
+    carrying_angle_deg: float | None = None
 
     def sensor(self, name: str) -> SensorCalibration:
         return getattr(self, name)
@@ -120,6 +124,9 @@ class Calibration:
                           pronation_axis=tuple(float(v)
                                                for v in self.joint_axes["pronation_axis"]))
             out = replace(out, arm=arm)
+        if self.carrying_angle_deg is not None:
+            out = replace(out, arm=replace(out.arm,
+                                           carrying_angle_deg=float(self.carrying_angle_deg)))
         if self.anatomical:
             out = replace(out, arm=replace(
                 out.arm,
@@ -142,6 +149,7 @@ class Calibration:
             "mounting_self_calibration": self.self_calibration,
             "joint_axes": self.joint_axes,
             "anatomical_offsets": self.anatomical,
+            "carrying_angle_deg": self.carrying_angle_deg,
         }
 
     @classmethod
@@ -155,9 +163,20 @@ class Calibration:
             n_samples=int(sp["n_samples"]), source=dict(d.get("input", {})),
             self_calibration=d.get("mounting_self_calibration"),
             joint_axes=d.get("joint_axes"), anatomical=d.get("anatomical_offsets"),
+            carrying_angle_deg=_carrying(d.get("carrying_angle_deg")),
             thorax=(SensorCalibration.from_dict(d["sensors"]["thorax"])
                     if d["sensors"].get("thorax") else None),
         )
+
+
+def _carrying(v: Any) -> float | None:
+    """The calibration file's carrying angle (deg), checked as the config checks it."""
+    if v is None:
+        return None
+    c = float(v)
+    if not (-30.0 <= c <= 30.0):  # also rejects NaN
+        raise ValueError(f"carrying_angle_deg {v!r} is not between -30 and 30 deg")
+    return c
 
 
 def rotation_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -256,7 +275,8 @@ def calibrate(recording: Recording, config: Config,
     return Calibration(upper_arm=sensors["upper_arm"], forearm=sensors["forearm"],
                        initial_pose_deg=tuple(float(v) for v in pose),
                        start_s=float(recording.time_s[win.start]), duration_s=cal.duration_s,
-                       n_samples=n_need, source=dict(recording.identity), thorax=thorax)
+                       n_samples=n_need, source=dict(recording.identity), thorax=thorax,
+                       carrying_angle_deg=config.arm.carrying_angle_deg)
 
 
 def _still_readings(name: str, s, win: slice, n_need: int, recording: Recording, cal):

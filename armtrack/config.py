@@ -7,7 +7,8 @@ and the left arm). Reading TOML files is :mod:`armtrack.io.configfile`'s job;
 this module only turns nested dicts into validated objects.
 
 Keys beyond the contract (all optional, documented in the README):
-``[arm]``: ``elbow_axis``, ``pronation_axis``, ``anatomical_humerus``, ``anatomical_forearm``;
+``[arm]``: ``elbow_axis``, ``pronation_axis``, ``carrying_angle_deg``, ``anatomical_humerus``,
+``anatomical_forearm``;
 ``[filter]``: ``initial_angle_sd_deg``, ``initial_rate_sd_deg_s``,
 ``initial_accel_sd_deg_s2``, ``gate_sigma``, ``gyro_bias_states``, ``bias_walk_var``,
 ``initial_bias_sd_deg_s``, ``mounting_states``, ``mounting_sd_deg``, ``rom_limits``,
@@ -60,6 +61,7 @@ def default_dict(side: str = "right") -> dict[str, Any]:
     return {
         "arm": {"side": side, "upper_arm_length": 0.30, "forearm_length": 0.26,
                 "elbow_axis": [0.0, 0.0, 1.0], "pronation_axis": [0.0, s, 0.0],
+                "carrying_angle_deg": 0.0,
                 "anatomical_humerus": [list(r) for r in _IDENTITY],
                 "anatomical_forearm": [list(r) for r in _IDENTITY]},
         "sensors": {
@@ -123,6 +125,10 @@ class ArmConfig:
     forearm_length: float  # m, elbow centre -> wrist centre
     elbow_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)  # unit, in H: flexion is +
     pronation_axis: tuple[float, float, float] = (0.0, 1.0, 0.0)  # unit, in F: pronation is +
+    # deg, fixed valgus of the forearm between the elbow and the pronation joint: the forearm
+    # frame is turned by Rx(-sign * carrying) about H's x (an optical reference's
+    # elbow_carrying_deg column reads -carrying_angle_deg)
+    carrying_angle_deg: float = 0.0
     # fixed rotations from the model's segment frames to the anatomical (landmark) frames the
     # angles are reported in: R_H_anatomical = R_H C_H, R_F_anatomical = R_F C_F (identity:
     # report in the model's frames)
@@ -136,8 +142,10 @@ class ArmConfig:
 
     @property
     def contract_axes(self) -> bool:
-        """True when the elbow and pronation axes are the contract's (H z, F +-y)."""
-        return (np.allclose(self.elbow_axis, (0.0, 0.0, 1.0), atol=0, rtol=0)
+        """True when the elbow and pronation axes are the contract's (H z, F +-y) and the
+        carrying angle is 0: the joint coordinates are then the contract's angles."""
+        return (self.carrying_angle_deg == 0.0
+                and np.allclose(self.elbow_axis, (0.0, 0.0, 1.0), atol=0, rtol=0)
                 and np.allclose(self.pronation_axis, (0.0, self.sign, 0.0), atol=0, rtol=0))
 
 
@@ -369,6 +377,7 @@ def config_from_dict(user: dict[str, Any] | None = None, source: str = "<default
         forearm_length=_number(a, "forearm_length", "arm", source, positive=True),
         elbow_axis=_unit(a["elbow_axis"], "arm.elbow_axis", source),
         pronation_axis=_unit(a["pronation_axis"], "arm.pronation_axis", source),
+        carrying_angle_deg=_number(a, "carrying_angle_deg", "arm", source, lo=-30.0, hi=30.0),
         anatomical_humerus=_rotation(a["anatomical_humerus"], "arm.anatomical_humerus", source),
         anatomical_forearm=_rotation(a["anatomical_forearm"], "arm.anatomical_forearm", source),
     )

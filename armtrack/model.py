@@ -8,10 +8,12 @@ Joints, in the contract's order, for the right arm:
     2 shoulder abduction  Rx(-q2)
     3 shoulder rotation   Ry(+q3)
     4 elbow flexion       Rz(+q4)      placed at (0, -upper_arm_length, 0) in H
-    5 forearm pronation   Ry(+q5)      joint frame = F
+    5 forearm pronation   Ry(+q5)      joint frame = F, placed with Rx(-carrying) in
+                                       joint 4's frame (identity at the default 0)
 
-The left arm mirrors joints 2, 3 and 5 (Rx(+q2), Ry(-q3), Ry(-q5)) so that every
-positive direction keeps its clinical meaning. Each sensor is an operational
+The left arm mirrors joints 2, 3 and 5 (Rx(+q2), Ry(-q3), Ry(-q5); carrying: Rx(+carrying))
+so that every positive direction keeps its clinical meaning. ``[arm] elbow_axis`` and
+``pronation_axis`` replace the axes of joints 4 and 5. Each sensor is an operational
 frame on its segment with placement ``jMf = (R_segment_sensor, position)``.
 
 The measurement of a state (q, dq, ddq) is 12 numbers (column order used
@@ -99,6 +101,11 @@ class ArmModel:
                  "elbow_flexion", "forearm_pronation")
         placements = [pin.SE3.Identity() for _ in range(5)]
         placements[3] = pin.SE3(np.eye(3), np.array([0.0, -arm.upper_arm_length, 0.0]))
+        # the carrying angle: a fixed valgus rotation about the elbow joint frame's x axis
+        # between elbow flexion and pronation (identity at 0, the contract's chain)
+        placements[4] = pin.SE3(
+            pin.AngleAxis(-arm.sign * np.deg2rad(arm.carrying_angle_deg),
+                          np.array([1.0, 0.0, 0.0])).matrix(), np.zeros(3))
         parent = 0
         for i in range(5):
             joint = pin.JointModelRevoluteUnaligned(axes[i].copy())

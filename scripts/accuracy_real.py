@@ -2,7 +2,8 @@
 
 raw DOT CSV -> `armtrack import xsens-dot` -> `armtrack optical` (C3D, landmark repair from
 the N-pose) -> `armtrack calibrate` on the N-pose (trial 1), with and without the functional
-pronation axis from trial 3 -> `armtrack track` -> `armtrack compare --align --ref-ok`.
+pronation axis from trial 3, or with the carrying angle the N-pose's optical reference shows
+-> `armtrack track` -> `armtrack compare --align --ref-ok`.
 Prints a table of RMSE, r and peak error per angle, and writes out/real/accuracy-real.md.
 Needs ../shared/real-arm-dot (or REAL=path).
 """
@@ -26,7 +27,9 @@ START = {1: -0.812337, 11: -0.434833, 13: 1.830998}
 # (label, calibration file, trunk sensor, smoother): before and after each model change
 RUNS = (("plain", "plain", False, False), ("functional", "functional", False, False),
         ("functional + trunk", "functional", True, False),
-        ("functional + trunk, smoothed", "functional", True, True))
+        ("functional + trunk, smoothed", "functional", True, True),
+        ("carrying angle + trunk", "carrying", True, False),
+        ("carrying angle + trunk, smoothed", "carrying", True, True))
 COLS = ("shoulder_flexion_deg", "shoulder_abduction_deg", "shoulder_rotation_deg",
         "elbow_flexion_deg", "forearm_pronation_deg")
 
@@ -52,6 +55,9 @@ def main() -> int:
         "-o", OUT / "plain.calib.json")
     arm("calibrate", OUT / "01.h5", "-c", cfg, "--initial-pose-from", OUT / "01.optical.csv",
         "--functional", OUT / "03.h5", "-o", OUT / "functional.calib.json")
+    # the carrying angle the N-pose's optical reference shows (10.4 deg), contract axes
+    arm("calibrate", OUT / "01.h5", "-c", cfg, "--initial-pose-from", OUT / "01.optical.csv",
+        "--carrying-from", OUT / "01.optical.csv", "-o", OUT / "carrying.calib.json")
     lines = ["# armtrack on the real trials (ref_ok rows, after --align)", "",
              "| trial | calibration | " + " | ".join(f"{c[:-4]} RMSE (r, peak)" for c in COLS)
              + " |", "|---|---|" + "---|" * 5]
@@ -76,7 +82,9 @@ def main() -> int:
             lines.append(f"| {t} | {kind} | " + " | ".join(cells) + " |")
             print(lines[-1], flush=True)
     lines += ["", "plain: N-pose biases and tilt, contract axes, the thorax taken as still. "
-              "functional: plus the pronation axis from trial 3 (hinge fit). + trunk: the "
+              "functional: plus the pronation axis from trial 3 (hinge fit). carrying "
+              "angle: plain, plus `[arm] carrying_angle_deg` from the N-pose's optical "
+              "reference (`calibrate --carrying-from`, 10.4 deg). + trunk: the "
               "thorax tracked as a moving frame with the sternum sensor (armtrack.trunk). "
               "smoothed: `track --smooth`. Tracking uses the converted trial's config (its "
               "mountings); the optical reference is the converted one (the C3D chain above "

@@ -44,10 +44,16 @@ from .common import (
                    "rotations from the model's segment frames to the reference's, so that "
                    "'track --calibration' reports angles in the reference's frames (the "
                    "optical mean over the still period against the model's pose there).")
+@click.option("--carrying-from", "carrying_from",
+              type=click.Path(dir_okay=False, path_type=Path), default=None,
+              metavar="OPTICAL.csv",
+              help="Reference of this static trial with an elbow_carrying_deg column (as "
+                   "'armtrack optical' writes): sets [arm] carrying_angle_deg to the carrying "
+                   "angle it shows over the still period, and stores it in the calibration.")
 def command(recording: Path, config_path: Path | None, output: Path | None,
             initial_pose: str | None, initial_pose_from: Path | None,
             self_calibrate: bool, functional: tuple[Path, ...],
-            anatomical_from: Path | None) -> None:
+            anatomical_from: Path | None, carrying_from: Path | None) -> None:
     """Estimate gyro biases and mounting tilt from the still period at the start of RECORDING.
 
     The still period is [calibration] duration_s seconds (default 3) in the initial pose.
@@ -64,6 +70,20 @@ def command(recording: Path, config_path: Path | None, output: Path | None,
                          thorax_label=cfg.trunk_label)
     pose = resolve_pose(cfg, initial_pose, initial_pose_from, float(rec.time_s[0]),
                         first=lambda: rec)
+    if carrying_from is not None:
+        from dataclasses import replace
+
+        from ..errors import InputError
+        from ..io.optical_pose import carrying_from_optical
+
+        c = carrying_from_optical(carrying_from, float(rec.time_s[0]),
+                                  cfg.calibration.duration_s)
+        if not -30.0 <= c <= 30.0:
+            raise InputError(f"the reference shows a carrying angle of {c:.1f} deg over the "
+                             "still period, beyond the 30 deg [arm] carrying_angle_deg allows; "
+                             "check its elbow_carrying_deg column", carrying_from)
+        cfg = cfg.replace(arm=replace(cfg.arm, carrying_angle_deg=c))
+        click.echo(f"carrying angle from {carrying_from.name}: {c:.1f} deg")
     cal = calibrate(rec, cfg, pose)
     if functional:
         from dataclasses import replace

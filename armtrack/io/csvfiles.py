@@ -136,24 +136,28 @@ def read_angles_csv(path: str | os.PathLike) -> pd.DataFrame:
     return df
 
 
-def read_optical_csv(path: str | os.PathLike) -> pd.DataFrame:
+def read_optical_csv(path: str | os.PathLike, extra: Sequence[str] = ()) -> pd.DataFrame:
     """Read an optical reference CSV.
 
     Needs ``time_s`` and at least one of the five angle columns (in any order); unknown
-    columns are ignored. Returns a DataFrame with ``time_s`` (M,) s followed by the angle
-    columns found, in contract order, (M,) deg as float64; an empty or ``nan`` cell is a
-    missing sample (NaN). Errors as :func:`read_angles_csv`.
+    columns are ignored, except those named in ``extra`` (e.g. ``elbow_carrying_deg``),
+    which are read too where present. Returns a DataFrame with ``time_s`` (M,) s followed
+    by the angle columns found, in contract order, then the ``extra`` columns found, (M,)
+    deg as float64; an empty or ``nan`` cell is a missing sample (NaN). Errors as
+    :func:`read_angles_csv`.
     """
     df = _read_table(path)
     found = list(df.columns)
     present = [c for c in ANGLE_COLUMNS if c in found]
+    present_extra = [c for c in extra if c in found and c not in present]
     if TIME_COLUMN not in found or not present:
         raise InputError(
             f"wrong header for an optical reference CSV: expected {TIME_COLUMN} and at least "
             f"one of {','.join(ANGLE_COLUMNS)}; found {_show_columns(found)}",
             path,
         )
-    out = pd.DataFrame({c: _numeric_column(df[c], c, path) for c in (TIME_COLUMN, *present)})
+    out = pd.DataFrame({c: _numeric_column(df[c], c, path)
+                        for c in (TIME_COLUMN, *present, *present_extra)})
     _check_time(out[TIME_COLUMN].to_numpy(), path)
     return out
 

@@ -37,3 +37,31 @@ def pose_from_optical(path: Path, t0: float, duration_s: float,
             if v.size:
                 pose[i] = float(v.mean())
     return pose
+
+
+CARRYING_COLUMN = "elbow_carrying_deg"  # written by 'armtrack optical' (docs/real-data.md)
+
+
+def carrying_from_optical(path: Path, t0: float, duration_s: float) -> float:
+    """deg: the ``[arm] carrying_angle_deg`` a static trial's optical reference shows.
+
+    The reference's ``elbow_carrying_deg`` column (the x rotation of R_HF, contract sign) is
+    averaged over [t0, t0 + duration_s); the model's carrying angle is its negative (valgus
+    positive, :class:`armtrack.config.ArmConfig`). Raises :class:`InputError` when the file
+    has no such column or no finite value in that window.
+    """
+    from .csvfiles import read_optical_csv
+
+    df = read_optical_csv(path, extra=(CARRYING_COLUMN,))
+    if CARRYING_COLUMN not in df.columns:
+        raise InputError(f"no {CARRYING_COLUMN} column (found {', '.join(df.columns)}); "
+                         "write the reference with 'armtrack optical', which adds it, or give "
+                         "[arm] carrying_angle_deg in the config", path)
+    t = df["time_s"].to_numpy()
+    v = df[CARRYING_COLUMN].to_numpy()[(t >= t0) & (t < t0 + duration_s)]
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        raise InputError(f"no finite {CARRYING_COLUMN} value in the still period "
+                         f"{t0:.2f}-{t0 + duration_s:.2f} s (is it on the recording's clock?)",
+                         path)
+    return -float(v.mean())

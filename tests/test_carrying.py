@@ -1,0 +1,175 @@
+"""The carrying angle (issue 8, item 1): a fixed valgus rotation of the forearm between the
+elbow flexion and the pronation joint, `[arm] carrying_angle_deg`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from _rotations import Rx, Ry, Rz
+from click.testing import CliRunner
+
+from armtrack.angles import contract_angles
+from armtrack.calibration import Calibration, calibrate
+from armtrack.cli import main
+from armtrack.config import config_from_dict
+from armtrack.errors import ConfigError
+from armtrack.io.calibfile import read_calibration, write_calibration
+from armtrack.model import ArmModel
+from armtrack.simulate import simulate
+from armtrack.simulate.sensors import SensorErrors
+from armtrack.tracker import track_recording
+
+ROOT = Path(__file__).resolve().parents[1]
+ENV = {"NO_COLOR": "1", "COLUMNS": "120"}
+CARRY = 12.0  # deg, a typical adult carrying angle (10-15 deg)
+
+
+def carried(side="right", carry=CARRY, **arm):
+    return config_from_dict({"arm": {"side": side, "carrying_angle_deg": carry, **arm}})
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_forearm_frame_is_turned_by_the_carrying_angle_and_reads_it_back(side):
+    """R_HF = Rz(q4) Rx(-s c) Ry(s q5) exactly; the contract decomposition gives back q4 and q5
+    as the elbow and pronation angles and -c as the carrying column (the optical reference's
+    elbow_carrying_deg sign). Exact up to rounding (1e-12)."""
+    s = 1.0 if side == "right" else -1.0
+    m = ArmModel(carried(side))
+    assert not m.config.arm.contract_axes
+    rng = np.random.default_rng(4)
+    q = rng.uniform(-1.2, 1.2, size=(100, 5))
+    R_TH, R_HF = m.segment_rotations_batch(q)
+    c = np.deg2rad(CARRY)
+    expect = np.array([Rz(d) @ Rx(-s * c) @ Ry(s * e) for *_, d, e in q])
+    np.testing.assert_allclose(R_HF, expect, atol=1e-12)
+    ang, g = contract_angles(R_TH, R_HF, side)
+    np.testing.assert_allclose(ang, q, atol=1e-12)
+    np.testing.assert_allclose(np.rad2deg(g), -CARRY, atol=1e-10)
+    # Pinocchio's own forward kinematics agree with the vectorised chain
+    R_TF = m.segment_rotations(q[0])[1]
+    np.testing.assert_allclose(R_TF, R_TH[0] @ R_HF[0], atol=1e-12)
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_kernel_equals_pinocchio_with_a_carrying_angle(side):
+    """The compiled kernel reads the carrying rotation off the Pinocchio joint placement: the
+    12 readings agree to 1e-9 (double precision), with oblique axes too."""
+    m = ArmModel(carried(side, elbow_axis=[0.1, 0.0, 0.995],
+                         pronation_axis=[0.0, (1.0 if side == "right" else -1.0), 0.17]))
+    rng = np.random.default_rng(5)
+    q, dq, ddq = rng.normal(size=(3, 100, 5)) * np.array([[1.0], [3.0], [30.0]])[:, :, None]
+    np.testing.assert_allclose(m.measure(q, dq, ddq), m.measure_pinocchio_batch(q, dq, ddq),
+                               atol=1e-9)
+
+
+def test_forearm_sensor_rates_equal_finite_differences_of_poses():
+    """Gyro of the forearm sensor = the body rate of its pose, by central differences of the
+    poses the chain gives (h = 1e-6 s; truncation ~1e-10 rad/s, rounding ~1e-9)."""
+    m = ArmModel(carried())
+    rng = np.random.default_rng(6)
+    q0, dq = rng.uniform(-1, 1, 5), rng.normal(size=5)
+    h = 1e-6
+    R = [m.frame_pose(q0 + k * h * dq, "forearm").rotation for k in (-1, 1)]
+    W = R[0].T @ R[1] / (2 * h)  # ~ skew(omega) in the sensor frame
+    omega = np.array([W[2, 1] - W[1, 2], W[0, 2] - W[2, 0], W[1, 0] - W[0, 1]]) / 2
+    np.testing.assert_allclose(m.measure(q0[None], dq[None], np.zeros((1, 5)))[0, 6:9], omega,
+                               atol=1e-6)
+
+
+def test_tracking_with_the_right_carrying_angle_is_as_accurate_as_without_one():
+    """An arm with 12 deg of carrying angle, tracked with it configured: worst-angle RMSE
+    within 0.5 deg (paper noise, magnetometers; measured 0.34 deg, shoulder rotation), as on
+    the contract's arm (0.1-0.4 deg). Tracked with the contract's chain instead, the misfit
+    goes into the elbow (measured 1.29 deg; asserted > 1.0 to show that the key matters)."""
+    cfg = carried()
+    sim = simulate("touch-nose", cfg, seed=1, errors=SensorErrors(), repetitions=3)
+    k = int(3 * sim.fs)
+    truth = np.rad2deg(sim.q[k:])  # the joint coordinates are the contract angles here
+
+    def worst(config):
+        res = track_recording(sim.recording(), config)
+        return np.sqrt(((res.angles_deg[k:] - truth) ** 2).mean(axis=0)).max()
+
+    assert worst(sim.nominal_config) <= 0.5
+    assert worst(config_from_dict({"arm": {"carrying_angle_deg": 0.0}})) > 1.0
+
+
+def test_the_calibration_keeps_the_carrying_angle_it_was_made_with(tmp_path):
+    """track --calibration uses the calibration's carrying angle whatever the config says
+    (mountings and model must agree): bit-identical angles. The JSON round-trips it, and a
+    file from before the key existed (no entry) leaves the config's value."""
+    cfg = carried()
+    sim = simulate("touch-nose", cfg, seed=2, errors=SensorErrors(), repetitions=1)
+    rec = sim.recording()
+    cal = calibrate(rec, cfg)
+    assert cal.carrying_angle_deg == CARRY
+    path = tmp_path / "c.json"
+    write_calibration(path, cal)
+    back = read_calibration(path)
+    assert back.carrying_angle_deg == CARRY
+    plain = config_from_dict({})
+    a = track_recording(rec, cfg, cal)
+    b = track_recording(rec, plain, back)
+    assert np.array_equal(a.angles_deg, b.angles_deg)
+    old = cal.to_dict()
+    del old["carrying_angle_deg"]
+    assert Calibration.from_dict(old).apply_to_config(plain).arm.carrying_angle_deg == 0.0
+
+
+def test_a_bad_carrying_angle_names_the_key_or_the_file(tmp_path):
+    with pytest.raises(ConfigError, match=r"'arm\.carrying_angle_deg' must be between -30"):
+        config_from_dict({"arm": {"carrying_angle_deg": 45}})
+    with pytest.raises(ConfigError, match=r"'arm\.carrying_angle_deg' must be a number"):
+        config_from_dict({"arm": {"carrying_angle_deg": "12"}})
+    sim = simulate("touch-nose", config_from_dict({}), seed=2, errors=SensorErrors(),
+                   repetitions=1)
+    d = calibrate(sim.recording(), config_from_dict({})).to_dict()
+    d["carrying_angle_deg"] = 90.0
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(d))
+    with pytest.raises(Exception, match="carrying_angle_deg 90.0 is not between -30 and 30"):
+        read_calibration(path)
+
+
+def test_calibrate_carrying_from_cli(tmp_path):
+    """calibrate --carrying-from reads the reference's elbow_carrying_deg over the still
+    period (here a constant -7.5 deg: carrying angle 7.5 deg), stores it, and track
+    --calibration uses it (its sidecar holds the calibration)."""
+    s = ROOT / "data-samples" / "touch_nose_right"
+    ref = pd.read_csv(f"{s}.optical.csv")
+    ref["elbow_carrying_deg"] = -7.5
+    ref_path = tmp_path / "ref.csv"
+    ref.to_csv(ref_path, index=False)
+    cal = tmp_path / "c.json"
+    r = CliRunner().invoke(main, ["calibrate", f"{s}.h5", "-c", f"{s}.toml", "-o", str(cal),
+                                  "--carrying-from", str(ref_path)], env=ENV)
+    assert r.exit_code == 0, r.output
+    assert "carrying angle from ref.csv: 7.5 deg" in r.output
+    assert json.loads(cal.read_text())["carrying_angle_deg"] == pytest.approx(7.5, abs=1e-12)
+    out = tmp_path / "t.angles.csv"
+    r = CliRunner().invoke(main, ["track", f"{s}.h5", "-c", f"{s}.toml", "--calibration",
+                                  str(cal), "-o", str(out)], env=ENV)
+    assert r.exit_code == 0, r.output
+    side = json.loads(out.with_suffix(".json").read_text())
+    assert side["calibration"]["carrying_angle_deg"] == pytest.approx(7.5, abs=1e-12)
+
+
+def test_calibrate_carrying_from_a_reference_without_the_column_is_one_line(tmp_path):
+    s = ROOT / "data-samples" / "touch_nose_right"
+    huge = tmp_path / "huge.csv"
+    ref = pd.read_csv(f"{s}.optical.csv")
+    ref["elbow_carrying_deg"] = -40.0
+    ref.to_csv(huge, index=False)
+    for path, why in ((Path(f"{s}.optical.csv"), "no elbow_carrying_deg column"),
+                      (huge, "carrying angle of 40.0 deg over the still period")):
+        out = tmp_path / "c.json"
+        r = CliRunner().invoke(main, ["calibrate", f"{s}.h5", "-c", f"{s}.toml", "-o", str(out),
+                                      "--carrying-from", str(path)], env=ENV)
+        assert r.exit_code == 2
+        assert why in r.output and str(path) in r.output
+        assert len(r.output.strip().splitlines()) == 1
+        assert not out.exists()
