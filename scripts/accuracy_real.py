@@ -89,9 +89,57 @@ def main() -> int:
               "smoothed: `track --smooth`. Tracking uses the converted trial's config (its "
               "mountings); the optical reference is the converted one (the C3D chain above "
               "reproduces it within 3e-4 deg on ref_ok rows, see tests/test_optical.py)."]
+    lines += relative_orientation_table(conv)
     (OUT / "accuracy-real.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
+
+
+def relative_orientation_table(conv: Path) -> list[str]:
+    """The elbow's three rotations from the gyroscopes alone, against the optical ones.
+
+    R_HF(t) = R_H,s1 R_s1,s2(t) R_s2,F with the N-pose calibration's mountings and biases:
+    R_s1,s2 starts at the optical R_HF of the trial's first sample and is integrated from
+    both gyros (no accelerometer, no kinematic model). Decomposed as the contract does
+    (Z-X-Y), on ref_ok rows, without clock alignment. It shows what the sensors' relative
+    motion says about elbow flexion, the carrying angle and pronation.
+    """
+    import numpy as np
+    import pandas as pd
+    from scipy.spatial.transform import Rotation
+
+    from armtrack.io.calibfile import read_calibration
+    from armtrack.io.opal import read_recording
+    from armtrack.optical import zxy_angles
+
+    cal = read_calibration(OUT / "plain.calib.json")
+    cols = ("elbow_flexion_deg", "elbow_carrying_deg", "forearm_pronation_deg")
+    out = ["", "## The elbow from the gyroscopes alone", "",
+           "RMSE (bias) in degrees on ref_ok rows of the relative orientation integrated "
+           "from both gyroscopes, started at the optical one (see `relative_orientation_"
+           "table` in scripts/accuracy_real.py):", "",
+           "| trial | elbow flexion | carrying angle | pronation |", "|---|---|---|---|"]
+    for t in (11, 13):
+        rec = read_recording(OUT / f"{t:02d}.h5", "Right Upper Arm", "Right Wrist")
+        opt = pd.read_csv(OUT / f"{t:02d}.optical.csv")
+        t_ok = pd.read_csv(conv / f"{NAME[t]}.optical.csv")["time_s"].to_numpy()
+        ok = np.interp(rec.time_s, t_ok, pd.read_csv(conv / f"{NAME[t]}.optical_extra.csv")
+                       ["ref_ok"].to_numpy()) > 0.5
+        M1, M2 = cal.upper_arm.mounting, cal.forearm.mounting  # R_H,s1 and R_F,s2
+        w1 = (rec.upper_arm.gyro - cal.upper_arm.gyro_bias) * rec.dt  # rad, sensor frames
+        w2 = (rec.forearm.gyro - cal.forearm.gyro_bias) * rec.dt
+        ref = np.column_stack([np.interp(rec.time_s, opt["time_s"], opt[c]) for c in cols])
+        S = M1.T @ Rotation.from_euler("ZXY", ref[0], degrees=True).as_matrix() @ M2
+        R_HF = np.empty((len(rec), 3, 3))
+        for k in range(len(rec)):
+            R_HF[k] = M1 @ S @ M2.T
+            S = Rotation.from_rotvec(-w1[k]).as_matrix() @ S \
+                @ Rotation.from_rotvec(w2[k]).as_matrix()
+        e = np.rad2deg(zxy_angles(R_HF))[ok] - ref[ok]
+        out.append(f"| {t} | " + " | ".join(
+            f"{np.sqrt(np.mean(e[:, i] ** 2)):.1f} ({e[:, i].mean():+.1f})" for i in range(3))
+            + " |")
+    return out
 
 
 if __name__ == "__main__":
