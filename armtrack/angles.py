@@ -46,24 +46,28 @@ def contract_angles(R_TH: np.ndarray, R_HF: np.ndarray, side: str
 
 
 def joint_coordinates_for(model, angles_rad: np.ndarray) -> np.ndarray:
-    """(5,) joint coordinates q whose contract angles are ``angles_rad`` (5,) rad.
+    """(J,) joint coordinates q whose contract angles are ``angles_rad`` (5,) rad.
 
     The shoulder axes are the contract's, so q1..q3 are the angles themselves; the elbow
-    pair (q4, q5) is solved numerically (the carrying angle is left to the model's axes).
+    pair (q4, q5) is solved numerically (the carrying angle is left to the model's axes;
+    a carrying joint, with ``[arm] carrying_joint``, stays at its zero).
     """
     target = np.asarray(angles_rad, dtype=float)
     if model.config.arm.contract_axes:
         return target.copy()
+    extra = np.zeros(model.n_joints - 5)  # the carrying joint, if any, at its zero
+
+    def joints(x: np.ndarray) -> np.ndarray:
+        return np.r_[target[0:3], x[0], extra, x[1]]
 
     def resid(x: np.ndarray) -> np.ndarray:
-        q = np.r_[target[0:3], x]
-        R_TH, R_HF = model.segment_rotations_batch(q[None])
+        R_TH, R_HF = model.segment_rotations_batch(joints(x)[None])
         ang, _ = contract_angles(R_TH, R_HF, model.side)
         d = ang[0, 3:5] - target[3:5]
         return (d + np.pi) % (2 * np.pi) - np.pi
 
     sol = least_squares(resid, target[3:5], xtol=1e-12, ftol=1e-12, gtol=1e-12)
-    return np.r_[target[0:3], sol.x]
+    return joints(sol.x)
 
 
 def contract_rotations(angles_rad: np.ndarray, side: str) -> tuple[np.ndarray, np.ndarray]:

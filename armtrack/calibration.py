@@ -237,7 +237,7 @@ def calibrate(recording: Recording, config: Config,
 
     model = ArmModel(config)
     q0 = joint_coordinates_for(model, np.deg2rad(pose))
-    zero = np.zeros(5)
+    zero = np.zeros(model.n_joints)
     predicted = model.measure(q0[None], zero[None], zero[None])[0]  # (12,) at rest
     sensors = {}
     for k, name in enumerate(SENSOR_NAMES):
@@ -330,6 +330,8 @@ def estimate_pose_from_gravity(recording: Recording, config: Config,
 
     from .angles import contract_angles, joint_coordinates_for
 
+    # a carrying joint at its zero is the chain without it: solve for the five angles
+    config = config.replace(arm=replace(config.arm, carrying_joint=False))
     default = np.asarray(config.calibration.initial_pose_deg if default_deg is None
                          else default_deg, dtype=float)
     n = max(2, int(round(window_s / recording.dt)))
@@ -343,7 +345,7 @@ def estimate_pose_from_gravity(recording: Recording, config: Config,
         m = acc.mean(axis=0)
         meas.append(m / np.linalg.norm(m))
     model = ArmModel(config)
-    zero = np.zeros((1, 5))
+    zero = np.zeros((1, model.n_joints))
     prior_w = 0.05  # weak: it only fixes what gravity leaves free
 
     def resid(q: np.ndarray) -> np.ndarray:

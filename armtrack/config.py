@@ -7,15 +7,16 @@ and the left arm). Reading TOML files is :mod:`armtrack.io.configfile`'s job;
 this module only turns nested dicts into validated objects.
 
 Keys beyond the contract (all optional, documented in the README):
-``[arm]``: ``elbow_axis``, ``pronation_axis``, ``carrying_angle_deg``, ``anatomical_humerus``,
-``anatomical_forearm``;
+``[arm]``: ``elbow_axis``, ``pronation_axis``, ``carrying_angle_deg``, ``carrying_joint``,
+``anatomical_humerus``, ``anatomical_forearm``;
 ``[filter]``: ``initial_angle_sd_deg``, ``initial_rate_sd_deg_s``,
 ``initial_accel_sd_deg_s2``, ``gate_sigma``, ``gyro_bias_states``, ``bias_walk_var``,
 ``initial_bias_sd_deg_s``, ``mounting_states``, ``mounting_sd_deg``, ``rom_limits``,
 ``rom_min_deg``, ``rom_max_deg``, ``rest_detection``,
 ``rest_window_s``,
 ``use_magnetometer``,
-``mag_noise_var``, ``mag_gate_sigma``, ``mag_norm_tolerance``;
+``mag_noise_var``, ``mag_gate_sigma``, ``mag_norm_tolerance``, ``carrying_process_noise_var``,
+``carrying_sd_deg``;
 ``[sensors.thorax]``: ``label``, ``mounting``, ``upright``;
 ``[calibration]``: ``gyro_still_std``, ``accel_still_std``, ``gravity_tolerance``,
 ``self_calibration``, ``self_calibration_s``.
@@ -61,7 +62,7 @@ def default_dict(side: str = "right") -> dict[str, Any]:
     return {
         "arm": {"side": side, "upper_arm_length": 0.30, "forearm_length": 0.26,
                 "elbow_axis": [0.0, 0.0, 1.0], "pronation_axis": [0.0, s, 0.0],
-                "carrying_angle_deg": 0.0,
+                "carrying_angle_deg": 0.0, "carrying_joint": False,
                 "anatomical_humerus": [list(r) for r in _IDENTITY],
                 "anatomical_forearm": [list(r) for r in _IDENTITY]},
         "sensors": {
@@ -95,6 +96,8 @@ def default_dict(side: str = "right") -> dict[str, Any]:
             "initial_bias_sd_deg_s": 0.0,
             "mounting_states": False,
             "mounting_sd_deg": 3.0,
+            "carrying_process_noise_var": 0.03,
+            "carrying_sd_deg": 3.0,
             "rom_limits": True,
             "rom_min_deg": [-60.0, -40.0, -90.0, -10.0, -180.0],
             "rom_max_deg": [180.0, 180.0, 100.0, 160.0, 180.0],
@@ -129,6 +132,10 @@ class ArmConfig:
     # frame is turned by Rx(-sign * carrying) about H's x (an optical reference's
     # elbow_carrying_deg column reads -carrying_angle_deg)
     carrying_angle_deg: float = 0.0
+    # a third elbow degree of freedom: the carrying angle becomes a filter joint (varus-valgus
+    # about the same axis, zero at carrying_angle_deg), joint order flexion, abduction,
+    # rotation, elbow flexion, carrying, pronation
+    carrying_joint: bool = False
     # fixed rotations from the model's segment frames to the anatomical (landmark) frames the
     # angles are reported in: R_H_anatomical = R_H C_H, R_F_anatomical = R_F C_F (identity:
     # report in the model's frames)
@@ -141,10 +148,20 @@ class ArmConfig:
         return 1.0 if self.side == "right" else -1.0
 
     @property
+    def n_joints(self) -> int:
+        """5, or 6 with the carrying joint."""
+        return 6 if self.carrying_joint else 5
+
+    @property
+    def angle_joints(self) -> tuple[int, ...]:
+        """Index of the joint coordinate of each contract angle (contract order)."""
+        return (0, 1, 2, 3, 5) if self.carrying_joint else (0, 1, 2, 3, 4)
+
+    @property
     def contract_axes(self) -> bool:
         """True when the elbow and pronation axes are the contract's (H z, F +-y) and the
         carrying angle is 0: the joint coordinates are then the contract's angles."""
-        return (self.carrying_angle_deg == 0.0
+        return (self.carrying_angle_deg == 0.0 and not self.carrying_joint
                 and np.allclose(self.elbow_axis, (0.0, 0.0, 1.0), atol=0, rtol=0)
                 and np.allclose(self.pronation_axis, (0.0, self.sign, 0.0), atol=0, rtol=0))
 
@@ -220,6 +237,10 @@ class FilterConfig:
     # period's are taken as disturbed and left out
     trunk_sensor: bool = True  # track the thorax as a moving frame with [sensors.thorax]
     # when the recording has that sensor (see armtrack.trunk)
+    # with [arm] carrying_joint: (rad/s^2)^2 driving the carrying joint's acceleration (the
+    # other joints get process_noise_var), and the one sigma of its initial angle, deg
+    carrying_process_noise_var: float = 0.03
+    carrying_sd_deg: float = 3.0
 
 
 @dataclass(frozen=True)
@@ -378,6 +399,7 @@ def config_from_dict(user: dict[str, Any] | None = None, source: str = "<default
         elbow_axis=_unit(a["elbow_axis"], "arm.elbow_axis", source),
         pronation_axis=_unit(a["pronation_axis"], "arm.pronation_axis", source),
         carrying_angle_deg=_number(a, "carrying_angle_deg", "arm", source, lo=-30.0, hi=30.0),
+        carrying_joint=_boolean(a, "carrying_joint", "arm", source),
         anatomical_humerus=_rotation(a["anatomical_humerus"], "arm.anatomical_humerus", source),
         anatomical_forearm=_rotation(a["anatomical_forearm"], "arm.anatomical_forearm", source),
     )
@@ -435,6 +457,9 @@ def config_from_dict(user: dict[str, Any] | None = None, source: str = "<default
         mag_gate_sigma=_number(f, "mag_gate_sigma", "filter", source, nonneg=True),
         mag_norm_tolerance=_number(f, "mag_norm_tolerance", "filter", source, positive=True),
         trunk_sensor=_boolean(f, "trunk_sensor", "filter", source),
+        carrying_process_noise_var=_number(f, "carrying_process_noise_var", "filter", source,
+                                           nonneg=True),
+        carrying_sd_deg=_number(f, "carrying_sd_deg", "filter", source, positive=True),
     )
     if any(a >= b for a, b in zip(filt.rom_min_deg, filt.rom_max_deg, strict=True)):
         raise ConfigError(f"'filter.rom_min_deg' must be below 'filter.rom_max_deg' for every "

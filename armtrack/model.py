@@ -43,7 +43,6 @@ from numba import njit
 from .config import GRAVITY, Config
 
 SENSORS = ("upper_arm", "forearm")
-_SENSOR_JOINT = (3, 5)  # Pinocchio joint index carrying each sensor (0 is the universe)
 
 
 def joint_axes(side: str) -> np.ndarray:
@@ -58,9 +57,9 @@ def joint_axes(side: str) -> np.ndarray:
 class KernelConstants:
     """Everything the compiled kernel needs, read off a Pinocchio model.
 
-    joint_R:  (5, 3, 3) rotation of each joint's placement in its parent joint frame
-    joint_p:  (5, 3) m, translation of each joint's placement in its parent joint frame
-    axis:     (5, 3) unit joint axis in the joint frame
+    joint_R:  (J, 3, 3) rotation of each joint's placement in its parent joint frame
+    joint_p:  (J, 3) m, translation of each joint's placement in its parent joint frame
+    axis:     (J, 3) unit joint axis in the joint frame (J = 5, or 6 with the carrying joint)
     sensor_R: (2, 3, 3) jMf rotation (R_segment_sensor) of each sensor frame
     sensor_p: (2, 3) m, jMf translation of each sensor frame
     sensor_joint: (2,) int, 0-based index (into the 5 joints) of the joint carrying each sensor
@@ -94,11 +93,11 @@ class ArmModel:
         model = pin.Model()
         model.name = f"arm_{arm.side}"
         model.gravity = pin.Motion(np.array([0.0, -GRAVITY, 0.0]), np.zeros(3))
-        axes = joint_axes(arm.side)
+        axes = list(joint_axes(arm.side))
         axes[3] = np.asarray(arm.elbow_axis, dtype=float)  # in H
         axes[4] = np.asarray(arm.pronation_axis, dtype=float)  # in F
-        names = ("shoulder_flexion", "shoulder_abduction", "shoulder_rotation",
-                 "elbow_flexion", "forearm_pronation")
+        names = ["shoulder_flexion", "shoulder_abduction", "shoulder_rotation",
+                 "elbow_flexion", "forearm_pronation"]
         placements = [pin.SE3.Identity() for _ in range(5)]
         placements[3] = pin.SE3(np.eye(3), np.array([0.0, -arm.upper_arm_length, 0.0]))
         # the carrying angle: a fixed valgus rotation about the elbow joint frame's x axis
@@ -106,22 +105,30 @@ class ArmModel:
         placements[4] = pin.SE3(
             pin.AngleAxis(-arm.sign * np.deg2rad(arm.carrying_angle_deg),
                           np.array([1.0, 0.0, 0.0])).matrix(), np.zeros(3))
+        if arm.carrying_joint:
+            # a varus-valgus joint about that same axis (positive = more valgus, like the
+            # carrying angle) between elbow flexion and pronation
+            axes.insert(4, np.array([-arm.sign, 0.0, 0.0]))
+            names.insert(4, "elbow_carrying")
+            placements.insert(5, pin.SE3.Identity())
+        self.n_joints = len(axes)
+        self.sensor_joint = (3, self.n_joints)  # Pinocchio joint of each sensor (0: universe)
         parent = 0
-        for i in range(5):
+        for i in range(self.n_joints):
             joint = pin.JointModelRevoluteUnaligned(axes[i].copy())
             parent = model.addJoint(parent, joint, placements[i], names[i])
             # Tiny inertias keep Pinocchio's dynamics algorithms well defined; the
             # kinematics used here do not depend on them.
             model.appendBodyToJoint(parent, pin.Inertia.FromSphere(0.1, 0.01), pin.SE3.Identity())
         self.frame_ids: dict[str, int] = {}
-        for name, j in zip(SENSORS, _SENSOR_JOINT, strict=True):
+        for name, j in zip(SENSORS, self.sensor_joint, strict=True):
             s = getattr(config.sensors, name)
             jMf = pin.SE3(s.R, s.p)
             fid = model.addFrame(pin.Frame(f"{name}_imu", j, jMf, pin.FrameType.OP_FRAME))
             self.frame_ids[name] = fid
         wrist = pin.SE3(np.eye(3), np.array([0.0, -arm.forearm_length, 0.0]))
         self.frame_ids["wrist"] = model.addFrame(
-            pin.Frame("wrist", 5, wrist, pin.FrameType.OP_FRAME))
+            pin.Frame("wrist", self.n_joints, wrist, pin.FrameType.OP_FRAME))
         self.frame_ids["elbow"] = model.addFrame(
             pin.Frame("elbow", 4, pin.SE3.Identity(), pin.FrameType.OP_FRAME))
         self.model = model
@@ -131,9 +138,10 @@ class ArmModel:
     # -- constants for the compiled kernel -------------------------------------------
     def _read_constants(self) -> KernelConstants:
         m = self.model
-        joint_R = np.array([m.jointPlacements[j].rotation for j in range(1, 6)])
-        joint_p = np.array([m.jointPlacements[j].translation for j in range(1, 6)])
-        axis = np.array([m.joints[j].extract().axis for j in range(1, 6)])
+        joints = range(1, self.n_joints + 1)
+        joint_R = np.array([m.jointPlacements[j].rotation for j in joints])
+        joint_p = np.array([m.jointPlacements[j].translation for j in joints])
+        axis = np.array([m.joints[j].extract().axis for j in joints])
         sensor_R, sensor_p, sensor_joint = [], [], []
         for name in SENSORS:
             f = m.frames[self.frame_ids[name]]
@@ -152,7 +160,8 @@ class ArmModel:
     def measure_pinocchio(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
         """The 12 IMU readings of one state, by Pinocchio's forward kinematics.
 
-        q: (5,) rad, dq: (5,) rad/s, ddq: (5,) rad/s^2 -> (12,) (column order in the module doc).
+        q: (J,) rad, dq: (J,) rad/s, ddq: (J,) rad/s^2 -> (12,) (column order in the module
+        doc; J = 5 joints, 6 with the carrying joint).
         """
         model, data = self.model, self.data
         pin.forwardKinematics(model, data, q, dq, ddq)
@@ -170,7 +179,7 @@ class ArmModel:
 
     def measure_pinocchio_batch(self, q: np.ndarray, dq: np.ndarray,
                                 ddq: np.ndarray) -> np.ndarray:
-        """(N, 5) x3 -> (N, 12), one Pinocchio evaluation per row (slow, reference)."""
+        """(N, J) x3 -> (N, 12), one Pinocchio evaluation per row (slow, reference)."""
         return np.array([self.measure_pinocchio(a, b, c) for a, b, c in zip(q, dq, ddq,
                                                                            strict=True)])
 
@@ -178,7 +187,7 @@ class ArmModel:
     def measure(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
         """IMU readings for many states with the compiled kernel.
 
-        q: (N, 5) rad, dq: (N, 5) rad/s, ddq: (N, 5) rad/s^2 -> (N, 12).
+        q: (N, J) rad, dq: (N, J) rad/s, ddq: (N, J) rad/s^2 -> (N, 12).
         """
         q = np.ascontiguousarray(np.atleast_2d(q), dtype=float)
         dq = np.ascontiguousarray(np.atleast_2d(dq), dtype=float)
@@ -189,18 +198,18 @@ class ArmModel:
 
     # -- poses ---------------------------------------------------------------------------
     def frame_pose(self, q: np.ndarray, name: str) -> pin.SE3:
-        """oMf of a named frame (upper_arm, forearm, elbow, wrist) at configuration q (5,) rad."""
+        """oMf of a named frame (upper_arm, forearm, elbow, wrist) at configuration q (J,) rad."""
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
         return self.data.oMf[self.frame_ids[name]].copy()
 
     def segment_rotations_batch(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(R_TH, R_HF), each (N, 3, 3), for q (N, 5) rad, vectorised (same chain as the kernel).
+        """(R_TH, R_HF), each (N, 3, 3), for q (N, J) rad, vectorised (same chain as the kernel).
         """
         q = np.atleast_2d(np.asarray(q, dtype=float))
         k = self.constants
         R = np.broadcast_to(np.eye(3), (q.shape[0], 3, 3)).copy()
         out = []
-        for j in range(5):
+        for j in range(self.n_joints):
             R = R @ k.joint_R[j] @ _rodrigues(k.axis[j], q[:, j])
             if j == 2:
                 out.append(R.copy())
@@ -209,9 +218,9 @@ class ArmModel:
         return out[0], out[1]
 
     def segment_rotations(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(R_TH, R_TF), each (3, 3), at configuration q (5,) rad."""
+        """(R_TH, R_TF), each (3, 3), at configuration q (J,) rad."""
         pin.forwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
-        return (self.data.oMi[3].rotation.copy(), self.data.oMi[5].rotation.copy())
+        return (self.data.oMi[3].rotation.copy(), self.data.oMi[self.n_joints].rotation.copy())
 
 
 def _rodrigues(u: np.ndarray, angle: np.ndarray) -> np.ndarray:
@@ -261,15 +270,16 @@ def sensor_axis_in_T(Rj, j, sensor_R, k, i):
 def chain_poses(q, joint_R, joint_p, axis, Rj, rj, ej):
     """Orientation-dependent part of the kernel (depends on q only).
 
-    q: (5,) rad. Writes Rj (5, 3, 3) joint frame orientations in T, rj (5, 3) m offset of
-    each joint origin from its parent's origin in T, ej (5, 3) joint axes in T.
+    q: (J,) rad (J = joint_R.shape[0], 5 or 6). Writes Rj (J, 3, 3) joint frame orientations
+    in T, rj (J, 3) m offset of each joint origin from its parent's origin in T, ej (J, 3)
+    joint axes in T.
     Scalar code on purpose: no temporaries, no views (this runs 11 times per sample).
     """
     # P = orientation of the parent joint frame in T (identity for the first joint)
     p00, p01, p02 = 1.0, 0.0, 0.0
     p10, p11, p12 = 0.0, 1.0, 0.0
     p20, p21, p22 = 0.0, 0.0, 1.0
-    for j in range(5):
+    for j in range(joint_R.shape[0]):
         # A = P @ joint_R[j]
         b00, b01, b02 = joint_R[j, 0, 0], joint_R[j, 0, 1], joint_R[j, 0, 2]
         b10, b11, b12 = joint_R[j, 1, 0], joint_R[j, 1, 1], joint_R[j, 1, 2]
@@ -311,19 +321,21 @@ def chain_poses(q, joint_R, joint_p, axis, Rj, rj, ej):
 def chain_measure(X, s, Rj, rj, ej, sensor_R, sensor_p, sensor_joint, base, kin, out):
     """Rate-dependent part: IMU readings of state row ``s`` into ``out[s, 0:12]``.
 
-    X: (M, >=15) states (q, dq, ddq first, SI units); Rj, rj, ej from chain_poses for
-    X[s, 0:5]; base: (>=12,) the thorax's motion, all in T: 0:3 angular velocity rad/s,
-    3:6 angular acceleration rad/s^2, 6:9 linear acceleration of T's origin m/s^2 (gravity
-    excluded), 9:12 gravity m/s^2 (zeros and (0, -9.81, 0) for a still, upright trunk; see
-    :func:`still_base`); kin: (5, 9) scratch. Everything is in T until the final rotation
-    into each sensor frame. Scalar code on purpose: no temporaries, no views.
+    X: (M, >=3J) states (q, dq, ddq first, J each, SI units; J = rj.shape[0]); Rj, rj, ej
+    from chain_poses for X[s, 0:J]; base: (>=12,) the thorax's motion, all in T: 0:3
+    angular velocity rad/s, 3:6 angular acceleration rad/s^2, 6:9 linear acceleration of
+    T's origin m/s^2 (gravity excluded), 9:12 gravity m/s^2 (zeros and (0, -9.81, 0) for a
+    still, upright trunk; see :func:`still_base`); kin: (J, 9) scratch. Everything is in T
+    until the final rotation into each sensor frame. Scalar code on purpose: no
+    temporaries, no views.
     """
     # angular velocity w, angular acceleration l, origin acceleration a, all in T; the
     # recursion starts from the thorax's own motion (T is a moving frame)
     w0, w1, w2 = base[0], base[1], base[2]
     l0, l1, l2 = base[3], base[4], base[5]
     a0, a1, a2 = base[6], base[7], base[8]
-    for j in range(5):
+    nj = rj.shape[0]
+    for j in range(nj):
         r0, r1, r2 = rj[j, 0], rj[j, 1], rj[j, 2]
         # a_j = a + l x r + w x (w x r), with the parent's w and l
         c0 = w1 * r2 - w2 * r1
@@ -333,8 +345,8 @@ def chain_measure(X, s, Rj, rj, ej, sensor_R, sensor_p, sensor_joint, base, kin,
         a1 += l2 * r0 - l0 * r2 + w2 * c0 - w0 * c2
         a2 += l0 * r1 - l1 * r0 + w0 * c1 - w1 * c0
         e0, e1, e2 = ej[j, 0], ej[j, 1], ej[j, 2]
-        d = X[s, 5 + j]
-        dd = X[s, 10 + j]
+        d = X[s, nj + j]
+        dd = X[s, 2 * nj + j]
         # l_j = l + e ddq + w x e dq ; w_j = w + e dq
         l0 += e0 * dd + (w1 * e2 - w2 * e1) * d
         l1 += e1 * dd + (w2 * e0 - w0 * e2) * d
@@ -398,22 +410,23 @@ def still_base(gravity, mag_ref):
 @njit(cache=True)
 def measure_kernel_batch(q, dq, ddq, joint_R, joint_p, axis, sensor_R, sensor_p, sensor_joint,
                          gravity, out):
-    """(N, 5) rad, rad/s, rad/s^2 -> out (N, 12), one full kernel evaluation per row."""
+    """(N, J) rad, rad/s, rad/s^2 -> out (N, 12), one full kernel evaluation per row."""
     N = q.shape[0]
-    Rj = np.empty((5, 3, 3))
-    rj = np.empty((5, 3))
-    ej = np.empty((5, 3))
-    kin = np.empty((5, 9))
-    X = np.empty((1, 15))
-    qv = np.empty(5)
+    nj = joint_R.shape[0]
+    Rj = np.empty((nj, 3, 3))
+    rj = np.empty((nj, 3))
+    ej = np.empty((nj, 3))
+    kin = np.empty((nj, 9))
+    X = np.empty((1, 3 * nj))
+    qv = np.empty(nj)
     tmp = np.empty((1, 12))
     base = still_base(gravity, np.zeros((2, 3)))
     for n in range(N):
-        for j in range(5):
+        for j in range(nj):
             qv[j] = q[n, j]
             X[0, j] = q[n, j]
-            X[0, 5 + j] = dq[n, j]
-            X[0, 10 + j] = ddq[n, j]
+            X[0, nj + j] = dq[n, j]
+            X[0, 2 * nj + j] = ddq[n, j]
         chain_poses(qv, joint_R, joint_p, axis, Rj, rj, ej)
         chain_measure(X, 0, Rj, rj, ej, sensor_R, sensor_p, sensor_joint, base, kin, tmp)
         for i in range(12):

@@ -109,7 +109,11 @@ def _nll(recording: Recording, config: Config, calibration: Calibration, still: 
 
     cal = rotate_long_axis(calibration, {"upper_arm": deg[0], "forearm": deg[1]})
     f = config.filter
-    config = config.replace(filter=replace(f, accel_noise_var=f.accel_noise_var * ACCEL_WEIGHT))
+    # the scan runs on the rigid chain: a carrying joint ([arm] carrying_joint) would take up
+    # part of a forearm or upper-arm rotation and flatten the likelihood (measured: one-sigma
+    # 0.7-0.8 deg instead of 0.1, so nothing was applied)
+    config = config.replace(filter=replace(f, accel_noise_var=f.accel_noise_var * ACCEL_WEIGHT),
+                            arm=replace(config.arm, carrying_joint=False))
     trk = StreamingTracker(config, cal, recording.dt, initial_pose_deg=pose,
                            still_samples=still)
     angles, _ = trk.process(recording.imu_matrix(), recording.mag_matrix(),

@@ -76,24 +76,34 @@ def filter_params(config: Config, dt: float):
                        gate=f.gate_sigma, n_bias=6 if f.gyro_bias_states else 0,
                        bias_walk_var=f.bias_walk_var,
                        n_mount=6 if f.mounting_states else 0, mount_walk_var=MOUNT_WALK_VAR,
-                       mag_var=f.mag_noise_var, mag_gate=f.mag_gate_sigma)
+                       mag_var=f.mag_noise_var, mag_gate=f.mag_gate_sigma,
+                       n_joints=config.arm.n_joints,
+                       carrying_accel_var=f.carrying_process_noise_var * dt * PAPER_FS)
     if f.rom_limits:
-        params = replace(params, rom_lo=np.deg2rad(np.asarray(f.rom_min_deg, dtype=float)),
-                         rom_hi=np.deg2rad(np.asarray(f.rom_max_deg, dtype=float)))
+        lo, hi = params.rom_lo.copy(), params.rom_hi.copy()  # (J,): the carrying joint free
+        idx = list(config.arm.angle_joints)
+        lo[idx] = np.deg2rad(np.asarray(f.rom_min_deg, dtype=float))
+        hi[idx] = np.deg2rad(np.asarray(f.rom_max_deg, dtype=float))
+        params = replace(params, rom_lo=lo, rom_hi=hi)
     return params
 
 
 def initial_state(config: Config, pose_deg: np.ndarray,
                   n_still: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """x0 (n,) and P0 (n, n) at rest in ``pose_deg`` (5,) deg.
+    """x0 (n,) and P0 (n, n) at rest in ``pose_deg`` (J,) deg, the joint coordinates (the
+    contract angles with the contract's axes; J = 6 with the carrying joint).
 
     With bias states the residual biases start at 0 (the calibration's estimate is already
     subtracted) with one sigma ``initial_bias_sd_deg_s``, or when that is 0 the calibration's
     own standard error: gyro noise sd / sqrt(n_still), at least 0.02 deg/s.
     """
     f = config.filter
-    sd = [np.deg2rad(f.initial_angle_sd_deg)] * 5 + [np.deg2rad(f.initial_rate_sd_deg_s)] * 5 \
-        + [np.deg2rad(f.initial_accel_sd_deg_s2)] * 5
+    J = config.arm.n_joints
+    angle_sd = [np.deg2rad(f.initial_angle_sd_deg)] * J
+    if J == 6:
+        angle_sd[4] = np.deg2rad(f.carrying_sd_deg)
+    sd = angle_sd + [np.deg2rad(f.initial_rate_sd_deg_s)] * J \
+        + [np.deg2rad(f.initial_accel_sd_deg_s2)] * J
     if f.gyro_bias_states:
         if f.initial_bias_sd_deg_s > 0:
             b = np.deg2rad(f.initial_bias_sd_deg_s)
@@ -104,15 +114,15 @@ def initial_state(config: Config, pose_deg: np.ndarray,
         sd += [np.deg2rad(f.mounting_sd_deg)] * 6
     sd = np.asarray(sd)
     x0 = np.zeros(sd.size)
-    x0[0:5] = np.deg2rad(pose_deg)
+    x0[0:J] = np.deg2rad(pose_deg)
     P0 = np.diag(sd ** 2)
     # Heading (a rotation of the whole arm about the thorax vertical) is unobservable; the
     # thorax-relative heading is *defined* by the initial pose. Leaving it the same prior
     # variance as the tilts gives the filter a free direction in which it parks every
     # transient error for good (see PHYSICS-NOTES.md item 1), so its variance is set apart.
-    n = heading_direction(config, x0[0:5])
-    A = np.eye(5) - np.outer(n, n)
-    P0[0:5, 0:5] = A @ P0[0:5, 0:5] @ A.T + np.deg2rad(HEADING_SD_DEG) ** 2 * np.outer(n, n)
+    n = heading_direction(config, x0[0:J])
+    A = np.eye(J) - np.outer(n, n)
+    P0[0:J, 0:J] = A @ P0[0:J, 0:J] @ A.T + np.deg2rad(HEADING_SD_DEG) ** 2 * np.outer(n, n)
     return x0, P0
 
 
@@ -120,20 +130,21 @@ HEADING_SD_DEG = 0.1  # one sigma of the initial heading (defined by the initial
 
 
 def heading_direction(config: Config, q: np.ndarray) -> np.ndarray:
-    """(5,) unit joint-space direction that turns the whole arm about the thorax vertical.
+    """(J,) unit joint-space direction that turns the whole arm about the thorax vertical.
 
     Solves J_s dq_s = y_T for the three shoulder rates (J_s: shoulder joint axes in T at
-    q (5,) rad); elbow and pronation do not change. Near gimbal lock J_s is singular and a
+    q (J,) rad); the elbow joints do not change. Near gimbal lock J_s is singular and a
     least-squares solution is used.
     """
     from .model import chain_poses
 
     k = ArmModel(config).constants
-    Rj, rj, ej = np.empty((5, 3, 3)), np.empty((5, 3)), np.empty((5, 3))
+    nj = k.joint_R.shape[0]
+    Rj, rj, ej = np.empty((nj, 3, 3)), np.empty((nj, 3)), np.empty((nj, 3))
     chain_poses(np.ascontiguousarray(q, dtype=float), k.joint_R, k.joint_p, k.axis, Rj, rj, ej)
     J = ej[0:3].T  # columns: shoulder joint axes in T
     dq = np.linalg.lstsq(J, np.array([0.0, 1.0, 0.0]), rcond=1e-6)[0]
-    n = np.r_[dq, 0.0, 0.0]
+    n = np.r_[dq, np.zeros(nj - 3)]
     return n / np.linalg.norm(n)
 
 
@@ -285,11 +296,11 @@ class StreamingTracker:
         """
         if (self.contract_axes and self.anatomical is None) or x.shape[0] == 0:
             return np.rad2deg(x[:, 0:5]), np.rad2deg(sd[:, 0:5])
-        R_TH, R_HF = self.model.segment_rotations_batch(x[:, 0:5])
+        R_TH, R_HF = self.model.segment_rotations_batch(x[:, 0:self.model.n_joints])
         if self.anatomical is not None:
             R_TH, R_HF = to_anatomical(R_TH, R_HF, *self.anatomical)
         ang, _ = contract_angles(R_TH, R_HF, self.model.side)
-        return np.rad2deg(ang), np.rad2deg(sd[:, 0:5])
+        return np.rad2deg(ang), np.rad2deg(sd[:, list(self.config.arm.angle_joints)])
 
     def _drain(self, final: bool) -> tuple[np.ndarray, np.ndarray]:
         if not self._buf:
@@ -307,7 +318,7 @@ class StreamingTracker:
             else:
                 break
             xs, sds = rts_backward(X[:horizon], P[:horizon], H[:horizon], p.F, p.F_hold, p.Q,
-                                   X[horizon - 1], P[horizon - 1])
+                                   X[horizon - 1], P[horizon - 1], self.model.n_joints)
             a, s = self._angles(xs[:emit], sds[:emit])
             out_a.append(a)
             out_s.append(s)
@@ -384,8 +395,9 @@ class StreamingTracker:
                 "trunk_sensor_used": self.trunk is not None,
                 "trunk_max_tilt_deg": (self.trunk.max_tilt_deg if self.trunk is not None
                                        else None),
-                "residual_gyro_bias_deg_s": (np.rad2deg(self.x[15:21]).tolist()
-                                             if self.x.size > 15 else None)}
+                "residual_gyro_bias_deg_s": (
+                    np.rad2deg(self.x[self.params.bias_off:self.params.bias_off + 6]).tolist()
+                    if self.params.bias_off >= 0 else None)}
 
 
 def detect_rest(imu: np.ndarray, window: int, gyro_var: float, acc_var: float) -> np.ndarray:

@@ -9,6 +9,11 @@ State x (n = 15, 21 or 27 with gyro-bias and mounting states), in this order:
     next 6   m     mounting errors, rad: rotation vector per sensor, sensor frame, with
                    R_segment_sensor(true) = R_model Exp(m)  [optional]
 
+With the carrying joint (``[arm] carrying_joint``) the chain has J = 6 joints (flexion,
+abduction, rotation, elbow flexion, carrying, pronation) and the three joint blocks are
+x[0:6], x[6:12], x[12:18]; everything after them moves up by 3. Below, "5" and "15" read
+J and 3J.
+
 Textbook names, used once and for all: x the state mean, P its covariance,
 F the (linear) process matrix, Q the process noise covariance, R the
 measurement noise covariance (diagonal here), z the measurement (12 IMU
@@ -74,8 +79,8 @@ class UKFParams:
     gate: np.ndarray
     bias_off: int = -1  # index of the first gyro-bias state, -1 = none
     mount_off: int = -1  # index of the first mounting-error state, -1 = none
-    rom_lo: np.ndarray = field(default_factory=lambda: np.full(5, -np.inf))  # (5,) rad
-    rom_hi: np.ndarray = field(default_factory=lambda: np.full(5, np.inf))  # (5,) rad
+    rom_lo: np.ndarray = field(default_factory=lambda: np.full(5, -np.inf))  # (J,) rad
+    rom_hi: np.ndarray = field(default_factory=lambda: np.full(5, np.inf))  # (J,) rad
     rom_var: float = ROM_SD_RAD ** 2  # unused by the projection (kept for a soft variant)
 
     @property
@@ -85,46 +90,53 @@ class UKFParams:
 
 def process_matrices(dt: float, alpha: float, accel_var: float, n_bias: int = 0,
                      bias_walk_var: float = 0.0, n_mount: int = 0,
-                     mount_walk_var: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+                     mount_walk_var: float = 0.0, n_joints: int = 5,
+                     carrying_accel_var: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """F (n, n) and Q (n, n) for sample period ``dt`` s.
 
     accel_var: (rad/s^2)^2 variance of u per sample; bias_walk_var: (rad/s)^2 per second
     of the bias random walk (per sample: bias_walk_var * dt); mount_walk_var: rad^2 per
-    second of the mounting-error random walk.
+    second of the mounting-error random walk; n_joints: 5, or 6 with the carrying joint
+    (joint 4), whose u has variance carrying_accel_var per sample.
     """
-    n = N_BASE + n_bias + n_mount
+    J = n_joints
+    b0 = 3 * J
+    n = b0 + n_bias + n_mount
     F = np.eye(n)
-    eye5 = np.eye(5)
-    F[0:5, 5:10] = dt * eye5
-    F[0:5, 10:15] = 0.5 * dt * dt * eye5
-    F[5:10, 10:15] = dt * eye5
-    F[10:15, 10:15] = alpha * eye5
+    eye = np.eye(J)
+    F[0:J, J:2 * J] = dt * eye
+    F[0:J, 2 * J:3 * J] = 0.5 * dt * dt * eye
+    F[J:2 * J, 2 * J:3 * J] = dt * eye
+    F[2 * J:3 * J, 2 * J:3 * J] = alpha * eye
     Q = np.zeros((n, n))
-    Q[10:15, 10:15] = accel_var * eye5
+    Q[2 * J:3 * J, 2 * J:3 * J] = accel_var * eye
+    if J == 6:
+        Q[2 * J + 4, 2 * J + 4] = carrying_accel_var
     if n_bias:
-        Q[15:15 + n_bias, 15:15 + n_bias] = bias_walk_var * dt * np.eye(n_bias)
+        Q[b0:b0 + n_bias, b0:b0 + n_bias] = bias_walk_var * dt * np.eye(n_bias)
     if n_mount:
-        Q[15 + n_bias:, 15 + n_bias:] = mount_walk_var * dt * np.eye(n_mount)
+        Q[b0 + n_bias:, b0 + n_bias:] = mount_walk_var * dt * np.eye(n_mount)
     return F, Q
 
 
 HOLD_TIME_CONSTANT_S = 0.25
 
 
-def hold_matrix(dt: float, n_extra: int = 0) -> np.ndarray:
+def hold_matrix(dt: float, n_extra: int = 0, n_joints: int = 5) -> np.ndarray:
     """(n, n) process matrix for data gaps: the arm is assumed to come to rest.
 
     Extrapolating a constant acceleration through a gap of seconds throws the angles
     around by whole turns; instead the acceleration is dropped and the velocity decays
     with a time constant of HOLD_TIME_CONSTANT_S, while P still grows by Q each sample.
     """
-    n = N_BASE + n_extra
+    J = n_joints
+    n = 3 * J + n_extra
     F = np.eye(n)
     decay = np.exp(-dt / HOLD_TIME_CONSTANT_S)
-    eye5 = np.eye(5)
-    F[0:5, 5:10] = dt * eye5
-    F[5:10, 5:10] = decay * eye5
-    F[10:15, 10:15] = 0.0 * eye5
+    eye = np.eye(J)
+    F[0:J, J:2 * J] = dt * eye
+    F[J:2 * J, J:2 * J] = decay * eye
+    F[2 * J:3 * J, 2 * J:3 * J] = 0.0 * eye
     return F
 
 
@@ -146,25 +158,31 @@ def sigma_weights(n: int, alpha: float = 1.0, beta: float = 2.0,
 def make_params(dt: float, alpha: float, accel_var: float, gyro_var: float, acc_var: float,
                 gate: float = 0.0, n_bias: int = 0, bias_walk_var: float = 0.0,
                 n_mount: int = 0, mount_walk_var: float = 0.0, mag_var: float = 1.0,
-                mag_gate: float = 3.0) -> UKFParams:
+                mag_gate: float = 3.0, n_joints: int = 5,
+                carrying_accel_var: float = 0.0) -> UKFParams:
     """All derived constants of a filter run from the physical parameters (units as above).
 
     n_bias: 0 or 6 gyro-bias states; n_mount: 0 or 6 mounting-error states (a small
     rotation vector per sensor, rad, sensor frame: R_true = R_model Exp(m)); mag_var: uT^2
-    and mag_gate: sigma, of the magnetometer rows 12:18 (used when Z has 18 columns).
+    and mag_gate: sigma, of the magnetometer rows 12:18 (used when Z has 18 columns);
+    n_joints: 5, or 6 with the carrying joint (its u variance carrying_accel_var per sample).
     """
     if n_bias not in (0, 6) or n_mount not in (0, 6):
         raise ValueError("n_bias and n_mount must be 0 or 6")
+    if n_joints not in (5, 6):
+        raise ValueError("n_joints must be 5 or 6")
     F, Q = process_matrices(dt, alpha, accel_var, n_bias, bias_walk_var, n_mount,
-                            mount_walk_var)
-    n = N_BASE + n_bias + n_mount
+                            mount_walk_var, n_joints, carrying_accel_var)
+    b0 = 3 * n_joints
+    n = b0 + n_bias + n_mount
     R = np.array([gyro_var] * 3 + [acc_var] * 3 + [gyro_var] * 3 + [acc_var] * 3
                  + [mag_var] * 6)
     Wm, Wc, c = sigma_weights(n)
     gates = np.array(([0.0] * 3 + [float(gate)] * 3) * 2 + [float(mag_gate)] * 6)
-    return UKFParams(F=F, Q=Q, F_hold=hold_matrix(dt, n_bias + n_mount), R=R, Wm=Wm, Wc=Wc,
-                     c=c, gate=gates, bias_off=15 if n_bias else -1,
-                     mount_off=15 + n_bias if n_mount else -1)
+    return UKFParams(F=F, Q=Q, F_hold=hold_matrix(dt, n_bias + n_mount, n_joints), R=R,
+                     Wm=Wm, Wc=Wc, c=c, gate=gates, bias_off=b0 if n_bias else -1,
+                     mount_off=b0 + n_bias if n_mount else -1,
+                     rom_lo=np.full(n_joints, -np.inf), rom_hi=np.full(n_joints, np.inf))
 
 
 # ---------------------------------------------------------------------------------------
@@ -408,13 +426,14 @@ def _measure_sigma(X, joint_R, joint_p, axis, sensor_R, sensor_p, sensor_joint, 
     base: (18,) the thorax's motion, gravity and magnetometer references in T at this
     sample (see :func:`armtrack.model.chain_measure`).
 
-    Sigma points 1+i and 1+n+i for i >= 5 share the mean q (triangular L): their
-    q-dependent poses are computed once; for i >= 15 (bias and mounting states) they share
+    Sigma points 1+i and 1+n+i for i >= J share the mean q (triangular L): their
+    q-dependent poses are computed once; for i >= 3J (bias and mounting states) they share
     the mean's whole kinematics, which is computed once too (Zk0). The other arguments are
-    scratch space.
+    scratch space. J = joint_R.shape[0] joints (5, or 6 with the carrying joint).
     """
     ns, n = X.shape
-    for j in range(5):
+    nj = joint_R.shape[0]
+    for j in range(nj):
         qv[j] = X[0, j]
     chain_poses(qv, joint_R, joint_p, axis, Rj0, rj0, ej0)
     chain_measure(X, 0, Rj0, rj0, ej0, sensor_R, sensor_p, sensor_joint, base, kin, Zk0)
@@ -423,16 +442,16 @@ def _measure_sigma(X, joint_R, joint_p, axis, sensor_R, sensor_p, sensor_joint, 
         chain_mag(0, Rj0, sensor_R, sensor_joint, base, Zk0)
     for s in range(ns):
         i = (s - 1) % n if s > 0 else -1
-        if s == 0 or i >= 15:
+        if s == 0 or i >= 3 * nj:
             for r in range(width):
                 Zs[s, r] = Zk0[0, r]
-        elif i >= 5:
+        elif i >= nj:
             chain_measure(X, s, Rj0, rj0, ej0, sensor_R, sensor_p, sensor_joint, base, kin,
                           Zs)
             for r in range(12, width):
                 Zs[s, r] = Zk0[0, r]
         else:
-            for j in range(5):
+            for j in range(nj):
                 qv[j] = X[s, j]
             chain_poses(qv, joint_R, joint_p, axis, Rj, rj, ej)
             chain_measure(X, s, Rj, rj, ej, sensor_R, sensor_p, sensor_joint, base, kin, Zs)
@@ -461,14 +480,15 @@ def _run_compiled(Z, x0, P0, F, Q, F_hold, R, Wm, Wc, c, gate, still, still_var,
     width = Z.shape[1]
     Zs = np.empty((ns, width))
     Zk0 = np.empty((1, width))
-    Rj = np.empty((5, 3, 3))
-    rj = np.empty((5, 3))
-    ej = np.empty((5, 3))
-    Rj0 = np.empty((5, 3, 3))
-    rj0 = np.empty((5, 3))
-    ej0 = np.empty((5, 3))
-    kin = np.empty((5, 9))
-    qv = np.empty(5)
+    nj = joint_R.shape[0]
+    Rj = np.empty((nj, 3, 3))
+    rj = np.empty((nj, 3))
+    ej = np.empty((nj, 3))
+    Rj0 = np.empty((nj, 3, 3))
+    rj0 = np.empty((nj, 3))
+    ej0 = np.empty((nj, 3))
+    kin = np.empty((nj, 9))
+    qv = np.empty(nj)
     used = used0
     for k in range(N):
         if k > 0:
@@ -482,12 +502,12 @@ def _run_compiled(Z, x0, P0, F, Q, F_hold, R, Wm, Wc, c, gate, still, still_var,
         nll_total += nl
         nis_total += ni
         rows_total += used
-        _wrap_angles(x)
+        _wrap_angles(x, nj)
         n_gated += g
         if used == 0:
             n_skipped += 1
         if still[k] and still_var > 0.0:
-            x, P = _zero_rate_update(x, P, still_var)
+            x, P = _zero_rate_update(x, P, still_var, nj)
         x, P = _rom_update(x, P, rom_lo, rom_hi, rom_var)
         xs[k] = x
         if store:
@@ -498,12 +518,13 @@ def _run_compiled(Z, x0, P0, F, Q, F_hold, R, Wm, Wc, c, gate, still, still_var,
 
 
 @njit(cache=True)
-def rts_backward(xf, Pf, hold, F, F_hold, Q, xs_end, Ps_end):
+def rts_backward(xf, Pf, hold, F, F_hold, Q, xs_end, Ps_end, nj=5):
     """Rauch-Tung-Striebel backward pass over filtered states.
 
     xf: (M, n) filtered means, Pf: (M, n, n) filtered covariances, hold: (M,) bool, True
     where the prediction into sample k used F_hold; xs_end (n,), Ps_end (n, n): the smoothed
-    state at sample M-1 (the filtered one at the end of the data). The process model is
+    state at sample M-1 (the filtered one at the end of the data); nj: joints (angles are
+    x[0:nj]). The process model is
     linear, so the unscented RTS smoother is exactly this one:
     C = Pf F^T Pp^-1, xs = xf + C (xs+ - F xf), Ps = Pf + C (Ps+ - Pp) C^T.
     Returns xs (M, n) and their one-sigma sds (M, n).
@@ -523,10 +544,10 @@ def rts_backward(xf, Pf, hold, F, F_hold, Q, xs_end, Ps_end):
         xp = Fk @ xf[k]
         Ct = np.linalg.solve(Pp, FP)  # C^T = Pp^-1 F Pf (Pp, Pf symmetric)
         d = xs[k + 1] - xp
-        for i in range(5):  # angles: the shortest way round
+        for i in range(nj):  # angles: the shortest way round
             d[i] = d[i] - 2.0 * np.pi * np.round(d[i] / (2.0 * np.pi))
         xs[k] = xf[k] + Ct.T @ d
-        _wrap_angles(xs[k])
+        _wrap_angles(xs[k], nj)
         Ps = Pf[k] + Ct.T @ (Ps - Pp) @ Ct
         Ps = 0.5 * (Ps + Ps.T)
         for i in range(n):
@@ -535,9 +556,9 @@ def rts_backward(xf, Pf, hold, F, F_hold, Q, xs_end, Ps_end):
 
 
 @njit(cache=True)
-def _wrap_angles(x):
-    """Keep the five angles in (-pi, pi]: q and q + 2 pi are the same pose."""
-    for i in range(5):
+def _wrap_angles(x, nj):
+    """Keep the nj joint angles in (-pi, pi]: q and q + 2 pi are the same pose."""
+    for i in range(nj):
         if x[i] > np.pi or x[i] <= -np.pi:
             x[i] = x[i] - 2.0 * np.pi * np.floor((x[i] + np.pi) / (2.0 * np.pi))
             if x[i] <= -np.pi:
@@ -549,8 +570,8 @@ def _rom_update(x, P, lo, hi, var):
     """Range-of-motion limits by estimate projection (Simon & Chia 2002): an angle past its
     limit is moved onto it, and the states correlated with it move with it (x - P e_i
     (x_i - limit) / P_ii); P is left as it is, so the filter keeps listening to the data.
-    ``var`` is unused (kept for a soft variant)."""
-    for i in range(5):
+    ``var`` is unused (kept for a soft variant). lo, hi: (J,) rad, one per joint."""
+    for i in range(lo.shape[0]):
         if x[i] < lo[i]:
             target = lo[i]
         elif x[i] > hi[i]:
@@ -565,22 +586,24 @@ def _rom_update(x, P, lo, hi, var):
 
 
 @njit(cache=True)
-def _zero_rate_update(x, P, var):
-    """Linear pseudo-measurement dq = 0, ddq = 0 (the arm is at rest), variance ``var``."""
+def _zero_rate_update(x, P, var, nj):
+    """Linear pseudo-measurement dq = 0, ddq = 0 (the arm is at rest), variance ``var``;
+    nj joints (rates x[nj:2nj], accelerations x[2nj:3nj])."""
     n = x.shape[0]
-    H = np.zeros((10, n))
-    for i in range(10):
-        H[i, 5 + i] = 1.0
+    m = 2 * nj
+    H = np.zeros((m, n))
+    for i in range(m):
+        H[i, nj + i] = 1.0
     S = H @ P @ H.T
-    for i in range(10):
-        S[i, i] += var if i < 5 else var * 100.0
+    for i in range(m):
+        S[i, i] += var if i < nj else var * 100.0
     K = np.linalg.solve(S, H @ P).T
     nu = -(H @ x)
     x2 = x + K @ nu
     IKH = np.eye(n) - K @ H
-    Rm = np.zeros((10, 10))
-    for i in range(10):
-        Rm[i, i] = var if i < 5 else var * 100.0
+    Rm = np.zeros((m, m))
+    for i in range(m):
+        Rm[i, i] = var if i < nj else var * 100.0
     P2 = IKH @ P @ IKH.T + K @ Rm @ K.T  # Joseph form
     return x2, 0.5 * (P2 + P2.T)
 
@@ -674,6 +697,7 @@ def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams,
     if engine != "pinocchio":
         raise ValueError(f"unknown engine {engine!r}")
     n = x0.size
+    nj = model.n_joints
     xs = np.empty((N, n))
     sds = np.empty((N, n))
     x, P = x0, P0
@@ -689,7 +713,8 @@ def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams,
         X = sigma_points(x, P, params.c)
         Zs = np.empty((X.shape[0], width))
         for s in range(X.shape[0]):
-            Zs[s, 0:12] = model.measure_pinocchio(X[s, 0:5], X[s, 5:10], X[s, 10:15])
+            Zs[s, 0:12] = model.measure_pinocchio(X[s, 0:nj], X[s, nj:2 * nj],
+                                                   X[s, 2 * nj:3 * nj])
             if width == 18:
                 for k2, name in enumerate(("upper_arm", "forearm")):
                     oRf = model.data.oMf[model.frame_ids[name]].rotation
@@ -700,11 +725,11 @@ def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams,
         nll += nl
         nis += ni
         rows += used
-        _wrap_angles(x)
+        _wrap_angles(x, nj)
         ng += g
         nsk += used == 0
         if still[k] and still_var > 0.0:
-            x, P = _zero_rate_update(x, P, still_var)
+            x, P = _zero_rate_update(x, P, still_var, nj)
         x, P = _rom_update(x, P, params.rom_lo, params.rom_hi, params.rom_var)
         xs[k] = x
         sds[k] = np.sqrt(np.maximum(np.diag(P), 0.0))

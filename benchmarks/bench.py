@@ -123,6 +123,13 @@ def main() -> int:
     t_s = time.perf_counter() - t0
     print(f"  track --smooth       {t_s:8.2f} s  {t_s / n * 1e6:6.1f} us/sample  "
           f"{n / FS / t_s:6.0f}x real time  ({t_s / t_trk:.2f}x the filter; target <= 2.5x)")
+    joint = cfg.replace(arm=dataclasses.replace(cfg.arm, carrying_joint=True))
+    track_recording(rec.slice(0, 1000), joint)  # warm-up: the six-joint kernels
+    t0 = time.perf_counter()
+    track_recording(rec, joint)
+    t_j = time.perf_counter() - t0
+    print(f"  track, carrying joint {t_j:6.2f} s  {t_j / n * 1e6:6.1f} us/sample  "
+          f"{n / FS / t_j:6.0f}x real time  ({t_j / t_trk:.2f}x the filter)")
     t0 = time.perf_counter()
     res = track_recording(rec, auto)
     t_a = time.perf_counter() - t0

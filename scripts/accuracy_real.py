@@ -24,12 +24,16 @@ C3D = {1: "1.N_cali.c3d", 11: "11._elbowFlexion.c3d", 13: "13.shoulderFlexion.c3
 NAME = {1: "01_N_cali", 11: "11_elbowFlexion", 13: "13_shoulderFlexion"}
 # optical start on the imported files' time base, s (docs/real-data.md, "time base")
 START = {1: -0.812337, 11: -0.434833, 13: 1.830998}
-# (label, calibration file, trunk sensor, smoother): before and after each model change
-RUNS = (("plain", "plain", False, False), ("functional", "functional", False, False),
-        ("functional + trunk", "functional", True, False),
-        ("functional + trunk, smoothed", "functional", True, True),
-        ("carrying angle + trunk", "carrying", True, False),
-        ("carrying angle + trunk, smoothed", "carrying", True, True))
+# (label, calibration file, trunk sensor, carrying joint, smoother): before and after each
+# model change
+RUNS = (("plain", "plain", False, False, False),
+        ("functional", "functional", False, False, False),
+        ("functional + trunk", "functional", True, False, False),
+        ("functional + trunk, smoothed", "functional", True, False, True),
+        ("carrying angle + trunk", "carrying", True, False, False),
+        ("carrying angle + trunk, smoothed", "carrying", True, False, True),
+        ("functional + trunk + carrying joint", "functional", True, True, False),
+        ("functional + trunk + carrying joint, smoothed", "functional", True, True, True))
 COLS = ("shoulder_flexion_deg", "shoulder_abduction_deg", "shoulder_rotation_deg",
         "elbow_flexion_deg", "forearm_pronation_deg")
 
@@ -63,12 +67,16 @@ def main() -> int:
              + " |", "|---|---|" + "---|" * 5]
     for t in (11, 13):
         for trunk in (False, True):
-            # the trial's config, magnetometers off (disturbed lab), trunk sensor on or off
-            (OUT / f"{t:02d}.trunk-{str(trunk).lower()}.toml").write_text(
-                (conv / f"{NAME[t]}.toml").read_text() + "\n[filter]\nuse_magnetometer = "
-                f"false\ntrunk_sensor = {str(trunk).lower()}\n")
-        for kind, calib, trunk, smooth in RUNS:
-            tcfg = OUT / f"{t:02d}.trunk-{str(trunk).lower()}.toml"
+            for joint in (False, True):
+                # the trial's config, magnetometers off (disturbed lab), trunk sensor on or
+                # off, the carrying angle a filter joint or not
+                (OUT / f"{t:02d}.trunk-{str(trunk).lower()}{'-cj' * joint}.toml").write_text(
+                    (conv / f"{NAME[t]}.toml").read_text().replace(
+                        "[arm]\n", f"[arm]\ncarrying_joint = {str(joint).lower()}\n")
+                    + "\n[filter]\nuse_magnetometer = "
+                    f"false\ntrunk_sensor = {str(trunk).lower()}\n")
+        for kind, calib, trunk, joint, smooth in RUNS:
+            tcfg = OUT / f"{t:02d}.trunk-{str(trunk).lower()}{'-cj' * joint}.toml"
             tag = kind.replace(" + ", "-").replace(", ", "-").replace(" ", "-")
             ang = OUT / f"{t:02d}.{tag}.angles.csv"
             arm("track", OUT / f"{t:02d}.h5", "-c", tcfg, "--calibration",
@@ -84,7 +92,9 @@ def main() -> int:
     lines += ["", "plain: N-pose biases and tilt, contract axes, the thorax taken as still. "
               "functional: plus the pronation axis from trial 3 (hinge fit). carrying "
               "angle: plain, plus `[arm] carrying_angle_deg` from the N-pose's optical "
-              "reference (`calibrate --carrying-from`, 10.4 deg). + trunk: the "
+              "reference (`calibrate --carrying-from`, 10.4 deg). + carrying joint: "
+              "`[arm] carrying_joint = true`, the carrying angle a filter joint (a third "
+              "elbow degree of freedom). + trunk: the "
               "thorax tracked as a moving frame with the sternum sensor (armtrack.trunk). "
               "smoothed: `track --smooth`. Tracking uses the converted trial's config (its "
               "mountings); the optical reference is the converted one (the C3D chain above "

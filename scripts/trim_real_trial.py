@@ -40,7 +40,9 @@ def main(real: str, dest: str) -> int:
     extra.to_csv(out / "real_elbow_flexion.optical_extra.csv", index=False, float_format="%.6f")
     cfg = (conv / "11_elbowFlexion.toml").read_text().replace(
         "# armtrack config for 11_elbowFlexion (trial 11)",
-        "# armtrack config for real_elbow_flexion (the first 8 s of trial 11)")
+        "# armtrack config for real_elbow_flexion (the first 8 s of trial 11)").replace(
+        "[arm]\n", "[arm]\n# a real elbow: its carrying angle changes with the movement "
+        "(docs/real-data.md)\ncarrying_joint = true\n")
     cfg += ("\n[filter]\n# the lab's magnetic field is disturbed (its magnitude varies by 5-15 % "
             "across the room):\n# the magnetometers would pull the heading the wrong way, so "
             "they are not used\nuse_magnetometer = false\n")

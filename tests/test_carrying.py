@@ -4,6 +4,7 @@ elbow flexion and the pronation joint, `[arm] carrying_angle_deg`."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace as dataclasses_replace
 from pathlib import Path
 
 import numpy as np
@@ -173,3 +174,95 @@ def test_calibrate_carrying_from_a_reference_without_the_column_is_one_line(tmp_
         assert why in r.output and str(path) in r.output
         assert len(r.output.strip().splitlines()) == 1
         assert not out.exists()
+
+
+# --- the carrying joint: a third elbow degree of freedom ([arm] carrying_joint) -----------
+
+def jointed(side="right", **arm):
+    return config_from_dict({"arm": {"side": side, "carrying_angle_deg": CARRY,
+                                     "carrying_joint": True, **arm},
+                             "calibration": {"self_calibration": "off"}})
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_carrying_joint_chain_and_kernel(side):
+    """Six joints, the fifth a varus-valgus rotation about the carrying axis: R_HF =
+    Rz(e) Rx(-s (c + g)) Ry(s p) exactly (1e-12), the decomposition reads e and p back, and
+    the compiled kernel equals Pinocchio's forward kinematics (1e-9)."""
+    s = 1.0 if side == "right" else -1.0
+    m = ArmModel(jointed(side))
+    assert m.n_joints == 6 and m.config.arm.angle_joints == (0, 1, 2, 3, 5)
+    rng = np.random.default_rng(7)
+    q = rng.uniform(-1.0, 1.0, size=(100, 6))
+    R_TH, R_HF = m.segment_rotations_batch(q)
+    c = np.deg2rad(CARRY)
+    expect = np.array([Rz(d) @ Rx(-s * (c + g)) @ Ry(s * e) for *_, d, g, e in q])
+    np.testing.assert_allclose(R_HF, expect, atol=1e-12)
+    ang, g = contract_angles(R_TH, R_HF, side)
+    np.testing.assert_allclose(ang, q[:, [0, 1, 2, 3, 5]], atol=1e-12)
+    np.testing.assert_allclose(g, -(c + q[:, 4]), atol=1e-12)
+    q, dq, ddq = rng.normal(size=(3, 100, 6)) * np.array([[1.0], [3.0], [30.0]])[:, :, None]
+    np.testing.assert_allclose(m.measure(q, dq, ddq), m.measure_pinocchio_batch(q, dq, ddq),
+                               atol=1e-9)
+
+
+def _varying_carrying_recording(seed=3):
+    """Touch-nose on an arm whose carrying angle swings by +-8 deg (0.4 Hz) after the still
+    period: IMU readings from the six-joint chain plus the paper's white noise."""
+    from armtrack.recording import Recording, SensorData
+
+    cfg = jointed()
+    sim = simulate("touch-nose", cfg, seed=seed, errors=SensorErrors(), repetitions=2)
+    t = sim.time_s
+    w = 2 * np.pi * 0.4
+    A = np.deg2rad(8.0)
+    on = t > sim.still_s
+    tt = np.where(on, t - sim.still_s, 0.0)
+    g = np.where(on, A * (1 - np.cos(w * tt)) / 2, 0.0)  # starts at rest, smooth
+    dg = np.where(on, A * w * np.sin(w * tt) / 2, 0.0)
+    ddg = np.where(on, A * w * w * np.cos(w * tt) / 2, 0.0)
+    ddg[on.argmax()] = 0.0
+    ins = lambda a, b: np.insert(a, 4, b, axis=1)  # noqa: E731
+    z = ArmModel(cfg).measure(ins(sim.q, g), ins(sim.dq, dg), ins(sim.ddq, ddg))
+    rng = np.random.default_rng(seed)
+    z = z + rng.normal(size=z.shape) * np.sqrt(np.tile(np.r_[[0.001] * 3, [0.01] * 3], 2))
+    sens = [SensorData(label, label, z[:, 6 * k + 3:6 * k + 6], z[:, 6 * k:6 * k + 3])
+            for k, label in enumerate(("Right Upper Arm", "Right Wrist"))]
+    rec = Recording(time_s=t, fs=sim.fs, upper_arm=sens[0], forearm=sens[1], dt=1 / sim.fs)
+    return rec, np.rad2deg(sim.q), int(sim.still_s * sim.fs)
+
+
+def test_carrying_joint_follows_a_moving_carrying_angle():
+    """With the carrying angle swinging by 8 deg, the six-joint filter keeps every angle
+    within 0.6 deg RMSE (paper noise; measured 0.14-0.43 deg), while the five-joint chain
+    with the same fixed carrying angle puts the swing into the other angles (measured
+    5.5 deg pronation, 3.2 abduction; asserted > 1.0 for the worst)."""
+    rec, truth, k = _varying_carrying_recording()
+    cfg = jointed()
+    worst = {}
+    for joint in (True, False):
+        c = cfg.replace(arm=dataclasses_replace(cfg.arm, carrying_joint=joint))
+        res = track_recording(rec, c)
+        worst[joint] = np.sqrt(((res.angles_deg[k:] - truth[k:]) ** 2).mean(axis=0)).max()
+    assert worst[True] <= 0.6
+    assert worst[False] > 1.0
+
+
+def test_carrying_joint_streaming_and_smoothing_are_consistent():
+    """Block by block equals one block, bit for bit; the smoother runs on the six-joint state
+    and is no worse than the filter (worst angle, measured 0.35 vs 0.43 deg; the 0.02 deg
+    slack is a tenth of the noise-driven error)."""
+    rec, truth, k = _varying_carrying_recording(seed=4)
+    cfg = jointed()
+    a = track_recording(rec, cfg, chunk_size=97)
+    b = track_recording(rec, cfg, chunk_size=100000)
+    assert np.array_equal(a.angles_deg, b.angles_deg)
+    s = track_recording(rec, cfg, smooth=True)
+    rmse = lambda r: np.sqrt(((r.angles_deg[k:] - truth[k:]) ** 2).mean(axis=0)).max()  # noqa: E731
+    assert rmse(s) <= rmse(a) + 0.02
+    assert np.isfinite(s.sd_deg).all()
+
+
+def test_carrying_joint_must_be_a_boolean():
+    with pytest.raises(ConfigError, match=r"'arm\.carrying_joint' must be true or false"):
+        config_from_dict({"arm": {"carrying_joint": 1}})

@@ -3,14 +3,16 @@ track it as a user would and score it against the optical reference.
 
 Session calibration (data-samples/real_session.calib.json, made by
 scripts/make_real_sample.sh): gyro biases and tilt from the N-pose trial, the pronation axis
-from the pronation trial (hinge fit). Start pose from the optical angles' first 0.25 s,
-clock offset estimated by `compare --align`, scored on ref_ok rows only.
+from the pronation trial (hinge fit). The sample's config sets `[arm] carrying_joint = true`
+(a real elbow's carrying angle changes with the movement). Start pose from the optical
+angles' first 0.25 s, clock offset estimated by `compare --align`, scored on ref_ok rows
+only.
 
 Tolerances: the measured values plus a margin for the platform's floating point (the run is
 deterministic; 0.3 deg covers BLAS and libm differences between machines). The issue's
-targets are elbow <= 5 deg (r >= 0.97), pronation <= 7, shoulder flexion <= 7: on this
-8 s sample elbow (4.7), r and flexion are met, pronation (7.5) is not yet (on the whole trials
-see the README's real-data section).
+targets are elbow <= 5 deg (r >= 0.97), pronation <= 7, shoulder flexion <= 7: all are met
+on this 8 s sample (elbow 4.1, r 0.999, pronation 5.4, flexion 2.9; on the whole trials see
+the README's real-data section).
 """
 
 from __future__ import annotations
@@ -45,33 +47,39 @@ def test_real_trial_agrees_with_optical_capture():
     m = out.to_json_dict()["angles"]
     rmse = {k: v["rmse"] for k, v in m.items()}
     r = {k: v["r"] for k, v in m.items()}
-    # measured: flexion 3.13, abduction 4.10, rotation 3.34, elbow 4.72 (r 0.999), pronation 7.48
-    assert rmse["shoulder_flexion_deg"] <= 3.45
-    assert rmse["shoulder_abduction_deg"] <= 4.4
-    assert rmse["shoulder_rotation_deg"] <= 3.65
-    assert rmse["elbow_flexion_deg"] <= 5.0  # the issue's target
+    # measured: flexion 2.92, abduction 3.86, rotation 3.10, elbow 4.08 (r 0.999), pronation 5.35
+    assert rmse["shoulder_flexion_deg"] <= 3.25
+    assert rmse["shoulder_abduction_deg"] <= 4.15
+    assert rmse["shoulder_rotation_deg"] <= 3.4
+    assert rmse["elbow_flexion_deg"] <= 4.4  # the issue's target: 5
     assert r["elbow_flexion_deg"] >= 0.99
-    assert rmse["forearm_pronation_deg"] <= 7.8
+    assert rmse["forearm_pronation_deg"] <= 5.65  # the issue's target: 7
     # the clock offset between the systems is small (no hardware sync; README: within a sample)
     assert abs(out.to_json_dict()["clock_offset_s"]) < 0.1
 
 
-def test_functional_pronation_axis_is_what_helps():
-    """Without the functional axis (contract axes) pronation is far worse: measured 17 deg."""
-    cfg = load_config(f"{STEM}.toml")
-    cal = read_calibration(D / "real_session.calib.json")
+def test_functional_axis_and_carrying_joint_are_what_help():
+    """Pronation RMSE with the five-joint chain: 19.3 deg with the contract's axes, 7.5 with
+    the functional pronation axis; with the carrying joint too, 5.4 (measured). Asserted as
+    ratios below 0.6 and 0.8 (measured 0.39 and 0.72): each step is a clear gain, not a
+    figure tuned to the last decimal."""
     from dataclasses import replace
 
+    base = load_config(f"{STEM}.toml")
+    five = base.replace(arm=replace(base.arm, carrying_joint=False))
+    cal = read_calibration(D / "real_session.calib.json")
     plain = replace(cal, joint_axes=None)
-    rec = read_recording(f"{STEM}.h5", cfg.sensors.upper_arm.label, cfg.sensors.forearm.label)
+    rec = read_recording(f"{STEM}.h5", base.sensors.upper_arm.label, base.sensors.forearm.label)
     optical = read_optical_csv(f"{STEM}.optical.csv")
     t = optical["time_s"].to_numpy()
     pose = np.array([optical[c].to_numpy()[t < t[0] + 0.25].mean()
                      for c in optical.columns[1:6]])
     ok = read_flag_csv(f"{STEM}.optical_extra.csv", "ref_ok", t)
     scores = {}
-    for name, c in (("functional", cal), ("plain", plain)):
+    for name, cfg, c in (("functional", five, cal), ("plain", five, plain),
+                         ("carrying joint", base, cal)):
         res = track_recording(rec, cfg, c, initial_pose_deg=pose)
         out = compare(res.to_dataframe(), optical, skip_s=0.0, align=True, optical_valid=ok)
         scores[name] = out.to_json_dict()["angles"]["forearm_pronation_deg"]["rmse"]
     assert scores["functional"] < 0.6 * scores["plain"]
+    assert scores["carrying joint"] < 0.8 * scores["functional"]

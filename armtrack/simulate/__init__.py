@@ -328,6 +328,9 @@ def simulate(motion: str | Trajectory, config: Config | None = None, *, fs: floa
         true_cfg, geom = config, perturb_geometry(config, errors, rngs["geometry"])[1]
     else:
         true_cfg, geom = perturb_geometry(config, errors, rngs["geometry"])
+    # the simulated arm has the five joints of the trajectory (a fixed carrying angle where
+    # the config gives one); [arm] carrying_joint only changes how the filter tracks it
+    true_cfg = true_cfg.replace(arm=dataclasses.replace(true_cfg.arm, carrying_joint=False))
     imu_ideal, mag_ideal, wobble = ideal_readings(true_cfg, q, dq, ddq, time_s,
                                                   errors.soft_tissue)
     if errors.shoulder_shift_m > 0:
