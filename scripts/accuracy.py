@@ -100,6 +100,10 @@ def _no_self_calibration(cfg):
     return cfg.replace(calibration=dataclasses.replace(cfg.calibration, self_calibration="off"))
 
 
+def _carrying_joint(cfg):
+    return cfg.replace(arm=dataclasses.replace(cfg.arm, carrying_joint=True))
+
+
 def fmt_row(name, mode, rmse, r, peak, extra=""):
     cells = [f"{v:.2f}" for v in rmse] + [f"{np.nanmin(r):.3f}", f"{peak.max():.1f}"]
     return f"| {name} | {mode} | " + " | ".join(cells) + f" | {extra} |"
@@ -118,10 +122,12 @@ def main(argv: list[str]) -> int:
     for name, motion, side, errors, params in scen:
         sim = simulate(motion, default_config(side), seed=11, errors=errors, **params)
         configured = _no_self_calibration(sim.nominal_config)
+        jointed = _carrying_joint(sim.nominal_config)
         for mag, smooth, cfg in ((True, False, sim.nominal_config),
                                  (True, True, sim.nominal_config),
                                  (True, False, configured), (True, True, configured),
-                                 (False, False, sim.nominal_config)):
+                                 (False, False, sim.nominal_config),
+                                 (True, False, jointed)):
             rec = sim.recording() if mag else without_mag(sim.recording())
             res = track_recording(rec, cfg, smooth=smooth)
             rmse, r, peak = scores(sim, res.angles_deg)
@@ -135,7 +141,8 @@ def main(argv: list[str]) -> int:
                 extra = f"{(last / first).max():.2f}"
             mode = (("smoother" if smooth else "filter")
                     + ("" if mag else ", no magnetometer")
-                    + (", mountings as configured" if cfg is configured else ""))
+                    + (", mountings as configured" if cfg is configured else "")
+                    + (", carrying joint" if cfg is jointed else ""))
             lines.append(fmt_row(name, mode, rmse, r, peak, extra))
             print(lines[-1], flush=True)
     # options: cost and effect on one scenario
