@@ -16,7 +16,7 @@ Keys beyond the contract (all optional, documented in the README):
 ``rest_window_s``,
 ``use_magnetometer``,
 ``mag_noise_var``, ``mag_gate_sigma``, ``mag_norm_tolerance``, ``carrying_process_noise_var``,
-``carrying_sd_deg``;
+``carrying_sd_deg``, ``carrying_limit_deg``;
 ``[sensors.thorax]``: ``label``, ``mounting``, ``upright``;
 ``[calibration]``: ``gyro_still_std``, ``accel_still_std``, ``gravity_tolerance``,
 ``self_calibration``, ``self_calibration_s``.
@@ -98,6 +98,7 @@ def default_dict(side: str = "right") -> dict[str, Any]:
             "mounting_sd_deg": 3.0,
             "carrying_process_noise_var": 0.03,
             "carrying_sd_deg": 3.0,
+            "carrying_limit_deg": 8.0,
             "rom_limits": True,
             "rom_min_deg": [-60.0, -40.0, -90.0, -10.0, -180.0],
             "rom_max_deg": [180.0, 180.0, 100.0, 160.0, 180.0],
@@ -241,6 +242,7 @@ class FilterConfig:
     # other joints get process_noise_var), and the one sigma of its initial angle, deg
     carrying_process_noise_var: float = 0.03
     carrying_sd_deg: float = 3.0
+    carrying_limit_deg: float = 8.0  # deg, its range either side of zero (with rom_limits)
 
 
 @dataclass(frozen=True)
@@ -460,6 +462,7 @@ def config_from_dict(user: dict[str, Any] | None = None, source: str = "<default
         carrying_process_noise_var=_number(f, "carrying_process_noise_var", "filter", source,
                                            nonneg=True),
         carrying_sd_deg=_number(f, "carrying_sd_deg", "filter", source, positive=True),
+        carrying_limit_deg=_number(f, "carrying_limit_deg", "filter", source, positive=True),
     )
     if any(a >= b for a, b in zip(filt.rom_min_deg, filt.rom_max_deg, strict=True)):
         raise ConfigError(f"'filter.rom_min_deg' must be below 'filter.rom_max_deg' for every "

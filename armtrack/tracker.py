@@ -80,10 +80,12 @@ def filter_params(config: Config, dt: float):
                        n_joints=config.arm.n_joints,
                        carrying_accel_var=f.carrying_process_noise_var * dt * PAPER_FS)
     if f.rom_limits:
-        lo, hi = params.rom_lo.copy(), params.rom_hi.copy()  # (J,): the carrying joint free
+        lo, hi = params.rom_lo.copy(), params.rom_hi.copy()  # (J,)
         idx = list(config.arm.angle_joints)
         lo[idx] = np.deg2rad(np.asarray(f.rom_min_deg, dtype=float))
         hi[idx] = np.deg2rad(np.asarray(f.rom_max_deg, dtype=float))
+        if config.arm.carrying_joint:  # +-carrying_limit_deg about the carrying angle
+            lo[4], hi[4] = -np.deg2rad(f.carrying_limit_deg), np.deg2rad(f.carrying_limit_deg)
         params = replace(params, rom_lo=lo, rom_hi=hi)
     return params
 

@@ -234,7 +234,7 @@ def _varying_carrying_recording(seed=3):
 
 def test_carrying_joint_follows_a_moving_carrying_angle():
     """With the carrying angle swinging by 8 deg, the six-joint filter keeps every angle
-    within 0.6 deg RMSE (paper noise; measured 0.14-0.43 deg), while the five-joint chain
+    within 0.6 deg RMSE (paper noise; measured 0.14-0.35 deg), while the five-joint chain
     with the same fixed carrying angle puts the swing into the other angles (measured
     5.5 deg pronation, 3.2 abduction; asserted > 1.0 for the worst)."""
     rec, truth, k = _varying_carrying_recording()
@@ -250,7 +250,7 @@ def test_carrying_joint_follows_a_moving_carrying_angle():
 
 def test_carrying_joint_streaming_and_smoothing_are_consistent():
     """Block by block equals one block, bit for bit; the smoother runs on the six-joint state
-    and is no worse than the filter (worst angle, measured 0.35 vs 0.43 deg; the 0.02 deg
+    and is no worse than the filter (worst angle, measured 0.27 vs 0.38 deg; the 0.02 deg
     slack is a tenth of the noise-driven error)."""
     rec, truth, k = _varying_carrying_recording(seed=4)
     cfg = jointed()
@@ -266,3 +266,16 @@ def test_carrying_joint_streaming_and_smoothing_are_consistent():
 def test_carrying_joint_must_be_a_boolean():
     with pytest.raises(ConfigError, match=r"'arm\.carrying_joint' must be true or false"):
         config_from_dict({"arm": {"carrying_joint": 1}})
+
+
+def test_carrying_joint_limits():
+    """With rom_limits the carrying joint is held within +-carrying_limit_deg (8 deg by
+    default) and the five contract angles keep their limits; without rom_limits all are free."""
+    from armtrack.tracker import filter_params
+
+    cfg = jointed()
+    p = filter_params(cfg, 1 / 128)
+    np.testing.assert_allclose(np.rad2deg(p.rom_lo), [-60, -40, -90, -10, -8, -180], atol=1e-12)
+    np.testing.assert_allclose(np.rad2deg(p.rom_hi), [180, 180, 100, 160, 8, 180], atol=1e-12)
+    free = cfg.replace(filter=dataclasses_replace(cfg.filter, rom_limits=False))
+    assert np.isinf(filter_params(free, 1 / 128).rom_lo).all()
