@@ -279,3 +279,23 @@ def test_carrying_joint_limits():
     np.testing.assert_allclose(np.rad2deg(p.rom_hi), [180, 180, 100, 160, 8, 180], atol=1e-12)
     free = cfg.replace(filter=dataclasses_replace(cfg.filter, rom_limits=False))
     assert np.isinf(filter_params(free, 1 / 128).rom_lo).all()
+
+
+def test_carrying_joint_through_a_gap():
+    """A 1 s gap in both sensors (NaN rows: predict only, with the hold matrix) on the
+    six-joint state: every output is finite, the gap's 128 samples are counted as
+    predict-only, and the one-sigma grows through the gap (its end above its start)."""
+    from dataclasses import replace as dc_replace
+
+    rec, truth, k = _varying_carrying_recording(seed=5)
+    i0, i1 = k + 256, k + 384
+    bad = {name: dc_replace(getattr(rec, name), acc=getattr(rec, name).acc.copy(),
+                            gyro=getattr(rec, name).gyro.copy())
+           for name in ("upper_arm", "forearm")}
+    for s in bad.values():
+        s.acc[i0:i1] = np.nan
+        s.gyro[i0:i1] = np.nan
+    res = track_recording(dc_replace(rec, **bad), jointed())
+    assert np.isfinite(res.angles_deg).all() and np.isfinite(res.sd_deg).all()
+    assert res.stats["n_predict_only_samples"] == i1 - i0
+    assert (res.sd_deg[i1 - 1] > res.sd_deg[i0]).all()
