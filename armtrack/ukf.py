@@ -52,7 +52,6 @@ from numba import njit
 
 from .model import chain_mag, chain_measure, chain_poses, rodrigues, still_base
 
-N_BASE = 15
 ROM_SD_RAD = 0.0  # range-of-motion limits are hard (estimate projection, see _rom_update)
 
 
