@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from .angles import rotation_angle_deg
-from .config import GRAVITY, Config, SensorConfig
+from .config import GRAVITY, MAX_CARRYING_DEG, Config, SensorConfig
 from .errors import CalibrationError
 from .model import ArmModel
 from .recording import Recording
@@ -174,8 +174,9 @@ def _carrying(v: Any) -> float | None:
     if v is None:
         return None
     c = float(v)
-    if not (-30.0 <= c <= 30.0):  # also rejects NaN
-        raise ValueError(f"carrying_angle_deg {v!r} is not between -30 and 30 deg")
+    if not (-MAX_CARRYING_DEG <= c <= MAX_CARRYING_DEG):  # also rejects NaN
+        raise ValueError(f"carrying_angle_deg {v!r} is not between -{MAX_CARRYING_DEG:g} and "
+                         f"{MAX_CARRYING_DEG:g} deg")
     return c
 
 

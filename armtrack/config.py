@@ -42,6 +42,8 @@ ANGLE_COLUMNS = (
 )
 N_ANGLES = 5
 GRAVITY = 9.81  # m/s^2, magnitude; gravity points along -y of the thorax frame
+MAX_CARRYING_DEG = 30.0  # |[arm] carrying_angle_deg| allowed (adults show about 10-15)
+CARRYING_JOINT = 4  # index of the carrying joint in a six-joint chain (before pronation)
 
 _RIGHT_MOUNT = [[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
 _LEFT_MOUNT = [[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]
@@ -156,7 +158,9 @@ class ArmConfig:
     @property
     def angle_joints(self) -> tuple[int, ...]:
         """Index of the joint coordinate of each contract angle (contract order)."""
-        return (0, 1, 2, 3, 5) if self.carrying_joint else (0, 1, 2, 3, 4)
+        if not self.carrying_joint:
+            return (0, 1, 2, 3, 4)
+        return tuple(i for i in range(6) if i != CARRYING_JOINT)
 
     @property
     def contract_axes(self) -> bool:
@@ -400,7 +404,8 @@ def config_from_dict(user: dict[str, Any] | None = None, source: str = "<default
         forearm_length=_number(a, "forearm_length", "arm", source, positive=True),
         elbow_axis=_unit(a["elbow_axis"], "arm.elbow_axis", source),
         pronation_axis=_unit(a["pronation_axis"], "arm.pronation_axis", source),
-        carrying_angle_deg=_number(a, "carrying_angle_deg", "arm", source, lo=-30.0, hi=30.0),
+        carrying_angle_deg=_number(a, "carrying_angle_deg", "arm", source,
+                                   lo=-MAX_CARRYING_DEG, hi=MAX_CARRYING_DEG),
         carrying_joint=_boolean(a, "carrying_joint", "arm", source),
         anatomical_humerus=_rotation(a["anatomical_humerus"], "arm.anatomical_humerus", source),
         anatomical_forearm=_rotation(a["anatomical_forearm"], "arm.anatomical_forearm", source),

@@ -40,7 +40,7 @@ import numpy as np
 import pinocchio as pin
 from numba import njit
 
-from .config import GRAVITY, Config
+from .config import CARRYING_JOINT, GRAVITY, Config
 
 SENSORS = ("upper_arm", "forearm")
 
@@ -108,9 +108,9 @@ class ArmModel:
         if arm.carrying_joint:
             # a varus-valgus joint about that same axis (positive = more valgus, like the
             # carrying angle) between elbow flexion and pronation
-            axes.insert(4, np.array([-arm.sign, 0.0, 0.0]))
-            names.insert(4, "elbow_carrying")
-            placements.insert(5, pin.SE3.Identity())
+            axes.insert(CARRYING_JOINT, np.array([-arm.sign, 0.0, 0.0]))
+            names.insert(CARRYING_JOINT, "elbow_carrying")
+            placements.insert(CARRYING_JOINT + 1, pin.SE3.Identity())  # pronation's
         self.n_joints = len(axes)
         self.sensor_joint = (3, self.n_joints)  # Pinocchio joint of each sensor (0: universe)
         parent = 0

@@ -23,7 +23,7 @@ from .angles import (
     to_anatomical,
 )
 from .calibration import Calibration, calibrate
-from .config import ANGLE_COLUMNS, GRAVITY, Config
+from .config import ANGLE_COLUMNS, CARRYING_JOINT, GRAVITY, Config
 from .errors import CalibrationError
 from .model import ArmModel
 from .recording import Recording
@@ -85,25 +85,27 @@ def filter_params(config: Config, dt: float):
         lo[idx] = np.deg2rad(np.asarray(f.rom_min_deg, dtype=float))
         hi[idx] = np.deg2rad(np.asarray(f.rom_max_deg, dtype=float))
         if config.arm.carrying_joint:  # +-carrying_limit_deg about the carrying angle
-            lo[4], hi[4] = -np.deg2rad(f.carrying_limit_deg), np.deg2rad(f.carrying_limit_deg)
+            lo[CARRYING_JOINT] = -np.deg2rad(f.carrying_limit_deg)
+            hi[CARRYING_JOINT] = np.deg2rad(f.carrying_limit_deg)
         params = replace(params, rom_lo=lo, rom_hi=hi)
     return params
 
 
-def initial_state(config: Config, pose_deg: np.ndarray,
-                  n_still: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def initial_state(config: Config, pose_deg: np.ndarray, n_still: int = 0,
+                  model: ArmModel | None = None) -> tuple[np.ndarray, np.ndarray]:
     """x0 (n,) and P0 (n, n) at rest in ``pose_deg`` (J,) deg, the joint coordinates (the
     contract angles with the contract's axes; J = 6 with the carrying joint).
 
     With bias states the residual biases start at 0 (the calibration's estimate is already
     subtracted) with one sigma ``initial_bias_sd_deg_s``, or when that is 0 the calibration's
-    own standard error: gyro noise sd / sqrt(n_still), at least 0.02 deg/s.
+    own standard error: gyro noise sd / sqrt(n_still), at least 0.02 deg/s. model: the
+    config's :class:`ArmModel` when the caller has one (else it is built here).
     """
     f = config.filter
     J = config.arm.n_joints
     angle_sd = [np.deg2rad(f.initial_angle_sd_deg)] * J
-    if J == 6:
-        angle_sd[4] = np.deg2rad(f.carrying_sd_deg)
+    if config.arm.carrying_joint:
+        angle_sd[CARRYING_JOINT] = np.deg2rad(f.carrying_sd_deg)
     sd = angle_sd + [np.deg2rad(f.initial_rate_sd_deg_s)] * J \
         + [np.deg2rad(f.initial_accel_sd_deg_s2)] * J
     if f.gyro_bias_states:
@@ -122,7 +124,7 @@ def initial_state(config: Config, pose_deg: np.ndarray,
     # thorax-relative heading is *defined* by the initial pose. Leaving it the same prior
     # variance as the tilts gives the filter a free direction in which it parks every
     # transient error for good (see PHYSICS-NOTES.md item 1), so its variance is set apart.
-    n = heading_direction(config, x0[0:J])
+    n = heading_direction(config, x0[0:J], model)
     A = np.eye(J) - np.outer(n, n)
     P0[0:J, 0:J] = A @ P0[0:J, 0:J] @ A.T + np.deg2rad(HEADING_SD_DEG) ** 2 * np.outer(n, n)
     return x0, P0
@@ -131,7 +133,8 @@ def initial_state(config: Config, pose_deg: np.ndarray,
 HEADING_SD_DEG = 0.1  # one sigma of the initial heading (defined by the initial pose)
 
 
-def heading_direction(config: Config, q: np.ndarray) -> np.ndarray:
+def heading_direction(config: Config, q: np.ndarray,
+                      model: ArmModel | None = None) -> np.ndarray:
     """(J,) unit joint-space direction that turns the whole arm about the thorax vertical.
 
     Solves J_s dq_s = y_T for the three shoulder rates (J_s: shoulder joint axes in T at
@@ -140,7 +143,7 @@ def heading_direction(config: Config, q: np.ndarray) -> np.ndarray:
     """
     from .model import chain_poses
 
-    k = ArmModel(config).constants
+    k = (model if model is not None else ArmModel(config)).constants
     nj = k.joint_R.shape[0]
     Rj, rj, ej = np.empty((nj, 3, 3)), np.empty((nj, 3)), np.empty((nj, 3))
     chain_poses(np.ascontiguousarray(q, dtype=float), k.joint_R, k.joint_p, k.axis, Rj, rj, ej)
@@ -185,7 +188,8 @@ class StreamingTracker:
             # calibration's own pose is the model's
             pose = model_pose_deg(self.config.arm, pose)
         q0 = joint_coordinates_for(self.model, np.deg2rad(pose))  # the filter's coordinates
-        self.x, self.P = initial_state(self.config, np.rad2deg(q0), calibration.n_samples)
+        self.x, self.P = initial_state(self.config, np.rad2deg(q0), calibration.n_samples,
+                                       self.model)
         self.bias = np.r_[calibration.upper_arm.gyro_bias, calibration.forearm.gyro_bias]
         self.still_samples = int(still_samples)
         f = self.config.filter

@@ -50,6 +50,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
+from .config import CARRYING_JOINT
 from .model import chain_mag, chain_measure, chain_poses, rodrigues, still_base
 
 ROM_SD_RAD = 0.0  # range-of-motion limits are hard (estimate projection, see _rom_update)
@@ -110,7 +111,7 @@ def process_matrices(dt: float, alpha: float, accel_var: float, n_bias: int = 0,
     Q = np.zeros((n, n))
     Q[2 * J:3 * J, 2 * J:3 * J] = accel_var * eye
     if J == 6:
-        Q[2 * J + 4, 2 * J + 4] = carrying_accel_var
+        Q[2 * J + CARRYING_JOINT, 2 * J + CARRYING_JOINT] = carrying_accel_var
     if n_bias:
         Q[b0:b0 + n_bias, b0:b0 + n_bias] = bias_walk_var * dt * np.eye(n_bias)
     if n_mount:

@@ -73,15 +73,10 @@ def command(recording: Path, config_path: Path | None, output: Path | None,
     if carrying_from is not None:
         from dataclasses import replace
 
-        from ..errors import InputError
         from ..io.optical_pose import carrying_from_optical
 
         c = carrying_from_optical(carrying_from, float(rec.time_s[0]),
                                   cfg.calibration.duration_s)
-        if not -30.0 <= c <= 30.0:
-            raise InputError(f"the reference shows a carrying angle of {c:.1f} deg over the "
-                             "still period, beyond the 30 deg [arm] carrying_angle_deg allows; "
-                             "check its elbow_carrying_deg column", carrying_from)
         cfg = cfg.replace(arm=replace(cfg.arm, carrying_angle_deg=c))
         click.echo(f"carrying angle from {carrying_from.name}: {c:.1f} deg")
     cal = calibrate(rec, cfg, pose)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import ANGLE_COLUMNS
+from ..config import ANGLE_COLUMNS, MAX_CARRYING_DEG
 from ..errors import InputError
 
 FIRST_POSE_S = 0.25  # s of optical data that give the start pose of a trial that moves at once
@@ -48,7 +48,7 @@ def carrying_from_optical(path: Path, t0: float, duration_s: float) -> float:
     The reference's ``elbow_carrying_deg`` column (the x rotation of R_HF, contract sign) is
     averaged over [t0, t0 + duration_s); the model's carrying angle is its negative (valgus
     positive, :class:`armtrack.config.ArmConfig`). Raises :class:`InputError` when the file
-    has no such column or no finite value in that window.
+    has no such column, no finite value in that window, or shows more than the config allows.
     """
     from .csvfiles import read_optical_csv
 
@@ -64,4 +64,9 @@ def carrying_from_optical(path: Path, t0: float, duration_s: float) -> float:
         raise InputError(f"no finite {CARRYING_COLUMN} value in the still period "
                          f"{t0:.2f}-{t0 + duration_s:.2f} s (is it on the recording's clock?)",
                          path)
-    return -float(v.mean())
+    c = -float(v.mean())
+    if abs(c) > MAX_CARRYING_DEG:
+        raise InputError(f"the reference shows a carrying angle of {abs(c):.1f} deg over the "
+                         f"still period, beyond the {MAX_CARRYING_DEG:g} deg [arm] "
+                         "carrying_angle_deg allows; check its elbow_carrying_deg column", path)
+    return c
