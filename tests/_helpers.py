@@ -2,9 +2,24 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 from hypothesis import strategies as st
 
 ENV = {"NO_COLOR": "1", "COLUMNS": "120"}
+
+
+def real_arm_dot() -> Path:
+    """The real recordings (required by the tests that use them, never skipped): the
+    ``REAL_ARM_DOT`` environment variable if set, else ``../shared/real-arm-dot`` beside the
+    repository (where CI copies them), else this machine's ``/work/shared/real-arm-dot``
+    (a clone made elsewhere, e.g. in a temporary directory)."""
+    if os.environ.get("REAL_ARM_DOT"):
+        return Path(os.environ["REAL_ARM_DOT"])
+    beside = Path(__file__).resolve().parents[2] / "shared" / "real-arm-dot"
+    machine = Path("/work/shared/real-arm-dot")
+    return beside if beside.is_dir() or not machine.is_dir() else machine
 
 
 def one_error_line(result) -> str:

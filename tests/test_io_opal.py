@@ -10,7 +10,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from _helpers import corrupt, corruption
+from _helpers import corrupt, corruption, real_arm_dot
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -26,7 +26,7 @@ from armtrack.io.opal import (
 )
 
 T0 = 1_673_366_315_000_000  # µs since the epoch (2023-01-10), the real file's first stamp
-REAL = Path("/work/shared/real-arm-dot/converted/11_elbowFlexion.h5")
+REAL = real_arm_dot() / "converted" / "11_elbowFlexion.h5"
 UA, FA = "Right Upper Arm", "Right Wrist"
 
 

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import glob
 import tracemalloc
 from pathlib import Path
 
 import numpy as np
 import pytest
+from _helpers import real_arm_dot
 from test_io_opal import sensor
 
 from armtrack.errors import InputError
@@ -27,7 +27,7 @@ from armtrack.io.stream import AnglesCsvWriter
 
 T0 = 1_673_366_315_000_000  # µs since the epoch
 UA, FA = "Right Upper Arm", "Right Wrist"
-REAL = sorted(glob.glob("/work/shared/real-arm-dot/converted/*.h5"))
+REAL = sorted((real_arm_dot() / "converted").glob("*.h5"))
 
 
 

@@ -9,12 +9,11 @@ decomposition, the mirroring of the left arm and the branch continuity. The real
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
-from _helpers import ENV, one_error_line
+from _helpers import ENV, one_error_line, real_arm_dot
 from _rotations import Rx, Ry, Rz
 from click.testing import CliRunner
 
@@ -31,9 +30,10 @@ from armtrack.optical import (
     static_reference,
 )
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "real-arm-dot"
+DATA = real_arm_dot()
 # The real recordings sit beside the repository as ../shared/real-arm-dot (CI copies shared/
-# there too). They are required, not optional: a missing copy fails these tests loudly.
+# there too; see _helpers.real_arm_dot). They are required, not optional: a missing copy
+# fails these tests loudly.
 needs_data = pytest.mark.usefixtures("real_data_present")
 
 

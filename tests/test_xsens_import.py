@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _helpers import ENV, one_error_line
+from _helpers import ENV, one_error_line, real_arm_dot
 from click.testing import CliRunner
 
 from armtrack.cli import main
@@ -29,12 +29,13 @@ from armtrack.io.xsens import (
     read_dot_file,
 )
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "real-arm-dot"
+DATA = real_arm_dot()
 TRIALS = {1: ("01_N_cali", "154846"), 11: ("11_elbowFlexion", "155835"),
           13: ("13_shoulderFlexion", "160121")}
 
 # The real recordings sit beside the repository as ../shared/real-arm-dot (CI copies shared/
-# there too). They are required, not optional: a missing copy fails these tests loudly.
+# there too; see _helpers.real_arm_dot). They are required, not optional: a missing copy
+# fails these tests loudly.
 needs_data = pytest.mark.usefixtures("real_data_present")
 
 
