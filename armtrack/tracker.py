@@ -196,6 +196,10 @@ class StreamingTracker:
         self.rest_window = max(2, int(round(f.rest_window_s / dt))) if f.rest_detection else 0
         self.history = np.full((max(self.rest_window - 1, 0), 12), np.nan)
         self.n_rest = 0
+        # the angle between the two arm sensors' still-period fields in T (deg; None: no
+        # magnetometer), and whether it ruled the magnetometers out (_mag_reference)
+        self.mag_field_disagreement_deg: float | None = None
+        self.mag_field_inhomogeneous = False
         self.mag_ref = self._mag_reference()
         # the moving thorax (armtrack.trunk): built at the first block that brings trunk
         # readings, when the calibration has the trunk sensor (compiled engine only)
@@ -220,7 +224,9 @@ class StreamingTracker:
         The field is measured in the calibration's still pose; its horizontal direction in
         T is *defined* by that pose, like the heading, and the magnetometers then hold the
         heading there. Readings are divided by the still-period magnitude, so the file's
-        units (uT, Gauss, Xsens' normalised a.u.) do not matter.
+        units (uT, Gauss, Xsens' normalised a.u.) do not matter. None as well where the two
+        sensors' fields in T differ by more than ``[filter] mag_field_agreement_deg`` (an
+        inhomogeneous field: the magnetometers are left out of the whole recording).
         """
         cal = self.calibration
         if not self.config.filter.use_magnetometer or cal.upper_arm.mag_mean is None \
@@ -234,6 +240,15 @@ class StreamingTracker:
             m = cal.sensor(name).mag_mean
             self.mag_scale[k] = np.linalg.norm(m)
             ref[k] = self.model.frame_pose(q0, name).rotation @ (m / self.mag_scale[k])
+        # In a homogeneous field both sensors see the same field in T: in a lab near steel
+        # or electronics they can differ by many degrees, and a magnetometer update would
+        # then pull the arm towards a wrong heading (docs/real-data.md).
+        self.mag_field_disagreement_deg = float(
+            np.rad2deg(np.arccos(np.clip(ref[0] @ ref[1], -1.0, 1.0))))
+        limit = self.config.filter.mag_field_agreement_deg
+        if limit > 0 and self.mag_field_disagreement_deg > limit:
+            self.mag_field_inhomogeneous = True
+            return None
         return ref
 
     def _start_trunk(self, trunk_imu: np.ndarray) -> TrunkMotion:
@@ -398,6 +413,8 @@ class StreamingTracker:
                 "innovation_nll": self.nll, "innovation_nis_per_row": self.nis_per_row,
                 "magnetometer_used": self.uses_magnetometer,
                 "magnetometer_samples_rejected": self.n_mag_rejected,
+                "magnetometer_field_disagreement_deg": self.mag_field_disagreement_deg,
+                "magnetometer_field_inhomogeneous": self.mag_field_inhomogeneous,
                 "trunk_sensor_used": self.trunk is not None,
                 "trunk_max_tilt_deg": (self.trunk.max_tilt_deg if self.trunk is not None
                                        else None),

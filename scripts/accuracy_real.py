@@ -25,7 +25,7 @@ NAME = {1: "01_N_cali", 11: "11_elbowFlexion", 13: "13_shoulderFlexion"}
 # optical start on the imported files' time base, s (docs/real-data.md, "time base")
 START = {1: -0.812337, 11: -0.434833, 13: 1.830998}
 # (label, calibration file, trunk sensor, carrying joint, smoother): before and after each
-# model change
+# model change; magnetometers off (the session config) unless the label says otherwise
 RUNS = (("plain", "plain", False, False, False),
         ("functional", "functional", False, False, False),
         ("functional + trunk", "functional", True, False, False),
@@ -33,7 +33,11 @@ RUNS = (("plain", "plain", False, False, False),
         ("carrying angle + trunk", "carrying", True, False, False),
         ("carrying angle + trunk, smoothed", "carrying", True, False, True),
         ("functional + trunk + carrying joint", "functional", True, True, False),
-        ("functional + trunk + carrying joint, smoothed", "functional", True, True, True))
+        ("functional + trunk + carrying joint, smoothed", "functional", True, True, True),
+        # the trial's config as it comes, magnetometers left on: the homogeneous-field check
+        # ([filter] mag_field_agreement_deg) has to find the lab's field disturbed by itself
+        ("functional + trunk + carrying joint, smoothed, magnetometers on", "functional",
+         True, True, True))
 COLS = ("shoulder_flexion_deg", "shoulder_abduction_deg", "shoulder_rotation_deg",
         "elbow_flexion_deg", "forearm_pronation_deg")
 
@@ -68,15 +72,18 @@ def main() -> int:
     for t in (11, 13):
         for trunk in (False, True):
             for joint in (False, True):
-                # the trial's config, magnetometers off (disturbed lab), trunk sensor on or
-                # off, the carrying angle a filter joint or not
-                (OUT / f"{t:02d}.trunk-{str(trunk).lower()}{'-cj' * joint}.toml").write_text(
-                    (conv / f"{NAME[t]}.toml").read_text().replace(
-                        "[arm]\n", f"[arm]\ncarrying_joint = {str(joint).lower()}\n")
-                    + "\n[filter]\nuse_magnetometer = "
-                    f"false\ntrunk_sensor = {str(trunk).lower()}\n")
+                for mag in (False, True):
+                    # the trial's config, magnetometers off (disturbed lab) or left on, trunk
+                    # sensor on or off, the carrying angle a filter joint or not
+                    (OUT / f"{t:02d}.trunk-{str(trunk).lower()}{'-cj' * joint}"
+                     f"{'-mag' * mag}.toml").write_text(
+                        (conv / f"{NAME[t]}.toml").read_text().replace(
+                            "[arm]\n", f"[arm]\ncarrying_joint = {str(joint).lower()}\n")
+                        + f"\n[filter]\nuse_magnetometer = {str(mag).lower()}\n"
+                        f"trunk_sensor = {str(trunk).lower()}\n")
         for kind, calib, trunk, joint, smooth in RUNS:
-            tcfg = OUT / f"{t:02d}.trunk-{str(trunk).lower()}{'-cj' * joint}.toml"
+            mag = "magnetometers on" in kind
+            tcfg = OUT / f"{t:02d}.trunk-{str(trunk).lower()}{'-cj' * joint}{'-mag' * mag}.toml"
             tag = kind.replace(" + ", "-").replace(", ", "-").replace(" ", "-")
             ang = OUT / f"{t:02d}.{tag}.angles.csv"
             arm("track", OUT / f"{t:02d}.h5", "-c", tcfg, "--calibration",
@@ -96,7 +103,11 @@ def main() -> int:
               "`[arm] carrying_joint = true`, the carrying angle a filter joint (a third "
               "elbow degree of freedom). + trunk: the "
               "thorax tracked as a moving frame with the sternum sensor (armtrack.trunk). "
-              "smoothed: `track --smooth`. Tracking uses the converted trial's config (its "
+              "smoothed: `track --smooth`. Magnetometers off (`use_magnetometer = "
+              "false`) except on the row \"magnetometers on\", which leaves the default on: "
+              "the homogeneous-field check (`[filter] mag_field_agreement_deg`) then finds "
+              "the two arm sensors' fields 9.3 deg apart in the N-pose and leaves them out. "
+              "Tracking uses the converted trial's config (its "
               "mountings); the optical reference is the converted one (the C3D chain above "
               "reproduces it within 3e-4 deg on ref_ok rows, see tests/test_optical.py)."]
     lines += relative_orientation_table(conv)

@@ -89,6 +89,12 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
         else:
             why = sc.get("why_not") or "no rotation determined to 0.5 deg"
             click.echo(f"mounting self-calibration: not applied ({why})")
+    stats = res.sidecar["stats"]
+    if stats.get("magnetometer_field_inhomogeneous"):
+        click.echo(f"magnetometers not used: the two arm sensors' fields differ by "
+                   f"{stats['magnetometer_field_disagreement_deg']:.1f} deg in the still pose "
+                   f"(limit [filter] mag_field_agreement_deg = "
+                   f"{cfg.filter.mag_field_agreement_deg:g}): the field is not homogeneous")
     elapsed = time.perf_counter() - t_start
     dur = res.duration_s
     click.echo(f"tracked {res.n_samples} samples ({dur:.1f} s) in {elapsed:.2f} s "
