@@ -70,20 +70,15 @@ def main() -> int:
              "| trial | calibration | " + " | ".join(f"{c[:-4]} RMSE (r, peak)" for c in COLS)
              + " |", "|---|---|" + "---|" * 5]
     for t in (11, 13):
-        for trunk in (False, True):
-            for joint in (False, True):
-                for mag in (False, True):
-                    # the trial's config, magnetometers off (disturbed lab) or left on, trunk
-                    # sensor on or off, the carrying angle a filter joint or not
-                    (OUT / f"{t:02d}.trunk-{str(trunk).lower()}{'-cj' * joint}"
-                     f"{'-mag' * mag}.toml").write_text(
-                        (conv / f"{NAME[t]}.toml").read_text().replace(
-                            "[arm]\n", f"[arm]\ncarrying_joint = {str(joint).lower()}\n")
-                        + f"\n[filter]\nuse_magnetometer = {str(mag).lower()}\n"
-                        f"trunk_sensor = {str(trunk).lower()}\n")
         for kind, calib, trunk, joint, smooth in RUNS:
+            # the trial's config: magnetometers off (disturbed lab) or left on, trunk sensor
+            # on or off, the carrying angle a filter joint or not
             mag = "magnetometers on" in kind
             tcfg = OUT / f"{t:02d}.trunk-{str(trunk).lower()}{'-cj' * joint}{'-mag' * mag}.toml"
+            tcfg.write_text((conv / f"{NAME[t]}.toml").read_text().replace(
+                "[arm]\n", f"[arm]\ncarrying_joint = {str(joint).lower()}\n")
+                + f"\n[filter]\nuse_magnetometer = {str(mag).lower()}\n"
+                f"trunk_sensor = {str(trunk).lower()}\n")
             tag = kind.replace(" + ", "-").replace(", ", "-").replace(" ", "-")
             ang = OUT / f"{t:02d}.{tag}.angles.csv"
             arm("track", OUT / f"{t:02d}.h5", "-c", tcfg, "--calibration",
