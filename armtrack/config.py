@@ -16,7 +16,7 @@ Keys beyond the contract (all optional, documented in the README):
 ``rest_window_s``,
 ``use_magnetometer``,
 ``mag_noise_var``, ``mag_gate_sigma``, ``mag_norm_tolerance``,
-``mag_field_agreement_deg``, ``carrying_process_noise_var``,
+``mag_disturbed_max_fraction``, ``carrying_process_noise_var``,
 ``carrying_sd_deg``, ``carrying_limit_deg``;
 ``[sensors.thorax]``: ``label``, ``mounting``, ``upright``;
 ``[calibration]``: ``gyro_still_std``, ``accel_still_std``, ``gravity_tolerance``,
@@ -111,7 +111,7 @@ def default_dict(side: str = "right") -> dict[str, Any]:
             "mag_noise_var": 0.002,
             "mag_gate_sigma": 3.0,
             "mag_norm_tolerance": 0.15,
-            "mag_field_agreement_deg": 5.0,
+            "mag_disturbed_max_fraction": 0.2,
             "trunk_sensor": True,
         },
         "calibration": {
@@ -242,9 +242,9 @@ class FilterConfig:
     mag_gate_sigma: float  # robust update of the magnetometer rows (0 = off)
     mag_norm_tolerance: float  # fraction: samples whose |m| differs more from the still
     # period's are taken as disturbed and left out
-    # deg: the magnetometers are used only where the two arm sensors' still-period fields,
-    # written in T, agree this well (a homogeneous field; 0 = no check)
-    mag_field_agreement_deg: float = 5.0
+    # the magnetometers are left out of a recording in which more than this fraction of
+    # either sensor's readings fail the norm test (an inhomogeneous field; 1 = no check)
+    mag_disturbed_max_fraction: float = 0.2
     trunk_sensor: bool = True  # track the thorax as a moving frame with [sensors.thorax]
     # when the recording has that sensor (see armtrack.trunk)
     # with [arm] carrying_joint: (rad/s^2)^2 driving the carrying joint's acceleration (the
@@ -468,8 +468,8 @@ def config_from_dict(user: dict[str, Any] | None = None, source: str = "<default
         mag_noise_var=_number(f, "mag_noise_var", "filter", source, positive=True),
         mag_gate_sigma=_number(f, "mag_gate_sigma", "filter", source, nonneg=True),
         mag_norm_tolerance=_number(f, "mag_norm_tolerance", "filter", source, positive=True),
-        mag_field_agreement_deg=_number(f, "mag_field_agreement_deg", "filter", source,
-                                        nonneg=True),
+        mag_disturbed_max_fraction=_number(f, "mag_disturbed_max_fraction", "filter", source,
+                                           lo=0.0, hi=1.0),
         trunk_sensor=_boolean(f, "trunk_sensor", "filter", source),
         carrying_process_noise_var=_number(f, "carrying_process_noise_var", "filter", source,
                                            nonneg=True),

@@ -81,7 +81,7 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
     """
     from .io.atomic import write_json
     from .io.stream import AnglesCsvWriter
-    from .tracker import StreamingTracker
+    from .tracker import StreamingTracker, survey_field
 
     t_start = time.perf_counter() if started is None else started
     out = Path(output)
@@ -102,9 +102,12 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
                                 initial_pose_deg)
     calibration, self_cal = calibration_for_tracking(
         config, calibration, own, n, stream.dt, lambda k: stream.block(0, k), initial_pose_deg)
+    # a first pass over the magnetometers: is the field the same wherever the arm goes?
+    survey = survey_field(config, calibration,
+                          (b.mag_matrix() for b in stream.blocks(block_size)))
     tracker = StreamingTracker(config, calibration, stream.dt, initial_pose_deg=initial_pose_deg,
                                still_samples=calibration.n_samples if own else 0, engine=engine,
-                               smooth=smooth)
+                               smooth=smooth, field_survey=survey)
     with AnglesCsvWriter(out, sd=True) as writer:
 
         def emit(angles: np.ndarray, sd: np.ndarray) -> None:

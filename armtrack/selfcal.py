@@ -111,11 +111,8 @@ def _nll(recording: Recording, config: Config, calibration: Calibration, still: 
     f = config.filter
     # the scan runs on the rigid chain: a carrying joint ([arm] carrying_joint) would take up
     # part of a forearm or upper-arm rotation and flatten the likelihood (measured: one-sigma
-    # 0.7-0.8 deg instead of 0.1, so nothing was applied). The homogeneous-field check is off:
-    # a candidate turned by more than its limit would lose the magnetometer rows and its NLL
-    # would no longer compare with the others' (the tracking after the scan checks again).
-    config = config.replace(filter=replace(f, accel_noise_var=f.accel_noise_var * ACCEL_WEIGHT,
-                                           mag_field_agreement_deg=0.0),
+    # 0.7-0.8 deg instead of 0.1, so nothing was applied)
+    config = config.replace(filter=replace(f, accel_noise_var=f.accel_noise_var * ACCEL_WEIGHT),
                             arm=replace(config.arm, carrying_joint=False))
     trk = StreamingTracker(config, cal, recording.dt, initial_pose_deg=pose,
                            still_samples=still)

@@ -9,7 +9,7 @@ depend on the chunk size (a test proves it) and a caller can report progress.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -153,6 +153,65 @@ def heading_direction(config: Config, q: np.ndarray,
     return n / np.linalg.norm(n)
 
 
+def mag_scales(calibration: Calibration) -> np.ndarray:
+    """(2,) the still-period field magnitude of the upper-arm and forearm sensors, file units
+    (the calibration must hold both sensors' ``mag_mean``)."""
+    return np.array([np.linalg.norm(calibration.sensor(name).mag_mean)
+                     for name in ("upper_arm", "forearm")])
+
+
+class FieldSurvey:
+    """How much of a recording each arm magnetometer sees a field of the still period's
+    magnitude.
+
+    In a field that is the same everywhere the magnitude stays that of the still period
+    however the arm moves. In a lab near steel or electronics it changes from place to
+    place, and so, unseen, does the direction the magnetometer update would pull the
+    heading towards; the samples that fail the norm test are then only the visible part of
+    the disturbance (docs/real-data.md, "The magnetometers in the lab"). Fed block by block
+    (:meth:`add`) in a pass before tracking.
+
+    scale: (2,) still-period magnitudes (:func:`mag_scales`); tolerance: the norm test's
+    fraction (``[filter] mag_norm_tolerance``).
+    """
+
+    def __init__(self, scale: np.ndarray, tolerance: float):
+        self.scale = np.asarray(scale, dtype=float)
+        self.tolerance = float(tolerance)
+        self.n = np.zeros(2, dtype=np.int64)  # finite readings per sensor
+        self.n_off = np.zeros(2, dtype=np.int64)  # of which off the still magnitude
+
+    def add(self, mag: np.ndarray | None) -> None:
+        """mag: (n, 6) upper-arm then forearm magnetometer, file units (NaN = missing)."""
+        if mag is None:
+            return
+        for k in range(2):
+            norm = np.linalg.norm(mag[:, 3 * k:3 * k + 3], axis=1) / self.scale[k]
+            ok = np.isfinite(norm)
+            self.n[k] += int(ok.sum())
+            self.n_off[k] += int((np.abs(norm[ok] - 1.0) > self.tolerance).sum())
+
+    @property
+    def fractions(self) -> np.ndarray:
+        """(2,) fraction of each sensor's finite readings that fail the norm test."""
+        return self.n_off / np.maximum(self.n, 1)
+
+
+def survey_field(config: Config, calibration: Calibration,
+                 mag_blocks: Iterable[np.ndarray | None]) -> FieldSurvey | None:
+    """Survey ``mag_blocks`` ((n, 6) each, the whole recording in time order), or None where
+    the magnetometers would not be used anyway (off, missing from the calibration, or
+    ``[filter] mag_disturbed_max_fraction`` = 1: no check); the blocks are then not read."""
+    f = config.filter
+    if not f.use_magnetometer or f.mag_disturbed_max_fraction >= 1.0 \
+            or calibration.upper_arm.mag_mean is None or calibration.forearm.mag_mean is None:
+        return None
+    survey = FieldSurvey(mag_scales(calibration), f.mag_norm_tolerance)
+    for m in mag_blocks:
+        survey.add(m)
+    return survey
+
+
 class StreamingTracker:
     """The filter as a stream: feed IMU blocks in time order, get angles back.
 
@@ -167,11 +226,14 @@ class StreamingTracker:
     of SMOOTH_SEGMENT samples with SMOOTH_LAG samples of look-ahead, so memory stays bounded
     and :meth:`process` returns fewer rows than it was given (the rest come later, and from
     :meth:`flush` at the end).
+    field_survey: the magnetometer survey of the whole recording (:func:`survey_field`), or
+    None (a live stream, which cannot look ahead: the magnetometers are used).
     """
 
     def __init__(self, config: Config, calibration: Calibration, dt: float, *,
                  initial_pose_deg: np.ndarray | None = None, still_samples: int = 0,
-                 engine: str = "compiled", smooth: bool = False):
+                 engine: str = "compiled", smooth: bool = False,
+                 field_survey: FieldSurvey | None = None):
         self.calibration = calibration
         self.config = calibration.apply_to_config(config)
         self.model = ArmModel(self.config)
@@ -196,9 +258,9 @@ class StreamingTracker:
         self.rest_window = max(2, int(round(f.rest_window_s / dt))) if f.rest_detection else 0
         self.history = np.full((max(self.rest_window - 1, 0), 12), np.nan)
         self.n_rest = 0
-        # the angle between the two arm sensors' still-period fields in T (deg; None: no
-        # magnetometer), and whether it ruled the magnetometers out (_mag_reference)
-        self.mag_field_disagreement_deg: float | None = None
+        # what the survey of the whole recording found (FieldSurvey; None: not surveyed), and
+        # whether it ruled the magnetometers out (_mag_reference)
+        self.field_survey = field_survey
         self.mag_field_inhomogeneous = False
         self.mag_ref = self._mag_reference()
         # the moving thorax (armtrack.trunk): built at the first block that brings trunk
@@ -224,31 +286,26 @@ class StreamingTracker:
         The field is measured in the calibration's still pose; its horizontal direction in
         T is *defined* by that pose, like the heading, and the magnetometers then hold the
         heading there. Readings are divided by the still-period magnitude, so the file's
-        units (uT, Gauss, Xsens' normalised a.u.) do not matter. None as well where the two
-        sensors' fields in T differ by more than ``[filter] mag_field_agreement_deg`` (an
-        inhomogeneous field: the magnetometers are left out of the whole recording).
+        units (uT, Gauss, Xsens' normalised a.u.) do not matter. None as well where the
+        survey of the recording (``field_survey``) found more than ``[filter]
+        mag_disturbed_max_fraction`` of either sensor's readings off the still period's
+        magnitude: an inhomogeneous field, left out of the whole recording.
         """
         cal = self.calibration
         if not self.config.filter.use_magnetometer or cal.upper_arm.mag_mean is None \
                 or cal.forearm.mag_mean is None:
             return None
+        s = self.field_survey
+        if s is not None and s.fractions.max() > self.config.filter.mag_disturbed_max_fraction:
+            self.mag_field_inhomogeneous = True
+            return None
         q0 = joint_coordinates_for(self.model,
                                    np.deg2rad(np.asarray(cal.initial_pose_deg, dtype=float)))
         ref = np.empty((2, 3))
-        self.mag_scale = np.empty(2)
+        self.mag_scale = mag_scales(cal)
         for k, name in enumerate(("upper_arm", "forearm")):
             m = cal.sensor(name).mag_mean
-            self.mag_scale[k] = np.linalg.norm(m)
             ref[k] = self.model.frame_pose(q0, name).rotation @ (m / self.mag_scale[k])
-        # In a homogeneous field both sensors see the same field in T: in a lab near steel
-        # or electronics they can differ by many degrees, and a magnetometer update would
-        # then pull the arm towards a wrong heading (docs/real-data.md).
-        self.mag_field_disagreement_deg = float(
-            np.rad2deg(np.arccos(np.clip(ref[0] @ ref[1], -1.0, 1.0))))
-        limit = self.config.filter.mag_field_agreement_deg
-        if limit > 0 and self.mag_field_disagreement_deg > limit:
-            self.mag_field_inhomogeneous = True
-            return None
         return ref
 
     def _start_trunk(self, trunk_imu: np.ndarray) -> TrunkMotion:
@@ -413,7 +470,8 @@ class StreamingTracker:
                 "innovation_nll": self.nll, "innovation_nis_per_row": self.nis_per_row,
                 "magnetometer_used": self.uses_magnetometer,
                 "magnetometer_samples_rejected": self.n_mag_rejected,
-                "magnetometer_field_disagreement_deg": self.mag_field_disagreement_deg,
+                "magnetometer_disturbed_fraction": (
+                    None if self.field_survey is None else self.field_survey.fractions.tolist()),
                 "magnetometer_field_inhomogeneous": self.mag_field_inhomogeneous,
                 "trunk_sensor_used": self.trunk is not None,
                 "trunk_max_tilt_deg": (self.trunk.max_tilt_deg if self.trunk is not None
@@ -480,12 +538,13 @@ def track_recording(recording: Recording, config: Config,
     calibration, self_cal = calibration_for_tracking(
         config, calibration, own_calibration, len(recording), recording.dt,
         lambda n: recording.slice(0, n), initial_pose_deg)
+    M = recording.mag_matrix()
     tracker = StreamingTracker(config, calibration, recording.dt,
                                initial_pose_deg=initial_pose_deg,
                                still_samples=calibration.n_samples if own_calibration else 0,
-                               engine=engine, smooth=smooth)
+                               engine=engine, smooth=smooth,
+                               field_survey=survey_field(config, calibration, [M]))
     Z = recording.imu_matrix()
-    M = recording.mag_matrix()
     T = recording.trunk_matrix()
     N = len(recording)
     angles = np.empty((N, 5))

@@ -25,10 +25,12 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from armtrack.calibration import calibrate  # noqa: E402
 from armtrack.config import default_config  # noqa: E402
-from armtrack.io.opal import RawSensor, read_recording, write_opal  # noqa: E402
+from armtrack.io.opal import RawSensor, open_recording, read_recording, write_opal  # noqa: E402
 from armtrack.model import ArmModel  # noqa: E402
-from armtrack.tracker import track_recording  # noqa: E402
+from armtrack.pipeline import DEFAULT_BLOCK  # noqa: E402
+from armtrack.tracker import survey_field, track_recording  # noqa: E402
 
 FS = 128.0
 MINUTES = 10.0
@@ -86,6 +88,19 @@ def main() -> int:
         rec = read_recording(path, cfg.sensors.upper_arm.label, cfg.sensors.forearm.label)
         t_read = time.perf_counter() - t0
         print(f"  read + align         {t_read:8.3f} s  ({t_read / n * 1e6:.2f} us/sample)")
+        # `track`'s first pass over a file: the magnetometer field survey, block by block.
+        # This file has no magnetometers, so the calibration is given a field to make the
+        # pass run: it times the pass's reading of every block, which is its cost.
+        cal = calibrate(rec, cfg)
+        cal = dataclasses.replace(
+            cal, upper_arm=dataclasses.replace(cal.upper_arm, mag_mean=np.ones(3)),
+            forearm=dataclasses.replace(cal.forearm, mag_mean=np.ones(3)))
+        t0 = time.perf_counter()
+        with open_recording(path, cfg.sensors.upper_arm.label,
+                            cfg.sensors.forearm.label) as stream:
+            survey_field(cfg, cal, (b.mag_matrix() for b in stream.blocks(DEFAULT_BLOCK)))
+        t_sv = time.perf_counter() - t0
+        print(f"  field survey (pass)  {t_sv:8.3f} s  ({t_sv / n * 1e6:.2f} us/sample)")
 
     model = ArmModel(cfg)
     rng = np.random.default_rng(2)

@@ -34,8 +34,10 @@ RUNS = (("plain", "plain", False, False, False),
         ("carrying angle + trunk, smoothed", "carrying", True, False, True),
         ("functional + trunk + carrying joint", "functional", True, True, False),
         ("functional + trunk + carrying joint, smoothed", "functional", True, True, True),
-        # the trial's config as it comes, magnetometers left on: the homogeneous-field check
-        # ([filter] mag_field_agreement_deg) has to find the lab's field disturbed by itself
+        # the trial's config as it comes, magnetometers left on: the field survey
+        # ([filter] mag_disturbed_max_fraction) has to find the lab's field disturbed by itself
+        ("functional + trunk + carrying joint, magnetometers on", "functional",
+         True, True, False),
         ("functional + trunk + carrying joint, smoothed, magnetometers on", "functional",
          True, True, True))
 COLS = ("shoulder_flexion_deg", "shoulder_abduction_deg", "shoulder_rotation_deg",
@@ -99,9 +101,10 @@ def main() -> int:
               "elbow degree of freedom). + trunk: the "
               "thorax tracked as a moving frame with the sternum sensor (armtrack.trunk). "
               "smoothed: `track --smooth`. Magnetometers off (`use_magnetometer = "
-              "false`) except on the row \"magnetometers on\", which leaves the default on: "
-              "the homogeneous-field check (`[filter] mag_field_agreement_deg`) then finds "
-              "the two arm sensors' fields 9.3 deg apart in the N-pose and leaves them out. "
+              "false`) except on the rows \"magnetometers on\", which leave the default on: "
+              "the field survey (`[filter] mag_disturbed_max_fraction`) then finds 53 % of "
+              "trial 13's upper-arm readings off the N-pose's magnitude and leaves them out "
+              "there; trial 11 keeps them. "
               "Tracking uses the converted trial's config (its "
               "mountings); the optical reference is the converted one (the C3D chain above "
               "reproduces it within 3e-4 deg on ref_ok rows, see tests/test_optical.py)."]

@@ -91,10 +91,13 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
             click.echo(f"mounting self-calibration: not applied ({why})")
     stats = res.sidecar["stats"]
     if stats.get("magnetometer_field_inhomogeneous"):
-        click.echo(f"magnetometers not used: the two arm sensors' fields differ by "
-                   f"{stats['magnetometer_field_disagreement_deg']:.1f} deg in the still pose "
-                   f"(limit [filter] mag_field_agreement_deg = "
-                   f"{cfg.filter.mag_field_agreement_deg:g}): the field is not homogeneous")
+        up, fore = stats["magnetometer_disturbed_fraction"]
+        f = cfg.filter
+        click.echo(f"magnetometers not used: {100 * up:.0f} % of the upper arm's and "
+                   f"{100 * fore:.0f} % of the forearm's readings differ from the still "
+                   f"period's field magnitude by more than {100 * f.mag_norm_tolerance:g} % "
+                   f"(limit [filter] mag_disturbed_max_fraction = "
+                   f"{f.mag_disturbed_max_fraction:g}): the field is not the same everywhere")
     elapsed = time.perf_counter() - t_start
     dur = res.duration_s
     click.echo(f"tracked {res.n_samples} samples ({dur:.1f} s) in {elapsed:.2f} s "
