@@ -288,7 +288,7 @@ def is_up_to_date(job: Job, manifest: dict[str, Any] | None, fingerprint: dict[s
 
 def _row(job: Job, **values: Any) -> dict[str, Any]:
     row = {"recording": job.key, "status": "failed", "error": "", "duration_s": None,
-           "n_samples": None, "run_time_s": None, "rmse_deg": None,
+           "n_samples": None, "run_time_s": None, "magnetometers": None, "rmse_deg": None,
            "angles_csv": str(job.angles_csv), "report": None}
     row.update(values)
     return row
@@ -299,7 +299,8 @@ def run_job(job: Job) -> dict[str, Any]:
 
     Returns its summary row: recording, status ("ok", "skipped" = up to date, "failed"),
     error (one line), duration_s (of the recording), n_samples, run_time_s (s spent in this
-    run), rmse_deg ({angle: deg} where compared), angles_csv, report.
+    run), magnetometers (:func:`magnetometer_status`), rmse_deg ({angle: deg} where
+    compared), angles_csv, report.
     """
     t0 = time.perf_counter()
     try:
@@ -327,7 +328,9 @@ def _process(job: Job) -> dict[str, Any]:
     if not job.force and is_up_to_date(job, manifest, fingerprint):
         assert manifest is not None
         return _row(job, status="skipped", duration_s=manifest.get("duration_s"),
-                    n_samples=manifest.get("n_samples"), rmse_deg=manifest.get("rmse_deg"),
+                    n_samples=manifest.get("n_samples"),
+                    magnetometers=manifest.get("magnetometers"),
+                    rmse_deg=manifest.get("rmse_deg"),
                     report=manifest.get("report"))
     # from here on the old outputs no longer describe a finished result
     with contextlib.suppress(FileNotFoundError):
@@ -351,6 +354,7 @@ def _process(job: Job) -> dict[str, Any]:
         res = track_to_files(stream, cfg, job.angles_csv, command="batch", started=t_start,
                              argv=job.argv, calibration=cal,
                              calibration_source=job.calibration, initial_pose_deg=pose)
+    mags = magnetometer_status(res.sidecar["stats"])
     rmse = report = None
     if job.optical is not None:
         rmse = _compare(job, cfg)
@@ -359,12 +363,22 @@ def _process(job: Job) -> dict[str, Any]:
                 "recording": job.key, "input": identity, "config_sources": list(job.config_files),
                 "optical": job.optical, "optical_valid": job.optical_valid,
                 "outputs": [os.path.relpath(p, job.manifest.parent) for p in job.outputs()],
-                "duration_s": res.duration_s, "n_samples": res.n_samples, "rmse_deg": rmse,
+                "duration_s": res.duration_s, "n_samples": res.n_samples,
+                "magnetometers": mags, "rmse_deg": rmse,
                 "report": report, "run_time_s": time.perf_counter() - t_start,
                 "finished": datetime.now().astimezone().isoformat(timespec="seconds")}
     write_json(job.manifest, manifest)  # last: its presence marks a complete result
     return _row(job, status="ok", duration_s=res.duration_s, n_samples=res.n_samples,
-                rmse_deg=rmse, report=report)
+                magnetometers=mags, rmse_deg=rmse, report=report)
+
+
+def magnetometer_status(stats: dict[str, Any]) -> str:
+    """What the tracking did with the magnetometers, from a sidecar's stats: "used",
+    "disturbed field" (left out: the field survey found it not the same where the arm
+    went) or "not used" (none in the file, or ``use_magnetometer = false``)."""
+    if stats.get("magnetometer_used"):
+        return "used"
+    return "disturbed field" if stats.get("magnetometer_field_inhomogeneous") else "not used"
 
 
 def _compare(job: Job, cfg) -> dict[str, float | None]:
@@ -703,7 +717,7 @@ def clean_stale_temporaries(folder: str | os.PathLike) -> list[Path]:
 
 
 SUMMARY_COLUMNS = ("recording", "status", "error", "duration_s", "n_samples", "run_time_s",
-                   *(f"rmse_{a}" for a in _ANGLES), "angles_csv", "report")
+                   "magnetometers", *(f"rmse_{a}" for a in _ANGLES), "angles_csv", "report")
 
 
 def counts(rows: Iterable[dict[str, Any]]) -> dict[str, int]:
@@ -744,7 +758,7 @@ def write_summary(output_dir: str | os.PathLike, rows: Sequence[dict[str, Any]],
         rmse = r.get("rmse_deg") or {}
         w.writerow([r["recording"], r["status"], r.get("error", ""),
                     _cell(r.get("duration_s"), "{:.3f}"), _cell(r.get("n_samples")),
-                    _cell(r.get("run_time_s"), "{:.3f}"),
+                    _cell(r.get("run_time_s"), "{:.3f}"), _cell(r.get("magnetometers")),
                     *(_cell(rmse.get(a)) for a in _ANGLES),
                     _cell(r.get("angles_csv")),
                     _cell(r.get("report"))])

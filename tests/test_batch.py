@@ -86,6 +86,9 @@ def test_batch_summary_rerun_and_changed_inputs(tmp_path, study):
     assert set(rmse) == set(ANGLE_COLUMNS)
     assert all(0.03 < v < 1.0 for v in rmse.values()), rmse  # deg; measured 0.11-0.17
     assert rows["s01/b.h5"]["rmse_deg"] is None
+    # these files have no magnetometers (tests/test_magnetometer_field.py has the others)
+    assert [rows[k]["magnetometers"] for k in rows] == ["not used", "not used", None,
+                                                        "not used"]
     report = json.loads((out / "s01" / "a.report" / "report.json").read_text())
     assert report["angles"]["elbow_flexion_deg"]["rmse"] == pytest.approx(
         rmse["elbow_flexion_deg"], rel=1e-12)
@@ -106,6 +109,7 @@ def test_batch_summary_rerun_and_changed_inputs(tmp_path, study):
     assert float(table[0]["rmse_elbow_flexion_deg"]) == pytest.approx(
         rmse["elbow_flexion_deg"], rel=1e-5)  # written with 6 significant digits
     assert table[1]["rmse_elbow_flexion_deg"] == "" and table[2]["error"]
+    assert [t["magnetometers"] for t in table] == ["not used", "not used", "", "not used"]
     # cron log: a start line, one time-stamped line per recording, a final line with counts
     lines = r.output.splitlines()
     per = [x for x in lines if re.match(STAMP + r" \[\d/4\] ", x)]
@@ -120,6 +124,7 @@ def test_batch_summary_rerun_and_changed_inputs(tmp_path, study):
                              "s02/broken.h5": "failed", "s02/c.h5": "skipped"}
     assert mtimes(out, "*.*.json") | mtimes(out) == before  # not one output rewritten
     assert summary(out)["recordings"][0]["rmse_deg"] == rmse  # kept from the manifest
+    assert summary(out)["recordings"][0]["magnetometers"] == "not used"  # and this too
 
     os.utime(study / "s02" / "c.h5")  # a new mtime, the same content: still up to date
     r = run(study, "-o", out, "--jobs", "2", "--no-figures", "--progress")  # the bar's form

@@ -148,6 +148,24 @@ def test_track_says_why_the_magnetometers_were_left_out(tmp_path):
     assert stats["magnetometer_disturbed_fraction"] == survey.fractions.tolist()
 
 
+def test_batch_names_the_recordings_whose_magnetometers_were_left_out(tmp_path):
+    """The study summary says per recording what became of its magnetometers: a
+    homogeneous simulated field is used, a disturbed one is left out."""
+    sim, _ = _sim()
+    src = tmp_path / "study"
+    src.mkdir()
+    _disturbed_file(src, sim).rename(src / "disturbed.h5")
+    write_opal(src / "clean.h5", sim.raw_sensors(sternum=False))
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('[calibration]\nself_calibration = "off"\n')
+    r = CliRunner().invoke(main, ["batch", str(src), "-o", str(tmp_path / "out"), "-c",
+                                  str(cfg), "--jobs", "1", "--no-figures"], env=ENV)
+    assert r.exit_code == 0, r.output
+    rows = json.loads((tmp_path / "out" / "batch-summary.json").read_text())["recordings"]
+    assert {x["recording"]: x["magnetometers"] for x in rows} == {
+        "clean.h5": "used", "disturbed.h5": "disturbed field"}
+
+
 def test_the_survey_block_by_block_equals_the_survey_in_memory(tmp_path):
     """track_to_files surveys the file in a first pass over blocks (here of 500 samples):
     the fractions equal the in-memory run's exactly, the angles to the CSV's precision."""
