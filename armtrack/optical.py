@@ -392,6 +392,51 @@ def repair_landmarks(markers: Mapping[str, np.ndarray], reference: Mapping[str, 
     return out, count
 
 
+# the marker cluster that carries each segment frame in rigid_cluster_angles
+SEGMENT_CLUSTER: dict[str, str] = {"thorax": "thorax", "humerus": "upper_arm",
+                                   "forearm": "forearm"}
+
+
+def rigid_cluster_angles(markers: Mapping[str, np.ndarray], reference: Mapping[str, np.ndarray],
+                         clusters: Mapping[str, Sequence[str]], side: str = "right"
+                         ) -> OpticalAngles:
+    """Contract angles as perfectly tracked sensors would give them: every segment frame
+    built from the static landmarks carried rigidly by that segment's marker cluster.
+
+    Where each cluster sits on a sensor (as on the real-arm-dot DOTs), this is what a
+    method that knew each sensor's orientation exactly, aligned on the static trial, would
+    report; its difference from :func:`optical_angles` is how far the landmark frames move
+    against the sensors. markers: name -> (N, 3) mm with the cluster marker names;
+    reference: name -> (3,) mm, the landmarks and cluster markers in a static trial
+    (:func:`static_reference`); clusters: "thorax", "upper_arm" and "forearm" -> their
+    marker names (>= 3 each). The humerus frame uses GHJC, EL and EM carried by the
+    upper-arm cluster; the forearm frame EL, EM, US and RS carried by the forearm cluster.
+    Frames with a cluster marker missing are gaps (NaN angles, ``valid`` False).
+    """
+    frames = {}
+    for seg, cl in SEGMENT_CLUSTER.items():
+        names = list(clusters[cl])
+        if len(set(names)) < 3:
+            raise ValueError(f"cluster {cl!r} needs 3 or more different markers, got {names}")
+        pts = np.stack([np.asarray(markers[k], np.float64) for k in names], axis=1)
+        ok = np.all(np.isfinite(pts), axis=(1, 2))  # frames with the whole cluster
+        R = np.full((pts.shape[0], 3, 3), np.nan)
+        t = np.full((pts.shape[0], 3), np.nan)
+        if ok.any():
+            R[ok], t[ok] = rigid_fit(
+                np.stack([np.asarray(reference[k], np.float64) for k in names]), pts[ok])
+        carried = {lm: np.einsum("nij,j->ni", R, np.asarray(reference[lm], np.float64)) + t
+                   for lm in LANDMARKS}  # (N, 3) each; NaN where the cluster is missing
+        frames[seg] = getattr(segment_frames(carried, side), seg)
+    R_TH = np.swapaxes(frames["thorax"], -1, -2) @ frames["humerus"]
+    R_HF = np.swapaxes(frames["humerus"], -1, -2) @ frames["forearm"]
+    angles, carrying = joint_angles(R_TH, R_HF, side)
+    valid = np.all(np.isfinite(angles), axis=1) & np.isfinite(carrying)
+    angles[~valid] = np.nan
+    carrying[~valid] = np.nan
+    return OpticalAngles(angles, carrying, valid, np.zeros(angles.shape[0], dtype=np.int64))
+
+
 def static_reference(markers: Mapping[str, np.ndarray],
                      max_rms_mm: float = STATIC_MAX_RMS_MM) -> dict[str, np.ndarray]:
     """name -> (3,) mm: each marker's mean position over a static trial (NaN frames skipped).

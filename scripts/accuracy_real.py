@@ -5,6 +5,9 @@ the N-pose) -> `armtrack calibrate` on the N-pose (trial 1), with and without th
 pronation axis from trial 3, or with the carrying angle the N-pose's optical reference shows
 -> `armtrack track` -> `armtrack compare --align --ref-ok`.
 Prints a table of RMSE, r and peak error per angle, and writes out/real/accuracy-real.md.
+Two tables without the filter follow: the angles from the gyroscopes alone
+(:func:`relative_orientation_table`) and from perfectly known sensor orientations, the
+landmarks carried by the marker clusters on the sensors (:func:`rigid_sensor_table`).
 Needs ../shared/real-arm-dot (or REAL=path).
 """
 
@@ -109,19 +112,21 @@ def main() -> int:
               "mountings); the optical reference is the converted one (the C3D chain above "
               "reproduces it within 3e-4 deg on ref_ok rows, see tests/test_optical.py)."]
     lines += relative_orientation_table(conv)
+    lines += rigid_sensor_table(conv)
     (OUT / "accuracy-real.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 
 
 def relative_orientation_table(conv: Path) -> list[str]:
-    """The elbow's three rotations from the gyroscopes alone, against the optical ones.
+    """The five angles (and the carrying angle) from the gyroscopes alone.
 
-    R_HF(t) = R_H,s1 R_s1,s2(t) R_s2,F with the N-pose calibration's mountings and biases:
-    R_s1,s2 starts at the optical R_HF of the trial's first sample and is integrated from
-    both gyros (no accelerometer, no kinematic model). Decomposed as the contract does
-    (Z-X-Y), on ref_ok rows, without clock alignment. It shows what the sensors' relative
-    motion says about elbow flexion, the carrying angle and pronation.
+    R_TH(t) = R_T,s3 R_s3,s1(t) R_s1,H and R_HF(t) = R_H,s1 R_s1,s2(t) R_s2,F with the
+    N-pose calibration's mountings and biases (s1, s2, s3: the upper-arm, forearm and
+    sternum sensors): the relative orientations R_s3,s1 and R_s1,s2 start at the optical
+    pose of the trial's first sample and are integrated from the gyros (no accelerometer, no
+    kinematic model). Decomposed as the contract does (Z-X-Y), on ref_ok rows, without clock
+    alignment. It shows what the sensors' own motion says about each angle.
     """
     import numpy as np
     import pandas as pd
@@ -129,34 +134,86 @@ def relative_orientation_table(conv: Path) -> list[str]:
 
     from armtrack.io.calibfile import read_calibration
     from armtrack.io.opal import read_recording
-    from armtrack.optical import zxy_angles
+    from armtrack.optical import joint_angles
 
     cal = read_calibration(OUT / "plain.calib.json")
-    cols = ("elbow_flexion_deg", "elbow_carrying_deg", "forearm_pronation_deg")
-    out = ["", "## The elbow from the gyroscopes alone", "",
-           "RMSE (bias) in degrees on ref_ok rows of the relative orientation integrated "
-           "from both gyroscopes, started at the optical one (see `relative_orientation_"
+    cols = COLS + ("elbow_carrying_deg",)
+    out = ["", "## The angles from the gyroscopes alone", "",
+           "RMSE (bias) in degrees on ref_ok rows of the relative orientations integrated "
+           "from the gyroscopes, started at the optical ones (see `relative_orientation_"
            "table` in scripts/accuracy_real.py):", "",
-           "| trial | elbow flexion | carrying angle | pronation |", "|---|---|---|---|"]
+           "| trial | " + " | ".join(c[:-4].replace("_", " ") for c in cols) + " |",
+           "|---|" + "---|" * len(cols)]
     for t in (11, 13):
-        rec = read_recording(OUT / f"{t:02d}.h5", "Right Upper Arm", "Right Wrist")
+        rec = read_recording(OUT / f"{t:02d}.h5", "Right Upper Arm", "Right Wrist",
+                             thorax_label="Sternum")
         opt = pd.read_csv(OUT / f"{t:02d}.optical.csv")
         t_ok = pd.read_csv(conv / f"{NAME[t]}.optical.csv")["time_s"].to_numpy()
         ok = np.interp(rec.time_s, t_ok, pd.read_csv(conv / f"{NAME[t]}.optical_extra.csv")
                        ["ref_ok"].to_numpy()) > 0.5
-        M1, M2 = cal.upper_arm.mounting, cal.forearm.mounting  # R_H,s1 and R_F,s2
-        w1 = (rec.upper_arm.gyro - cal.upper_arm.gyro_bias) * rec.dt  # rad, sensor frames
-        w2 = (rec.forearm.gyro - cal.forearm.gyro_bias) * rec.dt
+        # R_T,s3, R_H,s1 and R_F,s2
+        M3, M1, M2 = cal.thorax.mounting, cal.upper_arm.mounting, cal.forearm.mounting
+        # rad per sample, sensor frames; the sternum starts a few samples late (NaN: still)
+        w1, w2, w3 = (np.nan_to_num((s.gyro - c.gyro_bias) * rec.dt) for s, c in (
+            (rec.upper_arm, cal.upper_arm), (rec.forearm, cal.forearm),
+            (rec.thorax, cal.thorax)))
         ref = np.column_stack([np.interp(rec.time_s, opt["time_s"], opt[c]) for c in cols])
-        S = M1.T @ Rotation.from_euler("ZXY", ref[0], degrees=True).as_matrix() @ M2
-        R_HF = np.empty((len(rec), 3, 3))
+        a, b, c, d, e, g = np.deg2rad(ref[0])
+        S31 = M3.T @ Rotation.from_euler("ZXY", [a, -b, c]).as_matrix() @ M1
+        S12 = M1.T @ Rotation.from_euler("ZXY", [d, g, e]).as_matrix() @ M2
+        R_TH, R_HF = np.empty((len(rec), 3, 3)), np.empty((len(rec), 3, 3))
         for k in range(len(rec)):
-            R_HF[k] = M1 @ S @ M2.T
-            S = Rotation.from_rotvec(-w1[k]).as_matrix() @ S \
-                @ Rotation.from_rotvec(w2[k]).as_matrix()
-        e = np.rad2deg(zxy_angles(R_HF))[ok] - ref[ok]
+            R_TH[k], R_HF[k] = M3 @ S31 @ M1.T, M1 @ S12 @ M2.T
+            R1 = Rotation.from_rotvec(w1[k]).as_matrix()
+            S31 = Rotation.from_rotvec(-w3[k]).as_matrix() @ S31 @ R1
+            S12 = R1.T @ S12 @ Rotation.from_rotvec(w2[k]).as_matrix()
+        ang, carrying = joint_angles(R_TH, R_HF)
+        err = np.column_stack([ang, carrying])[ok] - ref[ok]
         out.append(f"| {t} | " + " | ".join(
-            f"{np.sqrt(np.mean(e[:, i] ** 2)):.1f} ({e[:, i].mean():+.1f})" for i in range(3))
+            f"{np.sqrt(np.mean(err[:, i] ** 2)):.1f} ({err[:, i].mean():+.1f})"
+            for i in range(len(cols))) + " |")
+    return out
+
+
+def rigid_sensor_table(conv: Path) -> list[str]:
+    """What perfectly tracked sensors would score: the landmarks carried by the clusters.
+
+    The optical marker clusters sit on the DOT housings (data README), so a cluster moves as
+    its sensor does. Every landmark's N-pose position is carried rigidly by each segment's
+    cluster (Kabsch fit of the cluster's N-pose marker positions to the trial's,
+    :func:`armtrack.optical.rigid_fit`); the thorax, humerus and forearm frames are built
+    from the landmarks their own cluster carries and decomposed as the reference is. That is
+    what a sensor-orientation method (any filter, any pipeline) would report with perfect
+    orientations and the N-pose alignment. Scored against the converted reference on its
+    ref_ok rows (matched by ``omc_frame``, same clock: no alignment).
+    """
+    import numpy as np
+    import pandas as pd
+
+    from armtrack.io.c3d import DEFAULT_CLUSTERS, marker_arrays, read_c3d_markers
+    from armtrack.optical import LANDMARKS, rigid_cluster_angles, static_reference
+
+    def markers(t: int) -> dict[str, np.ndarray]:
+        c3d = read_c3d_markers(REAL / "raw" / "OPTO" / C3D[t])
+        names = list(LANDMARKS) + [m for ms in DEFAULT_CLUSTERS.values() for m in ms]
+        return dict(zip(names, marker_arrays(c3d, names), strict=True))
+
+    static = static_reference(markers(1))  # the N-pose, mm
+    out = ["", "## What perfectly tracked sensors would score", "",
+           "RMSE (bias) in degrees on ref_ok rows of the angles of the N-pose landmarks "
+           "carried rigidly by each segment's marker cluster, which sits on its sensor "
+           "(`armtrack.optical.rigid_cluster_angles`):", "",
+           "| trial | " + " | ".join(c[:-4].replace("_", " ") for c in COLS) + " |",
+           "|---|" + "---|" * 5]
+    for t in (11, 13):
+        ang = rigid_cluster_angles(markers(t), static, DEFAULT_CLUSTERS).angles_deg
+        ref = pd.read_csv(conv / f"{NAME[t]}.optical.csv")
+        extra = pd.read_csv(conv / f"{NAME[t]}.optical_extra.csv")
+        ok = extra["ref_ok"].to_numpy() == 1
+        e = ang[extra["omc_frame"].to_numpy()][ok] - ref[list(COLS)].to_numpy()[ok]
+        e = e[np.all(np.isfinite(e), axis=1)]
+        out.append(f"| {t} | " + " | ".join(
+            f"{np.sqrt(np.mean(e[:, i] ** 2)):.1f} ({e[:, i].mean():+.1f})" for i in range(5))
             + " |")
     return out
 

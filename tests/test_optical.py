@@ -25,6 +25,7 @@ from armtrack.optical import (
     joint_angles,
     optical_angles,
     repair_landmarks,
+    rigid_cluster_angles,
     rigid_fit,
     segment_frames,
     static_reference,
@@ -244,6 +245,67 @@ def test_repair_replaces_only_the_landmarks_that_slipped():
     assert np.isnan(mk["UA2"][8]).all() and mk["EM"][5][0] == truth["EM"][5][0] + 3.0  # inputs
     with pytest.raises(ValueError, match="not a static trial"):
         static_reference({"A": rng.normal(scale=50, size=(100, 3))})
+
+
+CLUSTERS = {"thorax": ("ST1", "ST2", "ST3"), "upper_arm": ("UA1", "UA2", "UA3"),
+            "forearm": ("LA1", "LA2", "LA3")}
+# cluster markers in their segment's frame, mm from the segment's origin (GHJC, elbow centre)
+CLUSTER_LOCAL = {"ST1": (30, -60, 20), "ST2": (35, -90, -25), "ST3": (40, -120, 15),
+                 "UA1": (20, -100, 45), "UA2": (-25, -130, 50), "UA3": (10, -170, 40),
+                 "LA1": (15, -180, 30), "LA2": (-20, -200, 35), "LA3": (5, -230, 25)}
+
+
+def with_clusters(q_deg, carrying_deg, R_lab, p_lab):
+    """right_markers plus the three marker clusters, each rigid with its segment."""
+    mk = right_markers(q_deg, carrying_deg, R_lab, p_lab)
+    q, k = np.radians(q_deg), np.radians(carrying_deg)
+    for name, local in CLUSTER_LOCAL.items():
+        pts = []
+        for i in range(q.shape[0]):
+            H = Rz(q[i, 0]) @ Rx(-q[i, 1]) @ Ry(q[i, 2])
+            F = H @ Rz(q[i, 3]) @ Rx(k[i]) @ Ry(q[i, 4])
+            elbow = GHJC_T + H @ np.array([0.0, -UPPER_ARM, 0.0])
+            v = {"S": np.array(local, float), "U": GHJC_T + H @ np.array(local, float),
+                 "L": elbow + F @ np.array(local, float)}[name[0]]
+            pts.append(p_lab + R_lab @ v)
+        mk[name] = np.array(pts)
+    return mk
+
+
+def test_rigid_cluster_angles_equal_the_landmark_angles_when_the_landmarks_are_rigid():
+    # The forearm hinges about the epicondyle axis only (carrying and pronation held at the
+    # static trial's values), so every landmark is rigid with its segment's cluster between
+    # the static trial and each frame: the carried landmarks are the measured ones.
+    rng = np.random.default_rng(77)
+    n = 60
+    static_q, static_k = np.array([[-14.0, 6.0, 44.0, 9.0, 55.0]]), np.array([-10.0])
+    # a smooth movement (the angles are continuous from frame to frame, as the decomposition
+    # expects), with random amplitudes and phases: flexion to 170, elbow to 150 deg
+    s = np.linspace(0.0, 2.0 * np.pi, n)[:, None]
+    amp, ph = rng.uniform(0.5, 1.0, 4), rng.uniform(0, 2 * np.pi, 4)
+    q = np.column_stack([55 + 115 * amp[0] * np.sin(s[:, 0] + ph[0]),
+                         25 + 50 * amp[1] * np.sin(s[:, 0] + ph[1]),
+                         5 + 80 * amp[2] * np.sin(s[:, 0] + ph[2]),
+                         75 + 75 * amp[3] * np.sin(s[:, 0] + ph[3]), np.full(n, 55.0)])
+    R_lab, p_lab = random_rotation(rng), rng.normal(scale=1000, size=3)
+    static = static_reference(with_clusters(static_q, static_k, R_lab, p_lab))
+    mk = with_clusters(q, np.full(n, -10.0), R_lab, p_lab)
+    res = rigid_cluster_angles(mk, static, CLUSTERS)
+    # 1e-8 deg: a Kabsch fit of 3 markers ~1000 mm from the origin (round-off ~1e-12 mm
+    # over ~50 mm baselines, x 57 deg/rad) and the decomposition (~1e-12 deg)
+    np.testing.assert_allclose(res.angles_deg, q, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(res.carrying_deg, -10.0, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(res.angles_deg, optical_angles(mk).angles_deg, rtol=0, atol=1e-8)
+    # a landmark that slips moves the landmark angles, not the clusters' (which never read
+    # the trial's landmarks); a missing cluster marker is a gap
+    mk["US"][3] += [0.0, 0.0, 20.0]
+    mk["LA2"][5] = np.nan
+    res2 = rigid_cluster_angles(mk, static, CLUSTERS)
+    np.testing.assert_array_equal(res2.angles_deg[3], res.angles_deg[3])
+    assert abs(optical_angles(mk).angles_deg[3, 4] - q[3, 4]) > 1.0
+    assert not res2.valid[5] and np.isnan(res2.angles_deg[5]).all() and res2.valid.sum() == n - 1
+    with pytest.raises(ValueError, match="3 or more different markers"):
+        rigid_cluster_angles(mk, static, {**CLUSTERS, "forearm": ("LA1", "LA1", "LA2")})
 
 
 # --------------------------------------------------------------------------- C3D files
