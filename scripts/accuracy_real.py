@@ -200,7 +200,7 @@ def rigid_sensor_table(conv: Path) -> list[str]:
 
     static = static_reference(markers(1))  # the N-pose, mm
     out = ["", "## What perfectly tracked sensors would score", "",
-           "RMSE (bias) in degrees on ref_ok rows of the angles of the N-pose landmarks "
+           "RMSE (bias, r) in degrees on ref_ok rows of the angles of the N-pose landmarks "
            "carried rigidly by each segment's marker cluster, which sits on its sensor "
            "(`armtrack.optical.rigid_cluster_angles`):", "",
            "| trial | " + " | ".join(c[:-4].replace("_", " ") for c in COLS) + " |",
@@ -210,11 +210,13 @@ def rigid_sensor_table(conv: Path) -> list[str]:
         ref = pd.read_csv(conv / f"{NAME[t]}.optical.csv")
         extra = pd.read_csv(conv / f"{NAME[t]}.optical_extra.csv")
         ok = extra["ref_ok"].to_numpy() == 1
-        e = ang[extra["omc_frame"].to_numpy()][ok] - ref[list(COLS)].to_numpy()[ok]
-        e = e[np.all(np.isfinite(e), axis=1)]
+        a, r = ang[extra["omc_frame"].to_numpy()][ok], ref[list(COLS)].to_numpy()[ok]
+        fin = np.all(np.isfinite(a - r), axis=1)
+        a, r = a[fin], r[fin]
+        e = a - r
         out.append(f"| {t} | " + " | ".join(
-            f"{np.sqrt(np.mean(e[:, i] ** 2)):.1f} ({e[:, i].mean():+.1f})" for i in range(5))
-            + " |")
+            f"{np.sqrt(np.mean(e[:, i] ** 2)):.1f} ({e[:, i].mean():+.1f}, "
+            f"{np.corrcoef(a[:, i], r[:, i])[0, 1]:.3f})" for i in range(5)) + " |")
     return out
 
 
