@@ -47,7 +47,8 @@ DEFAULT_STILL_S = 3.0  # s, still period for offsets when skip_s is 0
 DEFAULT_MAX_LAG_S = 2.0  # s, clock-offset search range (+-)
 MAX_GAP_FRAMES = 6  # optical frames bridged by interpolation (seed paper: "six frames or less")
 MIN_SAMPLES = 10  # fewest scored samples for which an angle's metrics are computed
-R_SPREAD_RATIO = 1.5  # warn about r where the optical SD is below this many RMSEs
+R_SPREAD_RATIO = 1.5  # warn about a low r (< R_LOW) where the optical SD is below this many
+R_LOW = 0.9  # RMSEs: such an r follows from the error's size alone (see compare())
 TIME_EPS_S = 1e-6  # s, tolerance of time comparisons: the CSVs hold time with %.6f
 METRIC_KEYS = ("rmse", "r", "peak", "bias", "mae", "n")
 _COARSE_SAMPLES = 4000  # samples per angle in the clock-offset grid search
@@ -550,7 +551,7 @@ def compare(
         # independent of the angle, with SD = RMSE, gives r = sd / sqrt(sd^2 + rmse^2), below
         # 0.83 whenever sd < R_SPREAD_RATIO * rmse, however the error is distributed in time
         sd_ref = float(np.std(Yf[m, k]))
-        if sd_ref < R_SPREAD_RATIO * metrics[c].rmse:
+        if sd_ref < R_SPREAD_RATIO * metrics[c].rmse and metrics[c].r < R_LOW:
             warnings.append(
                 f"{c}: the optical angle moves little against the error (SD {sd_ref:.1f} "
                 f"deg over the scored samples, RMSE {metrics[c].rmse:.1f} deg), so its r "

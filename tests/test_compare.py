@@ -311,8 +311,9 @@ def test_report_json_schema_is_stable_and_valid_json():
 
 def test_r_warning_where_the_optical_angle_moves_little_against_the_error():
     # Optical: a 30 deg sine on angle 0, a 3 deg sine on angle 1; inertial = optical + the
-    # same white error (SD 3 deg, seeded). Angle 1's SD (2.1 deg) is below 1.5 RMSE, so its
-    # r (~ 2.1 / sqrt(2.1^2 + 3^2) ~ 0.58) is flagged; angle 0's SD (21 deg) is not.
+    # same white error (SD 3 deg, seeded). Angle 1's SD (2.1 deg) is below 1.5 RMSE and its
+    # r (~ 2.1 / sqrt(2.1^2 + 3^2) ~ 0.58) below 0.9, so it is flagged; angle 0's SD (21 deg)
+    # is not.
     rng = np.random.default_rng(5)
     t = np.arange(N_SKIP + N_SCORED) / FS
     opt = np.zeros((t.size, 5))
@@ -320,6 +321,10 @@ def test_r_warning_where_the_optical_angle_moves_little_against_the_error():
     opt[:, 1] = 3.0 * np.sin(W * t)
     opt[:, 2:] = A * np.sin(W * t)[:, None]
     ine = opt + rng.normal(scale=3.0, size=opt.shape)
+    # angle 2: the same small sine read 3 times too large, without noise; its error (RMSE
+    # 4.2 deg) is also beyond its SD, but r is 1: nothing to warn about
+    opt[:, 2] = 3.0 * np.sin(W * t)
+    ine[:, 2] = 3.0 * opt[:, 2]
     res = compare(frame(t, ine), frame(t, opt))
     flagged = [w for w in res.warnings if "moves little against the error" in w]
     assert len(flagged) == 1 and flagged[0].startswith(ANGLE_COLUMNS[1])
@@ -327,6 +332,8 @@ def test_r_warning_where_the_optical_angle_moves_little_against_the_error():
     assert f"RMSE {res.angles[ANGLE_COLUMNS[1]].rmse:.1f} deg" in flagged[0]
     assert "SD 2.1 deg" in flagged[0]
     assert res.angles[ANGLE_COLUMNS[1]].r < 0.83 < res.angles[ANGLE_COLUMNS[0]].r
+    assert res.angles[ANGLE_COLUMNS[2]].rmse > 1.5 * 3.0 / np.sqrt(2)
+    assert res.angles[ANGLE_COLUMNS[2]].r == pytest.approx(1.0, abs=1e-12)
 
 
 def test_error_no_common_angle_columns():
