@@ -22,8 +22,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 REAL = Path(os.environ.get("REAL", ROOT.parent / "shared" / "real-arm-dot"))
 OUT = ROOT / "out" / "real"
-STAMP = {1: "154846", 3: "155153", 11: "155835", 13: "160121"}
-C3D = {1: "1.N_cali.c3d", 11: "11._elbowFlexion.c3d", 13: "13.shoulderFlexion.c3d"}
+STAMP = {1: "154846", 3: "155153", 6: "155427", 11: "155835", 13: "160121"}
+C3D = {1: "1.N_cali.c3d", 3: "3.eProCali.c3d", 6: "6.eFlexCali.c3d",
+       11: "11._elbowFlexion.c3d", 13: "13.shoulderFlexion.c3d"}
 NAME = {1: "01_N_cali", 11: "11_elbowFlexion", 13: "13_shoulderFlexion"}
 # optical start on the imported files' time base, s (docs/real-data.md, "time base")
 START = {1: -0.812337, 11: -0.434833, 13: 1.830998}
@@ -55,7 +56,7 @@ def arm(*args: str) -> None:
 def main() -> int:
     OUT.mkdir(parents=True, exist_ok=True)
     conv = REAL / "converted"
-    for t in (1, 3, 11, 13):
+    for t in (1, 3, 6, 11, 13):
         arm("import", "xsens-dot", *sorted((REAL / "raw" / "IMU").glob(f"*_{STAMP[t]}.csv.gz")),
             "-o", OUT / f"{t:02d}.h5")
     for t in (1, 11, 13):
@@ -113,6 +114,7 @@ def main() -> int:
               "reproduces it within 3e-4 deg on ref_ok rows, see tests/test_optical.py)."]
     lines += relative_orientation_table(conv)
     lines += rigid_sensor_table(conv)
+    lines += calibration_trials_table(conv)
     (OUT / "accuracy-real.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
@@ -175,30 +177,47 @@ def relative_orientation_table(conv: Path) -> list[str]:
     return out
 
 
+def _markers(t: int) -> dict:
+    """Landmarks and cluster markers of trial t's C3D file: name -> (N, 3) mm."""
+    from armtrack.io.c3d import DEFAULT_CLUSTERS, marker_arrays, read_c3d_markers
+    from armtrack.optical import LANDMARKS
+
+    c3d = read_c3d_markers(REAL / "raw" / "OPTO" / C3D[t])
+    names = list(LANDMARKS) + [m for ms in DEFAULT_CLUSTERS.values() for m in ms]
+    return dict(zip(names, marker_arrays(c3d, names), strict=True))
+
+
+def _rigid_cells(t: int, frames, ref, ok) -> str:
+    """Table cells "RMSE (bias, r)" of the perfect-sensor angles of trial t's C3D frames
+    ``frames`` (M,) against ``ref`` (M, 5) deg on the rows ``ok`` (M,) bool."""
+    import numpy as np
+
+    from armtrack.io.c3d import DEFAULT_CLUSTERS
+    from armtrack.optical import rigid_cluster_angles, static_reference
+
+    static = static_reference(_markers(1))  # the N-pose, mm
+    ang = rigid_cluster_angles(_markers(t), static, DEFAULT_CLUSTERS).angles_deg
+    a, r = ang[frames][ok], np.asarray(ref, dtype=float)[ok]
+    fin = np.all(np.isfinite(a - r), axis=1)
+    a, r = a[fin], r[fin]
+    e = a - r
+    return " | ".join(f"{np.sqrt(np.mean(e[:, i] ** 2)):.1f} ({e[:, i].mean():+.1f}, "
+                      f"{np.corrcoef(a[:, i], r[:, i])[0, 1]:.3f})" for i in range(5))
+
+
 def rigid_sensor_table(conv: Path) -> list[str]:
     """What perfectly tracked sensors would score: the landmarks carried by the clusters.
 
     The optical marker clusters sit on the DOT housings (data README), so a cluster moves as
     its sensor does. Every landmark's N-pose position is carried rigidly by each segment's
-    cluster (Kabsch fit of the cluster's N-pose marker positions to the trial's,
-    :func:`armtrack.optical.rigid_fit`); the thorax, humerus and forearm frames are built
-    from the landmarks their own cluster carries and decomposed as the reference is. That is
-    what a sensor-orientation method (any filter, any pipeline) would report with perfect
-    orientations and the N-pose alignment. Scored against the converted reference on its
-    ref_ok rows (matched by ``omc_frame``, same clock: no alignment).
+    cluster (:func:`armtrack.optical.rigid_cluster_angles`); the thorax, humerus and forearm
+    frames are built from the landmarks their own cluster carries and decomposed as the
+    reference is. That is what a sensor-orientation method (any filter, any pipeline) would
+    report with perfect orientations and the N-pose alignment. Scored against the converted
+    reference on its ref_ok rows (matched by ``omc_frame``, same clock: no alignment).
     """
-    import numpy as np
     import pandas as pd
 
-    from armtrack.io.c3d import DEFAULT_CLUSTERS, marker_arrays, read_c3d_markers
-    from armtrack.optical import LANDMARKS, rigid_cluster_angles, static_reference
-
-    def markers(t: int) -> dict[str, np.ndarray]:
-        c3d = read_c3d_markers(REAL / "raw" / "OPTO" / C3D[t])
-        names = list(LANDMARKS) + [m for ms in DEFAULT_CLUSTERS.values() for m in ms]
-        return dict(zip(names, marker_arrays(c3d, names), strict=True))
-
-    static = static_reference(markers(1))  # the N-pose, mm
     out = ["", "## What perfectly tracked sensors would score", "",
            "RMSE (bias, r) in degrees on ref_ok rows of the angles of the N-pose landmarks "
            "carried rigidly by each segment's marker cluster, which sits on its sensor "
@@ -206,17 +225,53 @@ def rigid_sensor_table(conv: Path) -> list[str]:
            "| trial | " + " | ".join(c[:-4].replace("_", " ") for c in COLS) + " |",
            "|---|" + "---|" * 5]
     for t in (11, 13):
-        ang = rigid_cluster_angles(markers(t), static, DEFAULT_CLUSTERS).angles_deg
         ref = pd.read_csv(conv / f"{NAME[t]}.optical.csv")
         extra = pd.read_csv(conv / f"{NAME[t]}.optical_extra.csv")
-        ok = extra["ref_ok"].to_numpy() == 1
-        a, r = ang[extra["omc_frame"].to_numpy()][ok], ref[list(COLS)].to_numpy()[ok]
-        fin = np.all(np.isfinite(a - r), axis=1)
-        a, r = a[fin], r[fin]
-        e = a - r
-        out.append(f"| {t} | " + " | ".join(
-            f"{np.sqrt(np.mean(e[:, i] ** 2)):.1f} ({e[:, i].mean():+.1f}, "
-            f"{np.corrcoef(a[:, i], r[:, i])[0, 1]:.3f})" for i in range(5)) + " |")
+        out.append(f"| {t} | " + _rigid_cells(t, extra["omc_frame"].to_numpy(),
+                                               ref[list(COLS)].to_numpy(),
+                                               extra["ref_ok"].to_numpy() == 1) + " |")
+    return out
+
+
+def calibration_trials_table(conv: Path) -> list[str]:
+    """Trials 3 and 6, the session's calibration movements, tracked like 11 and 13.
+
+    Their optical start is not in the data's README: ``optical --sync-to`` finds it. They
+    have no ref_ok flags, so every frame with landmarks is scored. Trial 3 is the functional
+    calibration's own input (its pronation axis); trial 6 is used by nothing (its elbow axis
+    was refused). Tracked with the best run's settings (functional calibration, sternum
+    sensor, carrying joint, magnetometers as the survey decides), and the perfect-sensor
+    angles for comparison.
+    """
+    import pandas as pd
+
+    out = ["", "## Trials 3 and 6: the calibration movements", "",
+           "RMSE (r) in degrees on every frame (no ref_ok flags), after --align; the optical "
+           "start from `armtrack optical --sync-to`. Trial 3 is the functional calibration's "
+           "input; trial 6 is not used. Perfect sensors: RMSE (bias, r), as above.", "",
+           "| trial | run | " + " | ".join(c[:-4].replace("_", " ") for c in COLS) + " |",
+           "|---|---|" + "---|" * 5]
+    tcfg = OUT / "calibration-trials.toml"
+    tcfg.write_text((conv / f"{NAME[11]}.toml").read_text().replace(
+        "[arm]\n", "[arm]\ncarrying_joint = true\n") + "\n[filter]\nuse_magnetometer = true\n")
+    for t in (3, 6):
+        opt = OUT / f"{t:02d}.optical.csv"
+        arm("optical", REAL / "raw" / "OPTO" / C3D[t], "-o", opt, "--sync-to",
+            OUT / f"{t:02d}.h5", "--repair-from", REAL / "raw" / "OPTO" / C3D[1])
+        for smooth in (False, True):
+            tag = f"{t:02d}.best{'-smoothed' * smooth}"
+            arm("track", OUT / f"{t:02d}.h5", "-c", tcfg, "--calibration",
+                OUT / "functional.calib.json", "--initial-pose-from", opt, "-o",
+                OUT / f"{tag}.angles.csv", "--no-progress", *(["--smooth"] * smooth))
+            arm("compare", OUT / f"{tag}.angles.csv", opt, "--align", "--skip-s", "0",
+                "-o", OUT / f"{tag}.report", "--no-figures")
+            m = json.loads((OUT / f"{tag}.report" / "report.json").read_text())["angles"]
+            out.append(f"| {t} | {'smoothed' if smooth else 'filter'} | " + " | ".join(
+                f"{m[c]['rmse']:.1f} ({m[c]['r']:.3f})" for c in COLS) + " |")
+        ref = pd.read_csv(opt)
+        out.append(f"| {t} | perfect sensors | " + _rigid_cells(
+            t, ref["omc_frame"].to_numpy(), ref[list(COLS)].to_numpy(),
+            ref[list(COLS)].notna().all(axis=1).to_numpy()) + " |")
     return out
 
 
