@@ -11,6 +11,15 @@ contract (and an optical reference) defines them:
 g, the elbow's rotation about the humerus x axis (the carrying angle's change), has no column
 in the contract; :func:`contract_angles` returns it separately. All angles in radians.
 
+Landmark forearm (:class:`ElbowLandmarks`): the ISB forearm frame is built from the
+epicondyles' midpoint E, which sits on the humerus, and the styloids, which sit on the
+forearm (y from the ulnar styloid to E, x normal to the plane of E and both styloids). The
+elbow does not turn about E but about a centre o a centimetre or two away (the capitulum and
+trochlea), so that frame is not rigid with the forearm: it tilts against it as the elbow
+flexes and the forearm pronates. With the landmarks' positions about o (from a static trial
+and a functional centre, :func:`armtrack.optical.elbow_landmarks`), :func:`landmark_forearm`
+rebuilds the reference's forearm frame from the model's humerus and forearm orientations.
+
 Anatomical reporting: where the reference's segment frames are anatomical (landmark) frames
 that differ from the model's by fixed rotations C_H, C_F (R_H,anat = R_H C_H, R_F,anat =
 R_F C_F, e.g. from a static trial with both systems, :func:`anatomical_offsets`), the
@@ -18,6 +27,9 @@ orientations are turned by them (:func:`to_anatomical`) before the decomposition
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -101,6 +113,77 @@ def anatomical_offsets(R_TH: np.ndarray, R_HF: np.ndarray, anatomical_rad: np.nd
     C_H = R_TH.T @ A_TH[0]
     C_F = R_HF.T @ C_H @ A_HF[0]
     return C_H, C_F
+
+
+_MIRROR = np.diag([1.0, 1.0, -1.0])  # sagittal reflection (the optical module's left arm)
+
+
+@dataclass(frozen=True)
+class ElbowLandmarks:
+    """The ISB forearm frame's landmarks about the elbow's rotation centre o, m.
+
+    elbow_centre_H: (3,) the epicondyles' midpoint E in the model's humerus frame H;
+    ulnar_styloid_F, radial_styloid_F: (3,) the styloids in the model's forearm frame F;
+    all three relative to o, the point the humerus and the forearm turn about together.
+    """
+
+    elbow_centre_H: tuple[float, float, float]
+    ulnar_styloid_F: tuple[float, float, float]
+    radial_styloid_F: tuple[float, float, float]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"elbow_centre_H": list(self.elbow_centre_H),
+                "ulnar_styloid_F": list(self.ulnar_styloid_F),
+                "radial_styloid_F": list(self.radial_styloid_F)}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ElbowLandmarks:
+        vec = {k: tuple(float(v) for v in d[k]) for k in
+               ("elbow_centre_H", "ulnar_styloid_F", "radial_styloid_F")}
+        if any(len(v) != 3 or not np.all(np.isfinite(v)) for v in vec.values()):
+            raise ValueError("elbow landmarks must be three finite 3-vectors (m)")
+        return cls(**vec)
+
+
+def landmark_forearm(R_HF: np.ndarray, lm: ElbowLandmarks, side: str) -> np.ndarray:
+    """(N, 3, 3) the reference's forearm frame in H, from the model's R_HF (N, 3, 3).
+
+    E stays where it is in H; the styloids turn with the model's forearm about o. The frame
+    is built from them exactly as :mod:`armtrack.optical` builds it from markers (the left
+    arm on the mirrored points, mirrored back).
+    """
+    R = np.asarray(R_HF, dtype=float).reshape(-1, 3, 3)
+    e = np.asarray(lm.elbow_centre_H, dtype=float)
+    us = R @ np.asarray(lm.ulnar_styloid_F, dtype=float)  # (N, 3) in H, from o
+    rs = R @ np.asarray(lm.radial_styloid_F, dtype=float)
+    if side == "left":
+        e, us, rs = _MIRROR @ e, us @ _MIRROR, rs @ _MIRROR
+    y = e - us
+    x = np.cross(y, rs - us)
+    y /= np.linalg.norm(y, axis=1, keepdims=True)
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    F = np.stack([x, y, np.cross(x, y)], axis=2)
+    return _MIRROR @ F @ _MIRROR if side == "left" else F
+
+
+def landmark_model_pose_deg(lm: ElbowLandmarks, pose_deg: np.ndarray, side: str) -> np.ndarray:
+    """(5,) deg: the model's contract angles whose landmark forearm reads ``pose_deg``.
+
+    The inverse of :func:`landmark_forearm` for a pose given in the reference's frames (e.g.
+    an optical initial pose): the shoulder angles are the same; the model's elbow flexion and
+    pronation are solved for (its carrying angle stays the model's).
+    """
+    target = np.deg2rad(np.asarray(pose_deg, dtype=float))
+
+    def resid(x: np.ndarray) -> np.ndarray:
+        q = np.r_[target[0:3], x]
+        R_TH, R_HF = contract_rotations(q, side)
+        ang, _ = contract_angles(R_TH, landmark_forearm(R_HF, lm, side), side)
+        d = ang[0, 3:5] - target[3:5]
+        return (d + np.pi) % (2 * np.pi) - np.pi
+
+    sol = least_squares(resid, target[3:5], xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    return np.rad2deg(np.r_[target[0:3], sol.x])
 
 
 def rotation_angle_deg(R: np.ndarray) -> float:

@@ -105,6 +105,10 @@ class Calibration:
     # before it existed); it replaces the config's when tracking, so that model and
     # mountings agree
     carrying_angle_deg: float | None = None
+    # the ISB forearm frame's landmarks about the elbow's rotation centre ("landmarks":
+    # armtrack.angles.ElbowLandmarks.to_dict(), plus how they were found; see
+    # with_elbow_landmarks): track then reports the forearm as the reference builds it
+    elbow_landmarks: dict[str, Any] | None = None
 
     def sensor(self, name: str) -> SensorCalibration:
         return getattr(self, name)
@@ -150,6 +154,7 @@ class Calibration:
             "joint_axes": self.joint_axes,
             "anatomical_offsets": self.anatomical,
             "carrying_angle_deg": self.carrying_angle_deg,
+            "elbow_landmarks": self.elbow_landmarks,
         }
 
     @classmethod
@@ -164,6 +169,7 @@ class Calibration:
             self_calibration=d.get("mounting_self_calibration"),
             joint_axes=d.get("joint_axes"), anatomical=d.get("anatomical_offsets"),
             carrying_angle_deg=_carrying(d.get("carrying_angle_deg")),
+            elbow_landmarks=d.get("elbow_landmarks"),
             thorax=(SensorCalibration.from_dict(d["sensors"]["thorax"])
                     if d["sensors"].get("thorax") else None),
         )
@@ -406,3 +412,30 @@ def with_anatomical_offsets(calibration: Calibration, config: Config,
         "reference_pose_deg": [float(v) for v in reference_pose_deg],
         "model_pose_deg": [float(v) for v in calibration.initial_pose_deg],
         "source": source})
+
+
+def with_elbow_landmarks(calibration: Calibration, static_mm: dict[str, np.ndarray],
+                         centre_mm: np.ndarray, side: str, info: dict[str, Any]
+                         ) -> Calibration:
+    """The calibration with the forearm landmarks of its static trial.
+
+    static_mm: landmark role -> (3,) mm, the static trial's landmarks (the trial whose still
+    period the calibration holds); centre_mm: (3,) mm, the elbow's rotation centre there
+    (:func:`armtrack.optical.elbow_centre`); info: what to record with them (sources, fit
+    quality). The landmarks are expressed in the static trial's own ISB humerus and forearm
+    frames, the frames the config's mountings are given in (the model's H and F there).
+    """
+    from .optical import elbow_landmarks, segment_frames
+
+    fr = segment_frames({k: np.asarray(v, float)[None] for k, v in static_mm.items()}, side)
+    H0, F0 = fr.humerus[0], fr.forearm[0]
+    if not (np.all(np.isfinite(H0)) and np.all(np.isfinite(F0))):
+        raise CalibrationError("the static trial's landmarks (GHJC, EL, EM, US, RS) do not "
+                               "give a humerus and a forearm frame; check the markers "
+                               "(--markers)")
+    lm = elbow_landmarks(static_mm, centre_mm, H0, F0)
+    e = 0.5 * (np.asarray(static_mm["EL"], float) + np.asarray(static_mm["EM"], float))
+    return replace(calibration, elbow_landmarks={
+        "landmarks": lm.to_dict(),
+        "centre_from_epicondyles_H_mm": (H0.T @ (np.asarray(centre_mm, float) - e)).tolist(),
+        **info})

@@ -437,6 +437,65 @@ def rigid_cluster_angles(markers: Mapping[str, np.ndarray], reference: Mapping[s
     return OpticalAngles(angles, carrying, valid, np.zeros(angles.shape[0], dtype=np.int64))
 
 
+ELBOW_CENTRE_MIN_SV = 0.05  # smallest singular value of the SCoRE system per frame (mm/mm):
+# below it the movement does not determine the centre in every direction (e.g. one hinge)
+
+
+def elbow_centre(trials: Sequence[tuple[np.ndarray, np.ndarray]], upper_static: np.ndarray,
+                 fore_static: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """The point the upper-arm and forearm clusters turn about together (SCoRE).
+
+    trials: (upper-arm cluster (N, K, 3), forearm cluster (N, L, 3)) marker positions per
+    movement trial, mm, NaN where missing; upper_static (K, 3), fore_static (L, 3): the same
+    markers in the static trial. With each cluster's rigid motion from the static trial,
+    (R_u, t_u) and (R_f, t_f) (:func:`rigid_fit`), the centre o (in the static trial's lab
+    coordinates) solves R_u o + t_u = R_f o + t_f over every frame in the least-squares sense
+    (Ehrig et al. 2006). Elbow flexion alone fixes only the hinge axis; with pronation too
+    (the radius turns about another axis through the same joint) the point is determined.
+
+    Returns (o (3,) mm, RMS residual mm, the smallest singular value of the system per frame,
+    mm/mm: how well the movement determines o; below ELBOW_CENTRE_MIN_SV it does not).
+    """
+    A, b = [], []
+    for up, fo in trials:
+        up, fo = np.asarray(up, np.float64), np.asarray(fo, np.float64)
+        ok = np.all(np.isfinite(up), axis=(1, 2)) & np.all(np.isfinite(fo), axis=(1, 2))
+        if not ok.any():
+            continue
+        Ru, tu = rigid_fit(np.asarray(upper_static, np.float64), up[ok])
+        Rf, tf = rigid_fit(np.asarray(fore_static, np.float64), fo[ok])
+        A.append((Ru - Rf).reshape(-1, 3))
+        b.append((tf - tu).reshape(-1))
+    if not A:
+        raise ValueError("no frame with both clusters complete")
+    A, b = np.concatenate(A), np.concatenate(b)
+    o, *_ = np.linalg.lstsq(A, b, rcond=None)
+    rms = float(np.sqrt(np.mean(((A @ o - b).reshape(-1, 3) ** 2).sum(axis=1))))
+    sv = float(np.linalg.svd(A, compute_uv=False).min() / np.sqrt(A.shape[0] / 3))
+    return o, rms, sv
+
+
+def elbow_landmarks(static: Mapping[str, np.ndarray], centre: np.ndarray, R_H: np.ndarray,
+                    R_F: np.ndarray):
+    """:class:`armtrack.angles.ElbowLandmarks` of a static trial.
+
+    static: landmark role -> (3,) mm in the static trial (EL, EM, US, RS); centre: (3,) mm,
+    the elbow's rotation centre there (:func:`elbow_centre`); R_H, R_F: (3, 3) the model's
+    humerus and forearm frames in the same lab coordinates at that pose (columns = axes).
+    """
+    from .angles import ElbowLandmarks
+
+    o = np.asarray(centre, np.float64)
+    e = 0.5 * (np.asarray(static["EL"], np.float64) + np.asarray(static["EM"], np.float64))
+    to_m = 1e-3
+    return ElbowLandmarks(
+        elbow_centre_H=tuple((R_H.T @ (e - o) * to_m).tolist()),
+        ulnar_styloid_F=tuple((R_F.T @ (np.asarray(static["US"], np.float64) - o)
+                               * to_m).tolist()),
+        radial_styloid_F=tuple((R_F.T @ (np.asarray(static["RS"], np.float64) - o)
+                                * to_m).tolist()))
+
+
 def static_reference(markers: Mapping[str, np.ndarray],
                      max_rms_mm: float = STATIC_MAX_RMS_MM) -> dict[str, np.ndarray]:
     """name -> (3,) mm: each marker's mean position over a static trial (NaN frames skipped).

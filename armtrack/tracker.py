@@ -16,9 +16,12 @@ from typing import Any
 import numpy as np
 
 from .angles import (
+    ElbowLandmarks,
     anatomical_of,
     contract_angles,
     joint_coordinates_for,
+    landmark_forearm,
+    landmark_model_pose_deg,
     model_pose_deg,
     to_anatomical,
 )
@@ -245,10 +248,15 @@ class StreamingTracker:
         self.contract_axes = self.config.arm.contract_axes
         # model -> anatomical frame rotations, None when the angles are the model's own
         self.anatomical = anatomical_of(self.config.arm)
+        # the reference's forearm landmarks (None: the forearm is reported rigid with F)
+        self.landmarks = (ElbowLandmarks.from_dict(calibration.elbow_landmarks["landmarks"])
+                          if calibration.elbow_landmarks else None)
         if initial_pose_deg is not None:
             # a pose given for tracking is read in the reported (anatomical) frames; the
             # calibration's own pose is the model's
             pose = model_pose_deg(self.config.arm, pose)
+            if self.landmarks is not None:
+                pose = landmark_model_pose_deg(self.landmarks, pose, self.config.arm.side)
         q0 = joint_coordinates_for(self.model, np.deg2rad(pose))  # the filter's coordinates
         self.x, self.P = initial_state(self.config, np.rad2deg(q0), calibration.n_samples,
                                        self.model)
@@ -366,15 +374,20 @@ class StreamingTracker:
     def _angles(self, x: np.ndarray, sd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Contract angles (deg) of filter states x (m, n); one-sigma from sd (m, n).
 
-        With oblique joint axes the segment orientations are decomposed as the contract
+        With oblique joint axes, or with the calibration's forearm landmarks (the forearm
+        frame then rebuilt as the reference builds it, :func:`landmark_forearm`), the
+        segment orientations are decomposed as the contract
         defines the angles (see :mod:`armtrack.angles`), after turning them into the
         anatomical frames where ``[arm] anatomical_*`` (or the calibration) give them; the
         one-sigma columns are then those of the joint coordinates (the map is close to the
         identity).
         """
-        if (self.contract_axes and self.anatomical is None) or x.shape[0] == 0:
+        if (self.contract_axes and self.anatomical is None and self.landmarks is None) \
+                or x.shape[0] == 0:
             return np.rad2deg(x[:, 0:5]), np.rad2deg(sd[:, 0:5])
         R_TH, R_HF = self.model.segment_rotations_batch(x[:, 0:self.model.n_joints])
+        if self.landmarks is not None:
+            R_HF = landmark_forearm(R_HF, self.landmarks, self.model.side)
         if self.anatomical is not None:
             R_TH, R_HF = to_anatomical(R_TH, R_HF, *self.anatomical)
         ang, _ = contract_angles(R_TH, R_HF, self.model.side)

@@ -43,7 +43,13 @@ RUNS = (("plain", "plain", False, False, False),
         ("functional + trunk + carrying joint, magnetometers on", "functional",
          True, True, False),
         ("functional + trunk + carrying joint, smoothed, magnetometers on", "functional",
-         True, True, True))
+         True, True, True),
+        # the forearm reported as the reference builds it (the epicondyles on the humerus),
+        # about the elbow centre that trials 3 and 6's marker clusters show
+        ("functional + trunk + carrying joint + landmark forearm, magnetometers on",
+         "landmarks", True, True, False),
+        ("functional + trunk + carrying joint + landmark forearm, smoothed, magnetometers on",
+         "landmarks", True, True, True))
 COLS = ("shoulder_flexion_deg", "shoulder_abduction_deg", "shoulder_rotation_deg",
         "elbow_flexion_deg", "forearm_pronation_deg")
 
@@ -69,6 +75,11 @@ def main() -> int:
         "-o", OUT / "plain.calib.json")
     arm("calibrate", OUT / "01.h5", "-c", cfg, "--initial-pose-from", OUT / "01.optical.csv",
         "--functional", OUT / "03.h5", "-o", OUT / "functional.calib.json")
+    opto = REAL / "raw" / "OPTO"
+    arm("calibrate", OUT / "01.h5", "-c", cfg, "--initial-pose-from", OUT / "01.optical.csv",
+        "--functional", OUT / "03.h5", "--landmarks-from", opto / C3D[1],
+        "--elbow-centre-from", opto / C3D[3], "--elbow-centre-from", opto / C3D[6],
+        "-o", OUT / "landmarks.calib.json")
     # the carrying angle the N-pose's optical reference shows (10.4 deg), contract axes
     arm("calibrate", OUT / "01.h5", "-c", cfg, "--initial-pose-from", OUT / "01.optical.csv",
         "--carrying-from", OUT / "01.optical.csv", "-o", OUT / "carrying.calib.json")
@@ -239,16 +250,18 @@ def calibration_trials_table(conv: Path) -> list[str]:
     Their optical start is not in the data's README: ``optical --sync-to`` finds it. They
     have no ref_ok flags, so every frame with landmarks is scored. Trial 3 is the functional
     calibration's own input (its pronation axis); trial 6 is used by nothing (its elbow axis
-    was refused). Tracked with the best run's settings (functional calibration, sternum
-    sensor, carrying joint, magnetometers as the survey decides), and the perfect-sensor
-    angles for comparison.
+    was refused) except, with trial 3, for the landmark calibration's elbow centre (so both
+    are in-sample there). Tracked with the best run's settings (functional calibration,
+    sternum sensor, carrying joint, magnetometers as the survey decides), with and without
+    the landmark forearm, and the perfect-sensor angles for comparison.
     """
     import pandas as pd
 
     out = ["", "## Trials 3 and 6: the calibration movements", "",
            "RMSE (r) in degrees on every frame (no ref_ok flags), after --align; the optical "
            "start from `armtrack optical --sync-to`. Trial 3 is the functional calibration's "
-           "input; trial 6 is not used. Perfect sensors: RMSE (bias, r), as above.", "",
+           "input, and both trials the landmark calibration's elbow centre (in-sample on "
+           "those rows). Perfect sensors: RMSE (bias, r), as above.", "",
            "| trial | run | " + " | ".join(c[:-4].replace("_", " ") for c in COLS) + " |",
            "|---|---|" + "---|" * 5]
     tcfg = OUT / "calibration-trials.toml"
@@ -258,15 +271,18 @@ def calibration_trials_table(conv: Path) -> list[str]:
         opt = OUT / f"{t:02d}.optical.csv"
         arm("optical", REAL / "raw" / "OPTO" / C3D[t], "-o", opt, "--sync-to",
             OUT / f"{t:02d}.h5", "--repair-from", REAL / "raw" / "OPTO" / C3D[1])
-        for smooth in (False, True):
-            tag = f"{t:02d}.best{'-smoothed' * smooth}"
+        for calib, smooth in (("functional", False), ("functional", True),
+                              ("landmarks", True)):
+            tag = f"{t:02d}.{calib}{'-smoothed' * smooth}"
             arm("track", OUT / f"{t:02d}.h5", "-c", tcfg, "--calibration",
-                OUT / "functional.calib.json", "--initial-pose-from", opt, "-o",
+                OUT / f"{calib}.calib.json", "--initial-pose-from", opt, "-o",
                 OUT / f"{tag}.angles.csv", "--no-progress", *(["--smooth"] * smooth))
             arm("compare", OUT / f"{tag}.angles.csv", opt, "--align", "--skip-s", "0",
                 "-o", OUT / f"{tag}.report", "--no-figures")
             m = json.loads((OUT / f"{tag}.report" / "report.json").read_text())["angles"]
-            out.append(f"| {t} | {'smoothed' if smooth else 'filter'} | " + " | ".join(
+            run = ("landmark forearm, " if calib == "landmarks" else "") + (
+                "smoothed" if smooth else "filter")
+            out.append(f"| {t} | {run} | " + " | ".join(
                 f"{m[c]['rmse']:.1f} ({m[c]['r']:.3f})" for c in COLS) + " |")
         ref = pd.read_csv(opt)
         out.append(f"| {t} | perfect sensors | " + _rigid_cells(

@@ -12,3 +12,11 @@ $A import xsens-dot "$REAL"/raw/IMU/*_20230110_155153.csv.gz -o out/real/03_ePro
 $A calibrate "$REAL/converted/01_N_cali.h5" -c data-samples/real_elbow_flexion.toml \
    --initial-pose-from "$REAL/converted/01_N_cali.optical.csv" \
    --functional out/real/03_eProCali.h5 -o data-samples/real_session.calib.json
+# the same, with the forearm reported as the optical reference builds it: the static trial's
+# landmarks about the elbow centre found from the clusters of trials 3 and 6 (SCoRE)
+$A calibrate "$REAL/converted/01_N_cali.h5" -c data-samples/real_elbow_flexion.toml \
+   --initial-pose-from "$REAL/converted/01_N_cali.optical.csv" \
+   --functional out/real/03_eProCali.h5 --landmarks-from "$REAL/raw/OPTO/1.N_cali.c3d" \
+   --elbow-centre-from "$REAL/raw/OPTO/3.eProCali.c3d" \
+   --elbow-centre-from "$REAL/raw/OPTO/6.eFlexCali.c3d" \
+   -o data-samples/real_session_landmarks.calib.json

@@ -83,3 +83,36 @@ def test_functional_axis_and_carrying_joint_are_what_help():
         scores[name] = out.to_json_dict()["angles"]["forearm_pronation_deg"]["rmse"]
     assert scores["functional"] < 0.6 * scores["plain"]
     assert scores["carrying joint"] < 0.8 * scores["functional"]
+
+
+def test_the_landmark_forearm_on_the_real_sample():
+    """The same sample with data-samples/real_session_landmarks.calib.json: the session
+    calibration plus the N-pose's forearm landmarks about the elbow centre that the marker
+    clusters of the calibration trials 3 and 6 show (scripts/make_real_sample.sh). The
+    forearm is then reported as the optical reference builds it (the epicondyles on the
+    humerus), which takes the elbow error from 4.1 to 2.4 deg and costs pronation 0.5 deg.
+    Tolerances as above: the measured value plus 0.3 deg."""
+    cfg = load_config(f"{STEM}.toml")
+    optical = read_optical_csv(f"{STEM}.optical.csv")
+    t = optical["time_s"].to_numpy()
+    first = t < t[0] + 0.25
+    pose = np.array([optical[c].to_numpy()[first].mean() for c in optical.columns[1:6]])
+    ok = read_flag_csv(f"{STEM}.optical_extra.csv", "ref_ok", t)
+    rec = read_recording(f"{STEM}.h5", cfg.sensors.upper_arm.label, cfg.sensors.forearm.label)
+    rmse = {}
+    for name in ("real_session", "real_session_landmarks"):
+        cal = read_calibration(D / f"{name}.calib.json")
+        res = track_recording(rec, cfg, cal, initial_pose_deg=pose)
+        m = compare(res.to_dataframe(), optical, skip_s=0.0, align=True,
+                    optical_valid=ok).to_json_dict()["angles"]
+        rmse[name] = {k: v["rmse"] for k, v in m.items()}
+    lm, plain = rmse["real_session_landmarks"], rmse["real_session"]
+    assert read_calibration(D / "real_session_landmarks.calib.json").elbow_landmarks
+    # measured: elbow 2.38 (4.08 without), pronation 5.85 (5.35); the shoulder is untouched
+    assert lm["elbow_flexion_deg"] <= 2.7
+    assert plain["elbow_flexion_deg"] - lm["elbow_flexion_deg"] >= 1.4
+    assert lm["forearm_pronation_deg"] <= 6.15
+    for c in ("shoulder_flexion_deg", "shoulder_abduction_deg", "shoulder_rotation_deg"):
+        # 0.1 deg: the shoulder angles are reported as before; only the filter's start
+        # (the initial pose read through the landmarks) differs
+        assert abs(lm[c] - plain[c]) <= 0.1

@@ -8,6 +8,7 @@ import click
 import numpy as np
 
 from .. import __version__
+from ..errors import UsageError
 from .common import (
     add_options,
     config_option,
@@ -50,10 +51,27 @@ from .common import (
               help="Reference of this static trial with an elbow_carrying_deg column (as "
                    "'armtrack optical' writes): sets [arm] carrying_angle_deg to the carrying "
                    "angle it shows over the still period, and stores it in the calibration.")
+@click.option("--landmarks-from", "landmarks_from",
+              type=click.Path(dir_okay=False, path_type=Path), default=None,
+              metavar="STATIC.c3d",
+              help="The static trial's markers (the same trial as RECORDING), with "
+                   "--elbow-centre-from: report the forearm frame as the optical reference "
+                   "builds it, from the humerus-borne epicondyles and the styloids.")
+@click.option("--elbow-centre-from", "elbow_centre_from", multiple=True,
+              type=click.Path(dir_okay=False, path_type=Path), metavar="MOVE.c3d",
+              help="Optical trials of elbow flexion and pronation movements: the elbow's "
+                   "rotation centre from the upper-arm and forearm marker clusters (SCoRE). "
+                   "Repeat for several trials; needs --landmarks-from.")
+@click.option("--markers", "markers_path", type=click.Path(dir_okay=False, path_type=Path),
+              default=None, metavar="CONFIG.toml",
+              help="Marker labels for --landmarks-from and --elbow-centre-from (as for "
+                   "'armtrack optical').")
 def command(recording: Path, config_path: Path | None, output: Path | None,
             initial_pose: str | None, initial_pose_from: Path | None,
             self_calibrate: bool, functional: tuple[Path, ...],
-            anatomical_from: Path | None, carrying_from: Path | None) -> None:
+            anatomical_from: Path | None, carrying_from: Path | None,
+            landmarks_from: Path | None, elbow_centre_from: tuple[Path, ...],
+            markers_path: Path | None) -> None:
     """Estimate gyro biases and mounting tilt from the still period at the start of RECORDING.
 
     The still period is [calibration] duration_s seconds (default 3) in the initial pose.
@@ -65,6 +83,11 @@ def command(recording: Path, config_path: Path | None, output: Path | None,
     from ..io.calibfile import write_calibration
     from ..io.opal import read_recording
 
+    if (landmarks_from is None) != (not elbow_centre_from):
+        raise UsageError("--landmarks-from STATIC.c3d and --elbow-centre-from MOVE.c3d go "
+                         "together (the landmarks are placed about the elbow's centre)")
+    if markers_path is not None and landmarks_from is None:
+        raise UsageError("--markers needs --landmarks-from and --elbow-centre-from")
     cfg = load_config_option(config_path)
     rec = read_recording(recording, cfg.sensors.upper_arm.label, cfg.sensors.forearm.label,
                          thorax_label=cfg.trunk_label)
@@ -124,6 +147,8 @@ def command(recording: Path, config_path: Path | None, output: Path | None,
         click.echo(f"anatomical frames from {anatomical_from.name}: humerus turned "
                    f"{a['humerus_angle_deg']:.1f} deg, forearm {a['forearm_angle_deg']:.1f} deg "
                    f"(reference pose {', '.join(f'{v:.1f}' for v in ref)} deg)")
+    if landmarks_from is not None:
+        cal = _with_landmarks(cal, cfg, landmarks_from, elbow_centre_from, markers_path)
     out = output or default_output(recording, ".calib.json")
     write_calibration(out, cal, extra={"armtrack_version": __version__,
                                        "config_source": cfg.source})
@@ -133,3 +158,50 @@ def command(recording: Path, config_path: Path | None, output: Path | None,
                    f" deg/s, tilt corrected {s.tilt_correction_deg:.2f} deg, "
                    f"|acc| {s.acc_norm:.3f} m/s^2")
     click.echo(f"wrote {out}")
+
+
+def _with_landmarks(cal, cfg, static_path: Path, moves: tuple[Path, ...],
+                    markers_path: Path | None):
+    """The calibration with the static trial's forearm landmarks about the elbow centre."""
+    from ..calibration import with_elbow_landmarks
+    from ..errors import InputError
+    from ..io.c3d import load_marker_config, read_c3d_markers
+    from ..optical import ELBOW_CENTRE_MIN_SV, elbow_centre, static_reference
+
+    mc = load_marker_config(markers_path)
+    static = read_c3d_markers(static_path)
+    labels = {**{role: lab for role, lab in mc.names.items()},
+              **{m: m for seg in ("upper_arm", "forearm") for m in mc.clusters[seg]}}
+    try:
+        ref = static_reference({k: static.marker(lab) for k, lab in labels.items()})
+    except ValueError as exc:
+        raise InputError(f"{exc}; give the static trial (the N-pose) to --landmarks-from",
+                         static_path) from None
+    up, fo = mc.clusters["upper_arm"], mc.clusters["forearm"]
+    trials = []
+    for p in moves:
+        c3d = read_c3d_markers(p)
+        trials.append((np.stack([c3d.marker(m) for m in up], axis=1),
+                       np.stack([c3d.marker(m) for m in fo], axis=1)))
+    try:
+        centre, rms, sv = elbow_centre(trials, np.stack([ref[m] for m in up]),
+                                       np.stack([ref[m] for m in fo]))
+    except ValueError as exc:
+        raise InputError(f"{exc} in the --elbow-centre-from trials", moves[0]) from None
+    names = ", ".join(p.name for p in moves)
+    if not sv >= ELBOW_CENTRE_MIN_SV:
+        raise InputError(
+            f"the movement does not determine the elbow's centre (smallest singular value "
+            f"{sv:.3f}, below {ELBOW_CENTRE_MIN_SV}): record elbow flexion and pronation "
+            "movements, or add another trial", names)
+    cal = with_elbow_landmarks(cal, {k: ref[k] for k in ("IJ", "C7", "PX", "T8", "EL", "EM",
+                                                         "US", "RS", "GHJC")},
+                               centre, cfg.arm.side, {"static": str(static_path),
+                                        "centre_from": [str(p) for p in moves],
+                                        "centre_residual_mm": rms,
+                                        "centre_singular_value": sv})
+    d = cal.elbow_landmarks["centre_from_epicondyles_H_mm"]
+    click.echo(f"elbow centre from {names}: {np.linalg.norm(d):.1f} mm from the epicondyles' "
+               f"midpoint ({', '.join(f'{v:+.1f}' for v in d)} mm in H; residual {rms:.1f} mm"
+               f", singular value {sv:.2f}); the forearm is reported in the landmark frame")
+    return cal
