@@ -25,6 +25,7 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from armtrack.angles import ElbowLandmarks  # noqa: E402
 from armtrack.calibration import calibrate  # noqa: E402
 from armtrack.config import default_config  # noqa: E402
 from armtrack.io.opal import RawSensor, open_recording, read_recording, write_opal  # noqa: E402
@@ -145,6 +146,19 @@ def main() -> int:
     t_j = time.perf_counter() - t0
     print(f"  track, carrying joint {t_j:6.2f} s  {t_j / n * 1e6:6.1f} us/sample  "
           f"{n / FS / t_j:6.0f}x real time  ({t_j / t_trk:.2f}x the filter)")
+    # the landmark forearm: only the reporting changes (a frame built per sample); both runs
+    # with the same given calibration
+    given = calibrate(rec, cfg)
+    lm = dataclasses.replace(given, elbow_landmarks={"landmarks": ElbowLandmarks(
+        (-0.007, 0.014, -0.0095), (0.003, -0.241, -0.007), (0.003, -0.238, 0.048)).to_dict()})
+    t0 = time.perf_counter()
+    track_recording(rec, cfg, given)
+    t_g = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    track_recording(rec, cfg, lm)
+    t_l = time.perf_counter() - t0
+    print(f"  track, landmark forearm {t_l:5.2f} s  {t_l / n * 1e6:6.1f} us/sample  "
+          f"({t_l / t_g:.2f}x the same run without it)")
     t0 = time.perf_counter()
     res = track_recording(rec, auto)
     t_a = time.perf_counter() - t0
