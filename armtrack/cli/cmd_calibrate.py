@@ -170,8 +170,8 @@ def _with_landmarks(cal, cfg, static_path: Path, moves: tuple[Path, ...],
 
     mc = load_marker_config(markers_path)
     static = read_c3d_markers(static_path)
-    labels = {**{role: lab for role, lab in mc.names.items()},
-              **{m: m for seg in ("upper_arm", "forearm") for m in mc.clusters[seg]}}
+    # landmark roles -> their labels, and the two arm clusters' markers
+    labels = {**mc.names, **{m: m for seg in ("upper_arm", "forearm") for m in mc.clusters[seg]}}
     try:
         ref = static_reference({k: static.marker(lab) for k, lab in labels.items()})
     except ValueError as exc:
@@ -194,12 +194,9 @@ def _with_landmarks(cal, cfg, static_path: Path, moves: tuple[Path, ...],
             f"the movement does not determine the elbow's centre (smallest singular value "
             f"{sv:.3f}, below {ELBOW_CENTRE_MIN_SV}): record elbow flexion and pronation "
             "movements, or add another trial", names)
-    cal = with_elbow_landmarks(cal, {k: ref[k] for k in ("IJ", "C7", "PX", "T8", "EL", "EM",
-                                                         "US", "RS", "GHJC")},
-                               centre, cfg.arm.side, {"static": str(static_path),
-                                        "centre_from": [str(p) for p in moves],
-                                        "centre_residual_mm": rms,
-                                        "centre_singular_value": sv})
+    info = {"static": str(static_path), "centre_from": [str(p) for p in moves],
+            "centre_residual_mm": rms, "centre_singular_value": sv}
+    cal = with_elbow_landmarks(cal, {k: ref[k] for k in mc.names}, centre, cfg.arm.side, info)
     d = cal.elbow_landmarks["centre_from_epicondyles_H_mm"]
     click.echo(f"elbow centre from {names}: {np.linalg.norm(d):.1f} mm from the epicondyles' "
                f"midpoint ({', '.join(f'{v:+.1f}' for v in d)} mm in H; residual {rms:.1f} mm"
