@@ -171,7 +171,8 @@ def landmark_model_pose_deg(lm: ElbowLandmarks, pose_deg: np.ndarray, side: str)
 
     The inverse of :func:`landmark_forearm` for a pose given in the reference's frames (e.g.
     an optical initial pose): the shoulder angles are the same; the model's elbow flexion and
-    pronation are solved for (its carrying angle stays the model's).
+    pronation are solved for, with the model's carrying angle taken as zero (where a
+    carrying joint starts; a configured fixed carrying angle is not accounted for here).
     """
     target = np.deg2rad(np.asarray(pose_deg, dtype=float))
 
