@@ -169,10 +169,23 @@ class Calibration:
             self_calibration=d.get("mounting_self_calibration"),
             joint_axes=d.get("joint_axes"), anatomical=d.get("anatomical_offsets"),
             carrying_angle_deg=_carrying(d.get("carrying_angle_deg")),
-            elbow_landmarks=d.get("elbow_landmarks"),
+            elbow_landmarks=_elbow_landmarks(d.get("elbow_landmarks")),
             thorax=(SensorCalibration.from_dict(d["sensors"]["thorax"])
                     if d["sensors"].get("thorax") else None),
         )
+
+
+def _elbow_landmarks(v: Any) -> dict[str, Any] | None:
+    """The calibration file's elbow landmarks, checked (KeyError/ValueError when malformed,
+    which read_calibration turns into an InputError naming the file)."""
+    if v is None:
+        return None
+    from .angles import ElbowLandmarks
+
+    if not isinstance(v, dict):
+        raise ValueError("elbow_landmarks must be an object")
+    ElbowLandmarks.from_dict(v["landmarks"])
+    return v
 
 
 def _carrying(v: Any) -> float | None:

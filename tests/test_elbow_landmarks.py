@@ -206,3 +206,13 @@ def test_calibrate_with_landmarks_on_the_real_session(tmp_path):
                               opto / "6.eFlexCali.c3d", "-o", tmp_path / "x.json"))
     assert "not a static trial" in line and "3.eProCali.c3d" in line
     assert not (tmp_path / "x.json").exists()
+    # a calibration file whose landmarks are malformed is refused when tracking, naming it
+    for bad in ({"landmarks": {**d["landmarks"], "elbow_centre_H": [0.0, 0.0]}}, {"x": 1}):
+        doc = json.loads(out.read_text())
+        doc["elbow_landmarks"] = bad
+        badf = tmp_path / "bad.calib.json"
+        badf.write_text(json.dumps(doc))
+        line = one_error_line(run("track", conv / "11_elbowFlexion.h5", "-c", cfg,
+                                  "--calibration", badf, "-o", tmp_path / "a.csv"))
+        assert "bad.calib.json" in line and "malformed" in line
+        assert not (tmp_path / "a.csv").exists()
