@@ -198,16 +198,56 @@ def _markers(t: int) -> dict:
     return dict(zip(names, marker_arrays(c3d, names), strict=True))
 
 
-def _rigid_cells(t: int, frames, ref, ok) -> str:
+def _landmark_sensor_angles(t: int, static: dict):
+    """(N, 5) deg: perfect sensors with the landmark forearm, as track reports it with the
+    landmark calibration. The thorax and the humerus (GHJC, EL, EM) are carried by their
+    clusters; the styloids by the wrist cluster's rotation about the elbow centre, which the
+    upper-arm cluster carries (the centre from trials 3 and 6's clusters, as `calibrate
+    --elbow-centre-from` finds it). Orientations and that one shared point, nothing else:
+    what a sensor method with exact orientations and the model's elbow would report."""
+    import numpy as np
+
+    from armtrack.io.c3d import DEFAULT_CLUSTERS
+    from armtrack.optical import elbow_centre, joint_angles, rigid_fit, segment_frames
+
+    up, fo, th = (DEFAULT_CLUSTERS[k] for k in ("upper_arm", "forearm", "thorax"))
+    stat = {k: np.stack([static[m] for m in v]) for k, v in
+            (("up", up), ("fo", fo), ("th", th))}
+    moves = [_markers(m) for m in (3, 6)]
+    o, _, _ = elbow_centre([(np.stack([mk[m] for m in up], 1), np.stack([mk[m] for m in fo], 1))
+                            for mk in moves], stat["up"], stat["fo"])
+    mk = _markers(t)
+
+    def pose(names, ref):
+        P = np.stack([mk[m] for m in names], 1)
+        ok = np.all(np.isfinite(P), axis=(1, 2))
+        R, d = np.full((len(P), 3, 3), np.nan), np.full((len(P), 3), np.nan)
+        R[ok], d[ok] = rigid_fit(ref, P[ok])
+        return R, d
+
+    (Rt, dt), (Ru, du), (Rf, _) = pose(th, stat["th"]), pose(up, stat["up"]), pose(fo, stat["fo"])
+    by = lambda R, d, k: np.einsum("nij,j->ni", R, static[k]) + d  # noqa: E731
+    o_t = np.einsum("nij,j->ni", Ru, o) + du  # the centre, carried by the upper arm
+    pts = {k: by(Rt, dt, k) for k in ("IJ", "C7", "PX", "T8")}
+    pts.update({k: by(Ru, du, k) for k in ("GHJC", "EL", "EM")})
+    pts.update({k: np.einsum("nij,j->ni", Rf, static[k] - o) + o_t for k in ("US", "RS")})
+    fr = segment_frames(pts)
+    return joint_angles(np.swapaxes(fr.thorax, 1, 2) @ fr.humerus,
+                        np.swapaxes(fr.humerus, 1, 2) @ fr.forearm)[0]
+
+
+def _rigid_cells(t: int, frames, ref, ok, landmark: bool = False) -> str:
     """Table cells "RMSE (bias, r)" of the perfect-sensor angles of trial t's C3D frames
-    ``frames`` (M,) against ``ref`` (M, 5) deg on the rows ``ok`` (M,) bool."""
+    ``frames`` (M,) against ``ref`` (M, 5) deg on the rows ``ok`` (M,) bool; landmark: with
+    the landmark forearm (:func:`_landmark_sensor_angles`)."""
     import numpy as np
 
     from armtrack.io.c3d import DEFAULT_CLUSTERS
     from armtrack.optical import rigid_cluster_angles, static_reference
 
     static = static_reference(_markers(1))  # the N-pose, mm
-    ang = rigid_cluster_angles(_markers(t), static, DEFAULT_CLUSTERS).angles_deg
+    ang = (_landmark_sensor_angles(t, static) if landmark else
+           rigid_cluster_angles(_markers(t), static, DEFAULT_CLUSTERS).angles_deg)
     a, r = ang[frames][ok], np.asarray(ref, dtype=float)[ok]
     fin = np.all(np.isfinite(a - r), axis=1)
     a, r = a[fin], r[fin]
@@ -238,9 +278,10 @@ def rigid_sensor_table(conv: Path) -> list[str]:
     for t in (11, 13):
         ref = pd.read_csv(conv / f"{NAME[t]}.optical.csv")
         extra = pd.read_csv(conv / f"{NAME[t]}.optical_extra.csv")
-        out.append(f"| {t} | " + _rigid_cells(t, extra["omc_frame"].to_numpy(),
-                                               ref[list(COLS)].to_numpy(),
-                                               extra["ref_ok"].to_numpy() == 1) + " |")
+        for landmark in (False, True):
+            out.append(f"| {t}{', landmark forearm' * landmark} | " + _rigid_cells(
+                t, extra["omc_frame"].to_numpy(), ref[list(COLS)].to_numpy(),
+                extra["ref_ok"].to_numpy() == 1, landmark) + " |")
     return out
 
 
@@ -285,9 +326,12 @@ def calibration_trials_table(conv: Path) -> list[str]:
             out.append(f"| {t} | {run} | " + " | ".join(
                 f"{m[c]['rmse']:.1f} ({m[c]['r']:.3f})" for c in COLS) + " |")
         ref = pd.read_csv(opt)
-        out.append(f"| {t} | perfect sensors | " + _rigid_cells(
-            t, ref["omc_frame"].to_numpy(), ref[list(COLS)].to_numpy(),
-            ref[list(COLS)].notna().all(axis=1).to_numpy()) + " |")
+        for landmark in (False, True):
+            out.append(f"| {t} | perfect sensors{', landmark forearm' * landmark} | "
+                       + _rigid_cells(t, ref["omc_frame"].to_numpy(),
+                                      ref[list(COLS)].to_numpy(),
+                                      ref[list(COLS)].notna().all(axis=1).to_numpy(),
+                                      landmark) + " |")
     return out
 
 
