@@ -323,6 +323,22 @@ def rigid_fit(ref: np.ndarray, pts: np.ndarray,
     return R, t
 
 
+def cluster_motion(ref: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rigid motion of a marker cluster from its reference positions, per frame.
+
+    ref: (K, 3) the markers' reference positions (e.g. a static trial's); points: (N, K, 3)
+    measured, NaN where missing. Returns (R (N, 3, 3), t (N, 3)) with R ref_k + t ~ points_k
+    (:func:`rigid_fit`), NaN on frames where any marker of the cluster is missing.
+    """
+    P = np.asarray(points, dtype=np.float64)
+    ok = np.all(np.isfinite(P), axis=(1, 2))
+    R = np.full((P.shape[0], 3, 3), np.nan)
+    t = np.full((P.shape[0], 3), np.nan)
+    if ok.any():
+        R[ok], t[ok] = rigid_fit(np.asarray(ref, dtype=np.float64), P[ok])
+    return R, t
+
+
 def repair_landmarks(markers: Mapping[str, np.ndarray], reference: Mapping[str, np.ndarray],
                      clusters: Mapping[str, Sequence[str]],
                      threshold_mm: float = REPAIR_THRESHOLD_MM,
@@ -418,13 +434,8 @@ def rigid_cluster_angles(markers: Mapping[str, np.ndarray], reference: Mapping[s
         names = list(clusters[cl])
         if len(set(names)) < 3:
             raise ValueError(f"cluster {cl!r} needs 3 or more different markers, got {names}")
-        pts = np.stack([np.asarray(markers[k], np.float64) for k in names], axis=1)
-        ok = np.all(np.isfinite(pts), axis=(1, 2))  # frames with the whole cluster
-        R = np.full((pts.shape[0], 3, 3), np.nan)
-        t = np.full((pts.shape[0], 3), np.nan)
-        if ok.any():
-            R[ok], t[ok] = rigid_fit(
-                np.stack([np.asarray(reference[k], np.float64) for k in names]), pts[ok])
+        R, t = cluster_motion(np.stack([np.asarray(reference[k], np.float64) for k in names]),
+                              np.stack([np.asarray(markers[k], np.float64) for k in names], 1))
         carried = {lm: np.einsum("nij,j->ni", R, np.asarray(reference[lm], np.float64)) + t
                    for lm in LANDMARKS}  # (N, 3) each; NaN where the cluster is missing
         frames[seg] = getattr(segment_frames(carried, side), seg)
@@ -458,14 +469,13 @@ def elbow_centre(trials: Sequence[tuple[np.ndarray, np.ndarray]], upper_static: 
     """
     A, b = [], []
     for up, fo in trials:
-        up, fo = np.asarray(up, np.float64), np.asarray(fo, np.float64)
-        ok = np.all(np.isfinite(up), axis=(1, 2)) & np.all(np.isfinite(fo), axis=(1, 2))
+        Ru, tu = cluster_motion(upper_static, up)
+        Rf, tf = cluster_motion(fore_static, fo)
+        ok = np.isfinite(tu[:, 0]) & np.isfinite(tf[:, 0])
         if not ok.any():
             continue
-        Ru, tu = rigid_fit(np.asarray(upper_static, np.float64), up[ok])
-        Rf, tf = rigid_fit(np.asarray(fore_static, np.float64), fo[ok])
-        A.append((Ru - Rf).reshape(-1, 3))
-        b.append((tf - tu).reshape(-1))
+        A.append((Ru[ok] - Rf[ok]).reshape(-1, 3))
+        b.append((tf[ok] - tu[ok]).reshape(-1))
     if not A:
         raise ValueError("no frame with both clusters complete")
     A, b = np.concatenate(A), np.concatenate(b)

@@ -43,16 +43,14 @@ def cluster_angular_speed(points: np.ndarray, rate: float) -> np.ndarray:
     frame k-1 to frame k+1 (Kabsch fits to the first complete frame), times rate / 2; the
     first and last frames, and the frames either side of a missing one, are NaN.
     """
-    from .optical import rigid_fit
+    from .optical import cluster_motion
 
     P = np.asarray(points, dtype=np.float64)
-    n = P.shape[0]
     ok = np.all(np.isfinite(P), axis=(1, 2))
-    out = np.full(n, np.nan)
+    out = np.full(P.shape[0], np.nan)
     if ok.sum() < 3:
         return out
-    R = np.full((n, 3, 3), np.nan)
-    R[ok] = rigid_fit(P[np.flatnonzero(ok)[0]], P[ok])[0]
+    R, _ = cluster_motion(P[np.flatnonzero(ok)[0]], P)
     rel = np.einsum("nji,njk->nik", R[:-2], R[2:])  # R_{k-1}^T R_{k+1}
     cos = (np.trace(rel, axis1=1, axis2=2) - 1.0) / 2.0
     out[1:-1] = np.arccos(np.clip(cos, -1.0, 1.0)) * rate / 2.0

@@ -13,6 +13,7 @@ Needs ../shared/real-arm-dot (or REAL=path).
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import subprocess
@@ -188,8 +189,10 @@ def relative_orientation_table(conv: Path) -> list[str]:
     return out
 
 
+@functools.cache
 def _markers(t: int) -> dict:
-    """Landmarks and cluster markers of trial t's C3D file: name -> (N, 3) mm."""
+    """Landmarks and cluster markers of trial t's C3D file: name -> (N, 3) mm (read once;
+    the callers do not modify the arrays)."""
     from armtrack.io.c3d import DEFAULT_CLUSTERS, marker_arrays, read_c3d_markers
     from armtrack.optical import LANDMARKS
 
@@ -208,7 +211,7 @@ def _landmark_sensor_angles(t: int, static: dict):
     import numpy as np
 
     from armtrack.io.c3d import DEFAULT_CLUSTERS
-    from armtrack.optical import elbow_centre, joint_angles, rigid_fit, segment_frames
+    from armtrack.optical import cluster_motion, elbow_centre, joint_angles, segment_frames
 
     up, fo, th = (DEFAULT_CLUSTERS[k] for k in ("upper_arm", "forearm", "thorax"))
     stat = {k: np.stack([static[m] for m in v]) for k, v in
@@ -219,11 +222,7 @@ def _landmark_sensor_angles(t: int, static: dict):
     mk = _markers(t)
 
     def pose(names, ref):
-        P = np.stack([mk[m] for m in names], 1)
-        ok = np.all(np.isfinite(P), axis=(1, 2))
-        R, d = np.full((len(P), 3, 3), np.nan), np.full((len(P), 3), np.nan)
-        R[ok], d[ok] = rigid_fit(ref, P[ok])
-        return R, d
+        return cluster_motion(ref, np.stack([mk[m] for m in names], 1))
 
     (Rt, dt), (Ru, du), (Rf, _) = pose(th, stat["th"]), pose(up, stat["up"]), pose(fo, stat["fo"])
     by = lambda R, d, k: np.einsum("nij,j->ni", R, static[k]) + d  # noqa: E731

@@ -164,40 +164,15 @@ def _with_landmarks(cal, cfg, static_path: Path, moves: tuple[Path, ...],
                     markers_path: Path | None):
     """The calibration with the static trial's forearm landmarks about the elbow centre."""
     from ..calibration import with_elbow_landmarks
-    from ..errors import InputError
-    from ..io.c3d import load_marker_config, read_c3d_markers
-    from ..optical import ELBOW_CENTRE_MIN_SV, elbow_centre, static_reference
+    from ..io.c3d import elbow_centre_from_c3d, load_marker_config
 
-    mc = load_marker_config(markers_path)
-    static = read_c3d_markers(static_path)
-    # landmark roles -> their labels, and the two arm clusters' markers
-    labels = {**mc.names, **{m: m for seg in ("upper_arm", "forearm") for m in mc.clusters[seg]}}
-    try:
-        ref = static_reference({k: static.marker(lab) for k, lab in labels.items()})
-    except ValueError as exc:
-        raise InputError(f"{exc}; give the static trial (the N-pose) to --landmarks-from",
-                         static_path) from None
-    up, fo = mc.clusters["upper_arm"], mc.clusters["forearm"]
-    trials = []
-    for p in moves:
-        c3d = read_c3d_markers(p)
-        trials.append((np.stack([c3d.marker(m) for m in up], axis=1),
-                       np.stack([c3d.marker(m) for m in fo], axis=1)))
-    try:
-        centre, rms, sv = elbow_centre(trials, np.stack([ref[m] for m in up]),
-                                       np.stack([ref[m] for m in fo]))
-    except ValueError as exc:
-        raise InputError(f"{exc} in the --elbow-centre-from trials", moves[0]) from None
-    names = ", ".join(p.name for p in moves)
-    if not sv >= ELBOW_CENTRE_MIN_SV:
-        raise InputError(
-            f"the movement does not determine the elbow's centre (smallest singular value "
-            f"{sv:.3f}, below {ELBOW_CENTRE_MIN_SV}): record elbow flexion and pronation "
-            "movements, or add another trial", names)
+    static, centre, rms, sv = elbow_centre_from_c3d(static_path, moves,
+                                                    load_marker_config(markers_path))
     info = {"static": str(static_path), "centre_from": [str(p) for p in moves],
             "centre_residual_mm": rms, "centre_singular_value": sv}
-    cal = with_elbow_landmarks(cal, {k: ref[k] for k in mc.names}, centre, cfg.arm.side, info)
+    cal = with_elbow_landmarks(cal, static, centre, cfg.arm.side, info)
     d = cal.elbow_landmarks["centre_from_epicondyles_H_mm"]
+    names = ", ".join(p.name for p in moves)
     click.echo(f"elbow centre from {names}: {np.linalg.norm(d):.1f} mm from the epicondyles' "
                f"midpoint ({', '.join(f'{v:+.1f}' for v in d)} mm in H; residual {rms:.1f} mm"
                f", singular value {sv:.2f}); the forearm is reported in the landmark frame")

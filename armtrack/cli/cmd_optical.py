@@ -90,20 +90,17 @@ def _synced_start(c3d_path: Path, markers, rec_path: Path, config_path: Path | N
     """--start-s from the clusters' and the gyroscopes' angular speed (armtrack.sync)."""
     from ..config import default_config
     from ..errors import InputError
-    from ..io.c3d import read_c3d_markers
+    from ..io.c3d import arm_cluster_speed
     from ..io.configfile import load_config
     from ..io.opal import read_recording
-    from ..sync import MIN_SYNC_R, cluster_angular_speed, estimate_start_s
+    from ..sync import MIN_SYNC_R, estimate_start_s
 
     conf = load_config(config_path) if config_path is not None else default_config(side)
     rec = read_recording(rec_path, conf.sensors.upper_arm.label, conf.sensors.forearm.label)
-    c3d = read_c3d_markers(c3d_path)
-    opt = sum(cluster_angular_speed(np.stack([c3d.marker(m) for m in markers.clusters[seg]],
-                                             axis=1), c3d.rate)
-              for seg in ("upper_arm", "forearm"))
+    opt, rate = arm_cluster_speed(c3d_path, markers)
     imu = np.linalg.norm(rec.upper_arm.gyro, axis=1) + np.linalg.norm(rec.forearm.gyro, axis=1)
     try:
-        est = estimate_start_s(opt, c3d.rate, rec.time_s, imu)
+        est = estimate_start_s(opt, rate, rec.time_s, imu)
     except ValueError as exc:
         raise InputError(f"cannot line it up with {rec_path}: {exc}; is it the same trial?",
                          c3d_path) from None

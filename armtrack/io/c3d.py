@@ -202,7 +202,7 @@ def marker_arrays(c3d: C3DMarkers, labels: Sequence[str]) -> list[np.ndarray]:
 # Default marker labels per landmark role: the names in the real-arm-dot C3D files.
 DEFAULT_MARKER_NAMES: dict[str, str] = {role: role for role in (
     "IJ", "C7", "PX", "T8", "GHJC", "EL", "EM", "US", "RS")}
-# Default cluster markers per segment (only used by landmark repair).
+# Default cluster markers per segment (landmark repair, the elbow centre, --sync-to).
 DEFAULT_CLUSTERS: dict[str, tuple[str, ...]] = {
     "thorax": ("ST1", "ST2", "ST3"),
     "upper_arm": ("UA1", "UA2", "UA3"),
@@ -323,3 +323,59 @@ def optical_from_c3d(path: str | os.PathLike, *, side: str = "right",
     angles = optical_angles(markers, side, continuous=continuous, repaired=repaired)
     frames = np.arange(c3d.n_frames, dtype=np.int64)
     return OpticalResult(frames / c3d.rate + float(start_s), frames, angles, c3d.rate)
+
+
+def arm_cluster_speed(path: str | os.PathLike, config: MarkerConfig | None = None
+                      ) -> tuple[np.ndarray, float]:
+    """(N,) rad/s the upper-arm and forearm clusters' angular speeds summed, and the frame
+    rate: what ``armtrack optical --sync-to`` lines up with the gyroscopes."""
+    from ..sync import cluster_angular_speed
+
+    cfg = config or default_marker_config()
+    c3d = read_c3d_markers(path)
+    speed = sum(cluster_angular_speed(np.stack(marker_arrays(c3d, cfg.clusters[seg]), axis=1),
+                                      c3d.rate) for seg in ("upper_arm", "forearm"))
+    return speed, c3d.rate
+
+
+def elbow_centre_from_c3d(static_path: str | os.PathLike,
+                          moves: Sequence[str | os.PathLike],
+                          config: MarkerConfig | None = None
+                          ) -> tuple[dict[str, np.ndarray], np.ndarray, float, float]:
+    """A static trial's landmarks and the elbow centre that movement trials' clusters show.
+
+    Returns (landmark role -> (3,) mm mean position in the static trial, the centre (3,) mm
+    in the static trial's coordinates, its RMS residual mm, the smallest singular value of
+    the fit; see :func:`armtrack.optical.elbow_centre`). InputError naming the file for a
+    static trial that moves, movement trials without a complete frame of both clusters, or
+    a movement that does not determine the centre.
+    """
+    from ..optical import ELBOW_CENTRE_MIN_SV, elbow_centre, static_reference
+
+    cfg = config or default_marker_config()
+    static = read_c3d_markers(static_path)
+    up, fo = cfg.clusters["upper_arm"], cfg.clusters["forearm"]
+    # landmark roles -> their labels, and the two arm clusters' markers
+    labels = {**cfg.names, **{m: m for m in (*up, *fo)}}
+    try:
+        ref = static_reference({k: static.marker(lab) for k, lab in labels.items()})
+    except ValueError as exc:
+        raise InputError(f"{exc}; give the static trial (the N-pose) to --landmarks-from",
+                         static_path) from None
+    trials = []
+    for p in moves:
+        c3d = read_c3d_markers(p)
+        trials.append((np.stack(marker_arrays(c3d, up), axis=1),
+                       np.stack(marker_arrays(c3d, fo), axis=1)))
+    names = ", ".join(Path(p).name for p in moves)
+    try:
+        centre, rms, sv = elbow_centre(trials, np.stack([ref[m] for m in up]),
+                                       np.stack([ref[m] for m in fo]))
+    except ValueError as exc:
+        raise InputError(f"{exc} in the --elbow-centre-from trials", moves[0]) from None
+    if not sv >= ELBOW_CENTRE_MIN_SV:
+        raise InputError(
+            f"the movement does not determine the elbow's centre (smallest singular value "
+            f"{sv:.3f}, below {ELBOW_CENTRE_MIN_SV}): record elbow flexion and pronation "
+            "movements, or add another trial", names)
+    return {k: ref[k] for k in cfg.names}, centre, rms, sv
