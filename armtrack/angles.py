@@ -35,23 +35,35 @@ import numpy as np
 from scipy.optimize import least_squares
 
 
-def _zxy(R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """R (N, 3, 3) = Rz(a) Rx(m) Ry(c) -> a, m, c (N,) rad (m in [-pi/2, pi/2]); the same
-    decomposition the optical angles use (:func:`armtrack.optical.zxy_angles`)."""
-    from .optical import zxy_angles
+def _zxy(R: np.ndarray, ref: np.ndarray | None = None
+         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """R (N, 3, 3) = Rz(a) Rx(m) Ry(c) -> a, m, c (N,) rad: m in [-pi/2, pi/2] (the
+    decomposition the optical angles use, :func:`armtrack.optical.zxy_angles`), or, with
+    ref (N, 3) rad, the solution nearest to it (:func:`armtrack.optical.zxy_near`)."""
+    from .optical import zxy_angles, zxy_near
 
-    out = zxy_angles(np.asarray(R).reshape(-1, 3, 3))
+    R = np.asarray(R).reshape(-1, 3, 3)
+    out = zxy_angles(R) if ref is None else zxy_near(R, ref)
     return out[:, 0], out[:, 1], out[:, 2]
 
 
-def contract_angles(R_TH: np.ndarray, R_HF: np.ndarray, side: str
-                    ) -> tuple[np.ndarray, np.ndarray]:
+def contract_angles(R_TH: np.ndarray, R_HF: np.ndarray, side: str,
+                    near: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Five contract angles (N, 5) rad and the carrying-angle change g (N,) rad.
 
     R_TH, R_HF: (N, 3, 3) segment orientations (humerus in thorax, forearm in humerus).
+    near: (N, 3) rad shoulder angles (flexion, abduction, rotation) close to the answer,
+    e.g. the filter's own shoulder coordinates: the shoulder's Z-X-Y solution nearest to
+    them is taken, so that abduction beyond 90 deg reads as such (an optical reference
+    decomposed with continuity, ``armtrack optical``, does the same). None: the branch
+    |abduction| <= 90 deg.
     """
     s = 1.0 if side == "right" else -1.0
-    a, m, c = _zxy(R_TH)
+    ref = None
+    if near is not None:
+        near = np.asarray(near, dtype=float).reshape(-1, 3)
+        ref = np.stack([near[:, 0], -s * near[:, 1], s * near[:, 2]], axis=1)
+    a, m, c = _zxy(R_TH, ref)
     d, g, e = _zxy(R_HF)
     q = np.stack([a, -s * m, s * c, d, s * e], axis=1)
     return q, s * g
@@ -197,8 +209,9 @@ def from_anatomical(angles_rad: np.ndarray, C_H: np.ndarray, C_F: np.ndarray, si
     """Contract angles (N, 5) rad read in the anatomical frames -> the same pose's contract
     angles in the model's frames (the inverse of :func:`to_anatomical`; the model's carrying
     angle change, which has no column, is dropped)."""
+    angles_rad = np.atleast_2d(np.asarray(angles_rad, dtype=float))
     A_TH, A_HF = contract_rotations(angles_rad, side)
-    q, _ = contract_angles(A_TH @ C_H.T, C_H @ A_HF @ C_F.T, side)
+    q, _ = contract_angles(A_TH @ C_H.T, C_H @ A_HF @ C_F.T, side, near=angles_rad[:, 0:3])
     return q
 
 

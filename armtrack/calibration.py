@@ -388,7 +388,8 @@ def estimate_pose_from_gravity(recording: Recording, config: Config,
         if best is None or sol.cost < best.cost:
             best = sol
     sol = best
-    ang, _ = contract_angles(*model.segment_rotations_batch(sol.x[None]), model.side)
+    ang, _ = contract_angles(*model.segment_rotations_batch(sol.x[None]), model.side,
+                             near=sol.x[None, 0:3])
     J = sol.jac[:6]
     _, sv, vt = np.linalg.svd(J)
     free = vt[-1]  # the direction gravity does not see

@@ -253,6 +253,45 @@ def pearson_r(x: np.ndarray, y: np.ndarray) -> float:
     return float(np.clip(np.dot(dx, dy) / math.sqrt(sxx * syy), -1.0, 1.0))
 
 
+def match_reference_branch(t_in: np.ndarray, X: np.ndarray, t_opt: np.ndarray,
+                           Y: np.ndarray, cols: Sequence[str]) -> tuple[np.ndarray, int]:
+    """The inertial angles written the way the reference writes the same pose.
+
+    t_in: (N,) s and X: (N, C) deg the inertial angles; t_opt: (M,) s and Y: (M, C) deg the
+    reference; cols: the C column names. Angles are periodic, so each inertial value is moved
+    by whole turns to the reference value at the same time stamp (linear interpolation, no
+    clock offset: whole turns and branches are 180-360 deg apart, a lag does not change the
+    choice). And the shoulder's Z-X-Y angles have two solutions for every pose, (flexion,
+    abduction, rotation) and (flexion + 180, 180 - abduction, rotation + 180), both arms:
+    beyond 90 deg of abduction a per-frame decomposition takes the second where the arm's
+    continuous angles are the first. Where all three shoulder columns are present, each row
+    takes the solution nearer to the reference. Returns the rewritten X (N, C) deg and the
+    number of rows moved to the other shoulder solution (0 where both use the same).
+    """
+    X = np.array(X, dtype=float, copy=True)
+    Yi = np.column_stack([np.interp(t_in, t_opt, Y[:, k], left=np.nan, right=np.nan)
+                          for k in range(len(cols))]) if len(t_opt) else np.full_like(X, np.nan)
+
+    def near(a: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        d = np.where(np.isfinite(ref), np.round((a - ref) / 360.0), 0.0)
+        return a - 360.0 * np.nan_to_num(d)
+
+    X = near(X, Yi)
+    n_switched = 0
+    idx = [cols.index(c) for c in ANGLE_COLUMNS[0:3] if c in cols]
+    if len(idx) == 3:
+        A, ref = X[:, idx], Yi[:, idx]
+        B = near(np.column_stack([A[:, 0] + 180.0, 180.0 - A[:, 1], A[:, 2] + 180.0]), ref)
+        ok = np.all(np.isfinite(A) & np.isfinite(ref), axis=1)
+        with np.errstate(invalid="ignore"):
+            switch = ok & (np.sum((B - ref) ** 2, axis=1) < np.sum((A - ref) ** 2, axis=1))
+        n_switched = int(switch.sum())
+        if n_switched:
+            for j, k in enumerate(idx):
+                X[switch, k] = B[switch, j]
+    return X, n_switched
+
+
 def resample(t_new: np.ndarray, t: np.ndarray, x: np.ndarray) -> np.ndarray:
     """Linear interpolation of x (N,) at t (N,) s onto t_new (P,) s.
 
@@ -474,6 +513,8 @@ def compare(
         )
     X = np.column_stack([np.asarray(inertial[c], float) for c in cols])
     Y = np.column_stack([np.asarray(optical[c], float) for c in cols])
+    # whole turns and the shoulder's second Z-X-Y solution written as the reference writes them
+    X, n_branch = match_reference_branch(t_in, X, t_opt, Y, cols)
     m_rows = t_opt.shape[0]
     invalid = np.zeros(m_rows, bool)
     if optical_valid is not None:
@@ -523,6 +564,12 @@ def compare(
     usable = np.isfinite(Yf) & ~inertial_missing
 
     warnings: list[str] = []
+    if n_branch:
+        warnings.append(
+            f"shoulder angles: {src['optical']} writes {n_branch} rows' poses with the other "
+            "Z-X-Y solution (flexion + 180, 180 - abduction, rotation + 180 deg: the same "
+            "pose, as a per-frame decomposition gives it beyond 90 deg of abduction); the "
+            "inertial angles were compared in that form there")
     still = (t0, t0 + still_s)
     offsets = np.zeros(len(cols))
     if remove_offset:

@@ -222,6 +222,28 @@ def _rx_t(a: float) -> np.ndarray:
     return np.array([[1.0, 0.0, 0.0], [0.0, c, s], [0.0, -s, c]])
 
 
+def zxy_near(R: np.ndarray, ref: np.ndarray, lock_cos: float = GIMBAL_LOCK_COS) -> np.ndarray:
+    """(N, 3) rad Z-X-Y angles of R (N, 3, 3), each frame on the solution nearest to ``ref``.
+
+    ref: (N, 3) rad, angles known to be close (e.g. a filter's own joint coordinates of the
+    same rotations). Of (z, x, y) and (z + π, π - x, y + π), each moved by whole turns, the
+    one nearer to ref is taken, so that |x| may exceed π/2 (an arm abducted beyond 90 deg
+    keeps reading so, where the |x| <= π/2 branch would turn it into flexion and rotation of
+    180 deg). At the gimbal lock (cos x < ``lock_cos``) z is ref's and y takes the rest.
+    """
+    R = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)
+    ref = np.asarray(ref, dtype=np.float64).reshape(-1, 3)
+    p = zxy_angles(R)
+    q = np.stack([p[:, 0] + np.pi, np.pi - p[:, 1], p[:, 2] + np.pi], axis=-1)
+    a, b = _near(p, ref), _near(q, ref)
+    out = np.where((np.sum((b - ref) ** 2, axis=1) < np.sum((a - ref) ** 2, axis=1))[:, None],
+                   b, a)
+    for k in np.flatnonzero(np.cos(p[:, 1]) < lock_cos):
+        z, x = float(ref[k, 0]), float(out[k, 1])
+        out[k] = _near(np.array([z, x, _y_given_z(R[k], z, x)]), ref[k])
+    return out
+
+
 def continuous_zxy(R: np.ndarray, lock_cos: float = GIMBAL_LOCK_COS) -> np.ndarray:
     """(N, 3) rad Z-X-Y angles of a rotation series, continuous across frames.
 

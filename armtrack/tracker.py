@@ -390,7 +390,9 @@ class StreamingTracker:
             R_HF = landmark_forearm(R_HF, self.landmarks, self.model.side)
         if self.anatomical is not None:
             R_TH, R_HF = to_anatomical(R_TH, R_HF, *self.anatomical)
-        ang, _ = contract_angles(R_TH, R_HF, self.model.side)
+        # the shoulder joints are the contract's axes: the model's own shoulder coordinates
+        # choose the Z-X-Y solution (abduction beyond 90 deg stays so)
+        ang, _ = contract_angles(R_TH, R_HF, self.model.side, near=x[:, 0:3])
         return np.rad2deg(ang), np.rad2deg(sd[:, list(self.config.arm.angle_joints)])
 
     def _drain(self, final: bool) -> tuple[np.ndarray, np.ndarray]:

@@ -248,6 +248,27 @@ def test_carrying_joint_follows_a_moving_carrying_angle():
     assert worst[False] > 1.0
 
 
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_abduction_beyond_90_deg_reads_as_such_through_the_decomposition(side):
+    """Abduction to 120 deg (the Z-X-Y sequence passes its gimbal lock at 90): with the
+    carrying joint the angles are decomposed from the segment orientations, and they must
+    stay on the arm's continuous branch, as the filter's own coordinates and a continuous
+    optical decomposition do. Before the fix flexion and rotation read 180 deg above 90 deg
+    of abduction (RMSE 96 deg, peaks 180). Paper noise, 12 deg carrying angle: worst-angle
+    RMSE within 0.6 deg (measured 0.17-0.18 deg, both arms; 3x for other noise draws),
+    flexion and rotation peaks within 2 deg (measured 0.6-0.75 deg, at the lock)."""
+    sim = simulate("planar", carried(side), seed=5, errors=SensorErrors(), joint="abduction",
+                   amplitude_deg=120.0)
+    cfg = sim.nominal_config.replace(arm=dataclasses_replace(sim.nominal_config.arm,
+                                                             carrying_joint=True))
+    res = track_recording(sim.recording(), cfg)
+    k = int(3 * sim.fs)
+    e = res.angles_deg[k:] - np.rad2deg(sim.q[k:])
+    assert np.rad2deg(sim.q[:, 1]).max() > 115.0  # the motion does pass 90 deg
+    assert np.sqrt((e ** 2).mean(axis=0)).max() <= 0.6
+    assert np.abs(e[:, [0, 2]]).max() <= 2.0
+
+
 def test_carrying_joint_streaming_and_smoothing_are_consistent():
     """Block by block equals one block, bit for bit; the smoother runs on the six-joint state
     and is no worse than the filter (worst angle, measured 0.27 vs 0.38 deg; the 0.02 deg

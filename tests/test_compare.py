@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pandas as pd
 import pytest
+from _rotations import Rx, Ry, Rz
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -334,6 +335,35 @@ def test_r_warning_where_the_optical_angle_moves_little_against_the_error():
     assert res.angles[ANGLE_COLUMNS[1]].r < 0.83 < res.angles[ANGLE_COLUMNS[0]].r
     assert res.angles[ANGLE_COLUMNS[2]].rmse > 1.5 * 3.0 / np.sqrt(2)
     assert res.angles[ANGLE_COLUMNS[2]].r == pytest.approx(1.0, abs=1e-12)
+
+
+def test_the_shoulder_is_compared_on_the_reference_s_z_x_y_solution_and_whole_turns():
+    """Abduction 40 -> 130 -> 40 deg. The inertial angles are the continuous ones; the
+    reference writes each frame with |abduction| <= 90 deg (flexion + 180, 180 - abduction,
+    rotation + 180 beyond 90: the same pose) and its pronation 360 deg off on the first
+    half. The same poses must score 0 (1e-9 deg: the rewriting is exact), with a warning
+    naming the rows moved; with 2 deg added to every inertial angle every RMSE is 2 deg."""
+    from armtrack.optical import zxy_angles
+
+    t = np.arange(N_SKIP + N_SCORED) / FS
+    u = np.clip((t - t[N_SKIP]) / (t[-1] - t[N_SKIP]), 0.0, 1.0)  # 0 over the still period
+    q = np.column_stack([20 * np.sin(3 * u), 40 + 90 * np.sin(np.pi * u), 10 * np.cos(2 * u),
+                         np.full_like(u, 40.0), 170 + 5 * u])
+    R = np.array([Rz(a) @ Rx(-b) @ Ry(c) for a, b, c in np.radians(q[:, 0:3])])
+    z, x, y = np.degrees(zxy_angles(R)).T
+    ref = q.copy()
+    ref[:, 0:3] = np.column_stack([z, -x, y])
+    ref[: len(t) // 2, 4] -= 360.0
+    beyond = q[:, 1] > 90.0
+    assert beyond.sum() > 100 and np.abs(ref[:, 1]).max() <= 90.0 + 1e-9
+    res = compare(frame(t, q), frame(t, ref))
+    for c in ANGLE_COLUMNS:
+        assert res.angles[c].rmse == pytest.approx(0.0, abs=1e-9)
+    moved = [w for w in res.warnings if "other Z-X-Y solution" in w]
+    assert len(moved) == 1 and f"writes {int(beyond.sum())} rows" in moved[0]
+    res2 = compare(frame(t, q + 2.0), frame(t, ref))
+    for c in ANGLE_COLUMNS:
+        assert res2.angles[c].rmse == pytest.approx(2.0, abs=1e-9)
 
 
 def test_error_no_common_angle_columns():

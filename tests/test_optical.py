@@ -29,6 +29,8 @@ from armtrack.optical import (
     rigid_fit,
     segment_frames,
     static_reference,
+    zxy_angles,
+    zxy_near,
 )
 
 DATA = real_arm_dot()
@@ -166,6 +168,28 @@ def test_branch_is_continuous_through_180_deg_and_the_gimbal_lock():
     single = optical_angles(mk, "right", continuous=False).angles_deg
     assert np.abs(single[:, 1]).max() <= 90.0 + 1e-9
     assert np.abs(np.diff(single[:, 0])).max() > 170.0
+
+
+def test_zxy_near_takes_the_solution_nearest_to_a_reference():
+    """Abduction 0-150 deg (through the lock), flexion and rotation anywhere: with the true
+    angles, a little off, as the reference, zxy_near gives back the true ones (1e-9 rad, the
+    conditioning near the lock as above), where zxy_angles keeps |x| <= 90 deg; exactly at
+    the lock z is the reference's and the rotation is still exact."""
+    rng = np.random.default_rng(21)
+    n = 500
+    true = np.column_stack([rng.uniform(-3.0, 3.0, n), rng.uniform(-np.pi / 2, 2.6, n),
+                            rng.uniform(-3.0, 3.0, n)])
+    R = np.array([Rz(a) @ Rx(b) @ Ry(c) for a, b, c in true])
+    ref = true + rng.normal(scale=0.2, size=true.shape)  # ~11 deg off
+    got = zxy_near(R, ref)
+    np.testing.assert_allclose(got, true, rtol=0, atol=1e-9)
+    assert (np.abs(zxy_angles(R)[:, 1]) <= np.pi / 2 + 1e-12).all()
+    lock = np.array([0.7, np.pi / 2, -0.4])
+    out = zxy_near((Rz(lock[0]) @ Rx(lock[1]) @ Ry(lock[2]))[None], np.array([[0.5, 1.5, 0.0]]))
+    assert out[0, 0] == 0.5
+    a, b, c = out[0]
+    np.testing.assert_allclose(Rz(a) @ Rx(b) @ Ry(c), Rz(lock[0]) @ Rx(lock[1]) @ Ry(lock[2]),
+                               atol=1e-12)
 
 
 def test_gaps_give_nan_rows_and_keep_the_continuity():
