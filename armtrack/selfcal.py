@@ -116,9 +116,37 @@ def _nll(recording: Recording, config: Config, calibration: Calibration, still: 
                             arm=replace(config.arm, carrying_joint=False))
     trk = StreamingTracker(config, cal, recording.dt, initial_pose_deg=pose,
                            still_samples=still)
+    if trk.mag_ref is None:  # no magnetometer to hold the forearm's heading at the start
+        _pin_initial_pronation(trk)
     angles, _ = trk.process(recording.imu_matrix(), recording.mag_matrix(),
                             recording.trunk_matrix())
     return trk.nll, angles, trk.nis_per_row
+
+
+PRONATION_PIN_SD_DEG = 0.1  # one sigma of the initial pronation during the scan (see below)
+
+
+def _pin_initial_pronation(trk) -> None:
+    """Hold the scan's initial pronation at the initial pose (one sigma PRONATION_PIN_SD_DEG).
+
+    A forearm sensor turned by d about the forearm's long axis reads exactly what the
+    forearm pronated by d reads: R_HF M_F = Rz(e) Ry(p) Ry(d) M_0 (gyroscopes, accelerometers
+    and the elbow hinge alike). Only the pronation at the still pose, where the mounting is
+    *defined* (the initial pose), tells them apart. With the filter's usual 2 deg prior the
+    scan's hypothesis d is absorbed by a 2 deg initial pronation offset at little cost, and
+    without a magnetometer (which pins the forearm's heading in the still pose) the
+    likelihood is nearly flat (measured: sd 1.97 deg on a 140 deg elbow flexion, 0.17 deg
+    with the pin). So the scan pins it where no magnetometer holds the forearm's heading in
+    the still pose. Where one does, it separates the two by itself (sd 0.25 deg on that
+    flexion), and the pin cost accuracy on the simulations (`make accuracy`: worst angle
+    0.46 -> 0.52 deg on planar 180 deg/s, 0.84 -> 0.95 deg on doorknob), so it is not used.
+    The shoulder rotation needs no pin: the hinge axis reads the upper-arm mounting directly,
+    and the heading is held at HEADING_SD_DEG anyway.
+    """
+    i = trk.model.n_joints - 1  # the pronation joint is the chain's last
+    trk.P[i, :] = 0.0
+    trk.P[:, i] = 0.0
+    trk.P[i, i] = np.deg2rad(PRONATION_PIN_SD_DEG) ** 2
 
 
 def estimate_long_axis_mounting(recording: Recording, config: Config,

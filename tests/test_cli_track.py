@@ -154,9 +154,11 @@ def test_click_usage_errors_are_one_line_exit_2(args, needle):
 
 
 def test_track_reports_the_mounting_self_calibration(tmp_path):
-    """The realistic touch-nose sample (mounting errors of ~3 deg): track estimates the
-    upper arm's long-axis rotation on its own (forearm: not sharp enough in 10 s, left as
-    configured), says so, and records it in the sidecar."""
+    """The realistic touch-nose sample (mounting errors of ~3 deg, no magnetometers): track
+    estimates both long-axis rotations on its own, says so, and records them in the sidecar
+    (measured -3.06 and -2.99 deg; its pronation RMSE 2.11 -> 1.12 deg against the truth).
+    The elbow-flexion sample (no mounting error, the upper arm still): the forearm only,
+    within 0.5 deg of zero (measured +0.21 deg); the upper arm's is not determined."""
     sample = ROOT / "data-samples" / "touch_nose_right"
     out = tmp_path / "t.angles.csv"
     r = run("track", f"{sample}.h5", "-c", f"{sample}.toml", "-o", out)
@@ -164,10 +166,14 @@ def test_track_reports_the_mounting_self_calibration(tmp_path):
     assert "mounting self-calibration (first 10 s): rotated about the long axis: upper_arm" \
         in r.output
     sc = json.loads(out.with_suffix(".json").read_text())["stats"]["self_calibration"]
-    assert sc["applied"] and sc["applied_deg"]["forearm"] == 0.0
-    assert 1.0 < abs(sc["applied_deg"]["upper_arm"]) < 6.0  # within the +-3 deg x sqrt(3) draw
-    r = run("track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", tmp_path / "e.angles.csv")
-    assert "mounting self-calibration: not applied" in r.output  # elbow only: nothing sharp
+    assert sc["applied"]
+    for name in ("upper_arm", "forearm"):  # within the +-3 deg x sqrt(3) draw
+        assert 1.0 < abs(sc["applied_deg"][name]) < 6.0
+    out = tmp_path / "e.angles.csv"
+    r = run("track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", out)
+    assert "rotated about the long axis: forearm" in r.output
+    sc = json.loads(out.with_suffix(".json").read_text())["stats"]["self_calibration"]
+    assert sc["applied_deg"]["upper_arm"] == 0.0 and abs(sc["applied_deg"]["forearm"]) < 0.5
 
 
 def test_self_calibration_option_overrides_the_config(tmp_path):

@@ -48,6 +48,31 @@ def test_recovers_both_long_axis_rotations_from_30_s_of_movement():
         assert angle < 1.5
 
 
+def test_without_magnetometers_the_forearm_is_held_by_the_initial_pronation(monkeypatch):
+    """The same 30 s without magnetometers (a disturbed field, or a file without them): a
+    forearm sensor turned about the long axis reads like a pronated forearm, so only the
+    initial pose's pronation tells them apart, and the scan pins it (selfcal._pin_initial_
+    pronation). Measured: error 0.31 / -0.43 deg, sd 0.10 / 0.24 deg (upper arm / forearm);
+    within 1.5 deg as above. Without the pin the forearm's likelihood is nearly flat (sd
+    1.91 deg, measured; asserted above MAX_SD_DEG: not determined, not applied)."""
+    import armtrack.selfcal as selfcal
+
+    sim = simulate("daily", default_config(), seed=0, errors=SensorErrors.realistic(),
+                   duration_s=33.0)
+    cfg = sim.nominal_config.replace(filter=dataclasses.replace(sim.nominal_config.filter,
+                                                                use_magnetometer=False))
+    rec = sim.recording()
+    cal = calibrate(rec, cfg)
+    truth = long_axis_truth(sim, cal)
+    est = estimate_long_axis_mounting(rec, cfg, cal)
+    for name in ("upper_arm", "forearm"):
+        assert est.determined(name)
+        assert abs(est.long_axis_deg[name] - truth[name]) < 1.5
+    monkeypatch.setattr(selfcal, "_pin_initial_pronation", lambda trk: None)
+    loose = estimate_long_axis_mounting(rec, cfg, cal)
+    assert loose.sd_deg["forearm"] > MAX_SD_DEG and loose.applied_deg["forearm"] == 0.0
+
+
 def test_elbow_only_movement_tells_the_forearm_not_the_upper_arm():
     """A static upper arm reads gravity whatever its rotation about the vertical: its
     long-axis rotation is reported as not determined and not applied; the forearm's is
