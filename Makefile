@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install test demo lint bench bench-memory accuracy accuracy-real clean
+.PHONY: install test demo lint bench bench-memory accuracy accuracy-seeds accuracy-real clean
 
 install: $(STAMP)
 
@@ -33,6 +33,10 @@ bench-memory: $(STAMP)
 
 accuracy: $(STAMP)
 	$(BIN)/python scripts/accuracy.py
+
+# ~35 min: filter against smoother over five draws of the sensor errors per scenario
+accuracy-seeds: $(STAMP)
+	$(BIN)/python scripts/accuracy.py --seeds 5
 
 accuracy-real: $(STAMP)
 	$(BIN)/python scripts/accuracy_real.py

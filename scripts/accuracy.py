@@ -5,7 +5,9 @@ drift, +-3 deg mounting about every axis, +-5 % lengths, +-1 cm positions, soft 
 unless marked "paper noise"), tracked with the default configuration, and scored against the
 truth after the still period: RMSE, Pearson r and peak absolute error per angle. A second
 table shows what each filter option costs and gains on one scenario. Writes out/accuracy.md
-and prints it. Seeds are fixed: the table is reproducible.
+and prints it. Seeds are fixed: the table is reproducible. `--seeds N` (`make
+accuracy-seeds`) instead compares filter and smoother over seeds 1..N of every scenario
+under 10 minutes (out/accuracy-seeds.md).
 
 The "last 2 min / first 2 min" column (recordings over 10 min): the largest over the angles
 of RMSE(last 120 s) / RMSE(first 120 s after the 3 s still period). On the rows with a
@@ -109,7 +111,46 @@ def fmt_row(name, mode, rmse, r, peak, extra=""):
     return f"| {name} | {mode} | " + " | ".join(cells) + f" | {extra} |"
 
 
+def seeds_table(n_seeds: int) -> list[str]:
+    """Filter against smoother over seeds 1..n_seeds of every scenario under 10 minutes.
+
+    One seed draws one set of sensor errors (mountings, lengths, positions, biases): where
+    the error left is a fixed geometry error, which no smoother can remove, one draw can
+    favour the filter by chance. This table says how the two compare over draws.
+    """
+    lines = ["", f"## Filter against smoother over seeds 1-{n_seeds}", "",
+             "Worst angle's RMSE (deg), mean over the seeds; wins: seeds on which the "
+             "smoother's worst angle is below the filter's; then the mean RMSE per angle "
+             "(flexion, abduction, rotation, elbow, pronation), filter / smoother.", "",
+             "| scenario | filter | smoother | smoother better | per angle, filter | "
+             "per angle, smoother |", "|---|---:|---:|---:|---|---|"]
+    for name, motion, side, errors, params in SCENARIOS:
+        if "20 min" in name:
+            continue
+        F, S = [], []
+        for seed in range(1, n_seeds + 1):
+            sim = simulate(motion, default_config(side), seed=seed, errors=errors, **params)
+            for smooth, out in ((False, F), (True, S)):
+                res = track_recording(sim.recording(), sim.nominal_config, smooth=smooth)
+                out.append(scores(sim, res.angles_deg)[0])
+        F, S = np.array(F), np.array(S)
+        wins = int((S.max(axis=1) < F.max(axis=1)).sum())
+        cell = lambda a: ", ".join(f"{v:.2f}" for v in a.mean(axis=0))  # noqa: E731
+        lines.append(f"| {name} | {F.max(axis=1).mean():.2f} | {S.max(axis=1).mean():.2f} | "
+                     f"{wins}/{n_seeds} | {cell(F)} | {cell(S)} |")
+        print(lines[-1], flush=True)
+    return lines
+
+
 def main(argv: list[str]) -> int:
+    if "--seeds" in argv:  # `make accuracy-seeds`
+        n = int(argv[argv.index("--seeds") + 1])
+        lines = ["# armtrack: filter against smoother over seeds"] + seeds_table(n)
+        out = ROOT / "out" / "accuracy-seeds.md"
+        out.parent.mkdir(exist_ok=True)
+        out.write_text("\n".join(lines) + "\n")
+        print(f"\nwrote {out.relative_to(ROOT)}")
+        return 0
     quick = "--quick" in argv
     lines = ["# armtrack accuracy on simulations", "",
              "RMSE per angle (deg) after the still period; r: the lowest Pearson r of the "
