@@ -6,7 +6,10 @@
    microseconds per sample and the real-time factor (target >= 200x, <= 39 us/sample).
 4. The Pinocchio engine on the first 20 s, for comparison.
 
-Run pinned to one core (taskset) with single-threaded BLAS, as the target asks.
+Run pinned to one core (taskset) with single-threaded BLAS, as the target asks. Every
+tracking figure is the best of REPEATS runs (as `timeit` reports): on a shared or virtual
+machine single runs of the same code vary by up to 40 %, and the fastest run is the one
+least disturbed by other load.
 """
 
 from __future__ import annotations
@@ -38,6 +41,17 @@ MINUTES = 10.0
 
 
 START_POSE_DEG = (40.0, 25.0, 10.0, 60.0, 10.0)  # the pose of the first 3 s (still)
+REPEATS = 3  # runs per tracking figure; the fastest is reported
+
+
+def best_of(fn, repeats: int = REPEATS):
+    """(seconds of the fastest of ``repeats`` calls of fn(), the last call's result)."""
+    best, out = np.inf, None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
 
 
 def synthetic_motion(n: int, fs: float, seed: int = 0):
@@ -126,24 +140,18 @@ def main() -> int:
                                                        initial_pose_deg=START_POSE_DEG))
     cfg = cfg.replace(calibration=dataclasses.replace(cfg.calibration, self_calibration="off"))
     track_recording(rec.slice(0, 1000), cfg)  # warm-up: load the compiled filter
-    t0 = time.perf_counter()
-    track_recording(rec, cfg)
-    t_trk = time.perf_counter() - t0
+    t_trk, _ = best_of(lambda: track_recording(rec, cfg))
     us = t_trk / n * 1e6
     rt = n / FS / t_trk
     print(f"  track (compiled)     {t_trk:8.2f} s  {us:6.1f} us/sample  {rt:6.0f}x real time  "
           f"(target: <= 39 us/sample, >= 200x)")
     track_recording(rec.slice(0, 1000), cfg, smooth=True)  # warm-up
-    t0 = time.perf_counter()
-    track_recording(rec, cfg, smooth=True)
-    t_s = time.perf_counter() - t0
+    t_s, _ = best_of(lambda: track_recording(rec, cfg, smooth=True))
     print(f"  track --smooth       {t_s:8.2f} s  {t_s / n * 1e6:6.1f} us/sample  "
           f"{n / FS / t_s:6.0f}x real time  ({t_s / t_trk:.2f}x the filter; target <= 2.5x)")
     joint = cfg.replace(arm=dataclasses.replace(cfg.arm, carrying_joint=True))
     track_recording(rec.slice(0, 1000), joint)  # warm-up: the six-joint kernels
-    t0 = time.perf_counter()
-    track_recording(rec, joint)
-    t_j = time.perf_counter() - t0
+    t_j, _ = best_of(lambda: track_recording(rec, joint))
     print(f"  track, carrying joint {t_j:6.2f} s  {t_j / n * 1e6:6.1f} us/sample  "
           f"{n / FS / t_j:6.0f}x real time  ({t_j / t_trk:.2f}x the filter)")
     # the landmark forearm: only the reporting changes (a frame built per sample); both runs
@@ -151,24 +159,16 @@ def main() -> int:
     given = calibrate(rec, cfg)
     lm = dataclasses.replace(given, elbow_landmarks={"landmarks": ElbowLandmarks(
         (-0.007, 0.014, -0.0095), (0.003, -0.241, -0.007), (0.003, -0.238, 0.048)).to_dict()})
-    t0 = time.perf_counter()
-    track_recording(rec, cfg, given)
-    t_g = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    track_recording(rec, cfg, lm)
-    t_l = time.perf_counter() - t0
+    t_g, _ = best_of(lambda: track_recording(rec, cfg, given))
+    t_l, _ = best_of(lambda: track_recording(rec, cfg, lm))
     print(f"  track, landmark forearm {t_l:5.2f} s  {t_l / n * 1e6:6.1f} us/sample  "
           f"({t_l / t_g:.2f}x the same run without it)")
-    t0 = time.perf_counter()
-    res = track_recording(rec, auto)
-    t_a = time.perf_counter() - t0
+    t_a, res = best_of(lambda: track_recording(rec, auto))
     sc = res.stats["self_calibration"]
     print(f"  track, self-calibrating {t_a:5.2f} s  (+{t_a - t_trk:.2f} s for the scan of the "
           f"first {sc['seconds_used']:.0f} s; applied: {sc['applied']})")
     m = int(20 * FS)
-    t0 = time.perf_counter()
-    track_recording(rec.slice(0, m), cfg, engine="pinocchio")
-    t_p = time.perf_counter() - t0
+    t_p, _ = best_of(lambda: track_recording(rec.slice(0, m), cfg, engine="pinocchio"))
     print(f"  track (pinocchio)    {t_p:8.2f} s  {t_p / m * 1e6:6.1f} us/sample  "
           f"{m / FS / t_p:6.1f}x real time (first 20 s)")
     return 0
