@@ -138,8 +138,8 @@ def _pin_initial_pronation(trk) -> None:
     likelihood is nearly flat (measured: sd 1.97 deg on a 140 deg elbow flexion, 0.17 deg
     with the pin). So the scan pins it where no magnetometer holds the forearm's heading in
     the still pose. Where one does, it separates the two by itself (sd 0.25 deg on that
-    flexion), and the pin cost accuracy on the simulations (`make accuracy`: worst angle
-    0.46 -> 0.52 deg on planar 180 deg/s, 0.84 -> 0.95 deg on doorknob), so it is not used.
+    flexion), and the pin cost accuracy on `make accuracy`'s scenarios (worst angle 0.46 ->
+    0.52 deg on planar 180 deg/s, 0.84 -> 0.95 deg on doorknob), so it is not used there.
     The shoulder rotation needs no pin: the hinge axis reads the upper-arm mounting directly,
     and the heading is held at HEADING_SD_DEG anyway.
     """
