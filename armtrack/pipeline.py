@@ -100,11 +100,14 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
         # (and the message, if the recording is shorter) a whole-file call gives
         calibration = calibrate(stream.block(0, min(n, max(n_need, 1))), config,
                                 initial_pose_deg)
-    calibration, self_cal = calibration_for_tracking(
-        config, calibration, own, n, stream.dt, lambda k: stream.block(0, k), initial_pose_deg)
     # a first pass over the magnetometers: is the field the same wherever the arm goes?
+    # (before the self-calibration, whose scan then uses them exactly where tracking does;
+    # the survey reads only the still-period magnitudes, which that does not change)
     survey = survey_field(config, calibration,
                           (b.mag_matrix() for b in stream.blocks(block_size)))
+    calibration, self_cal = calibration_for_tracking(
+        config, calibration, own, n, stream.dt, lambda k: stream.block(0, k), initial_pose_deg,
+        field_survey=survey)
     tracker = StreamingTracker(config, calibration, stream.dt, initial_pose_deg=initial_pose_deg,
                                still_samples=calibration.n_samples if own else 0, engine=engine,
                                smooth=smooth, field_survey=survey)

@@ -92,7 +92,7 @@ MAX_NIS_PER_ROW = 5.0
 
 
 def _nll(recording: Recording, config: Config, calibration: Calibration, still: int,
-         deg: tuple[float, float], pose: np.ndarray | None
+         deg: tuple[float, float], pose: np.ndarray | None, field_survey: Any = None
          ) -> tuple[float, np.ndarray, float]:
     """Innovation NLL, angles (N, 5) deg and NIS per row of one filter run with the
     mountings turned by ``deg``.
@@ -115,7 +115,7 @@ def _nll(recording: Recording, config: Config, calibration: Calibration, still: 
     config = config.replace(filter=replace(f, accel_noise_var=f.accel_noise_var * ACCEL_WEIGHT),
                             arm=replace(config.arm, carrying_joint=False))
     trk = StreamingTracker(config, cal, recording.dt, initial_pose_deg=pose,
-                           still_samples=still)
+                           still_samples=still, field_survey=field_survey)
     if trk.mag_ref is None:  # no magnetometer to hold the forearm's heading at the start
         _pin_initial_pronation(trk)
     angles, _ = trk.process(recording.imu_matrix(), recording.mag_matrix(),
@@ -153,14 +153,18 @@ def estimate_long_axis_mounting(recording: Recording, config: Config,
                                 calibration: Calibration, *, own_still_period: bool = True,
                                 initial_pose_deg: np.ndarray | None = None,
                                 search_deg: float = 20.0,
-                                min_movement_rad: float = 1.0) -> MountingEstimate:
+                                min_movement_rad: float = 1.0,
+                                field_survey: Any = None) -> MountingEstimate:
     """Estimate both sensors' rotation about their segment's long axis from movement.
 
     recording: a recording with ordinary arm movement (30 s of elbow flexion/extension tells
     the forearm sensor; the upper-arm sensor needs the upper arm to move too: a static upper
     arm reads gravity only, whatever its rotation about the vertical); calibration: its
     still-period calibration (biases, tilt); own_still_period: the recording starts with that
-    still period (zero-rate updates there); search_deg: half-width of the search, deg.
+    still period (zero-rate updates there); search_deg: half-width of the search, deg;
+    field_survey: the whole recording's magnetometer survey
+    (:func:`armtrack.tracker.survey_field`), so that the scan uses the magnetometers exactly
+    where tracking will (None: they are used where the config and the file have them).
 
     A rotation the movement cannot tell (flat likelihood) is reported with sd = inf and left
     at 0; one less sharp than MAX_SD_DEG is reported but not applied. Raises
@@ -170,7 +174,8 @@ def estimate_long_axis_mounting(recording: Recording, config: Config,
     """
     still = calibration.n_samples if own_still_period else 0
     pose = initial_pose_deg
-    nll0, angles, nis0 = _nll(recording, config, calibration, still, (0.0, 0.0), pose)
+    nll0, angles, nis0 = _nll(recording, config, calibration, still, (0.0, 0.0), pose,
+                              field_survey)
     movement = float(np.deg2rad(np.ptp(angles, axis=0)).sum())
     if movement < min_movement_rad:
         raise CalibrationError(
@@ -189,7 +194,8 @@ def estimate_long_axis_mounting(recording: Recording, config: Config,
     def f(v: np.ndarray) -> float:
         key = (round(float(v[0]), 6), round(float(v[1]), 6))
         if key not in cache:
-            cache[key] = _nll(recording, config, calibration, still, key, pose)[0]
+            cache[key] = _nll(recording, config, calibration, still, key, pose,
+                              field_survey)[0]
         return cache[key]
 
     # 1. coarse scan of each rotation alone (they barely interact)
@@ -261,13 +267,14 @@ def _wants(config: Config, own_calibration: bool, calibration: Calibration) -> b
 
 def self_calibrate(head: Recording, config: Config, calibration: Calibration, *,
                    own_still_period: bool,
-                   initial_pose_deg: np.ndarray | None = None
+                   initial_pose_deg: np.ndarray | None = None, field_survey: Any = None
                    ) -> tuple[Calibration, dict[str, Any]]:
     """The calibration with the long-axis mountings estimated from ``head``, for tracking.
 
     head: the recording's first ``[calibration] self_calibration_s`` seconds (what
     :func:`estimate_long_axis_mounting` looks at); own_still_period: head starts with the
-    calibration's still period. Returns (calibration, report): the calibration carries the
+    calibration's still period; field_survey: see :func:`estimate_long_axis_mounting`.
+    Returns (calibration, report): the calibration carries the
     estimate (``self_calibration``) when one was applied; the report (JSON-able) says what was
     estimated, or why nothing was (too little movement: the calibration is returned as is,
     the recording is still tracked).
@@ -275,7 +282,8 @@ def self_calibrate(head: Recording, config: Config, calibration: Calibration, *,
     try:
         est = estimate_long_axis_mounting(head, config, calibration,
                                           own_still_period=own_still_period,
-                                          initial_pose_deg=initial_pose_deg)
+                                          initial_pose_deg=initial_pose_deg,
+                                          field_survey=field_survey)
     except CalibrationError as exc:
         return calibration, {"applied": False, "why_not": exc.message,
                              "seconds_used": float(len(head) * head.dt)}
@@ -286,12 +294,14 @@ def self_calibrate(head: Recording, config: Config, calibration: Calibration, *,
 
 def calibration_for_tracking(config: Config, calibration: Calibration, own_calibration: bool,
                              n_samples: int, dt: float, head: Callable[[int], Recording],
-                             initial_pose_deg: np.ndarray | None = None
+                             initial_pose_deg: np.ndarray | None = None,
+                             field_survey: Any = None
                              ) -> tuple[Calibration, dict[str, Any] | None]:
     """What ``track`` runs between calibration and filter (in memory and from a file alike).
 
     head(n): the recording's first n samples as a :class:`Recording`; n_samples, dt (s): the
-    whole recording's length and sample period. Returns the calibration to track with and the
+    whole recording's length and sample period; field_survey: the whole recording's
+    magnetometer survey, which tracking uses too. Returns the calibration to track with and the
     self-calibration report (None when ``[calibration] self_calibration`` did not ask for one,
     see :func:`_wants`).
     """
@@ -299,4 +309,4 @@ def calibration_for_tracking(config: Config, calibration: Calibration, own_calib
         return calibration, None
     n = min(n_samples, max(2, int(round(config.calibration.self_calibration_s / dt))))
     return self_calibrate(head(n), config, calibration, own_still_period=own_calibration,
-                          initial_pose_deg=initial_pose_deg)
+                          initial_pose_deg=initial_pose_deg, field_survey=field_survey)

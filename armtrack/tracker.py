@@ -550,15 +550,18 @@ def track_recording(recording: Recording, config: Config,
     own_calibration = calibration is None
     if own_calibration:
         calibration = calibrate(recording, config, initial_pose_deg)
+    M = recording.mag_matrix()
+    # the survey reads only the still-period field magnitudes, which the long-axis
+    # self-calibration does not change: it is taken first so that the scan uses the
+    # magnetometers exactly where tracking does
+    survey = survey_field(config, calibration, [M])
     calibration, self_cal = calibration_for_tracking(
         config, calibration, own_calibration, len(recording), recording.dt,
-        lambda n: recording.slice(0, n), initial_pose_deg)
-    M = recording.mag_matrix()
+        lambda n: recording.slice(0, n), initial_pose_deg, field_survey=survey)
     tracker = StreamingTracker(config, calibration, recording.dt,
                                initial_pose_deg=initial_pose_deg,
                                still_samples=calibration.n_samples if own_calibration else 0,
-                               engine=engine, smooth=smooth,
-                               field_survey=survey_field(config, calibration, [M]))
+                               engine=engine, smooth=smooth, field_survey=survey)
     Z = recording.imu_matrix()
     T = recording.trunk_matrix()
     N = len(recording)

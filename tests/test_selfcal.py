@@ -73,6 +73,37 @@ def test_without_magnetometers_the_forearm_is_held_by_the_initial_pronation(monk
     assert loose.sd_deg["forearm"] > MAX_SD_DEG and loose.applied_deg["forearm"] == 0.0
 
 
+def test_the_scan_leaves_the_magnetometers_out_where_the_survey_does():
+    """A recording whose forearm field is 30 % stronger over its last 30 % (the survey's
+    limit is 20 %): tracking leaves the magnetometers out, and so must the scan, which then
+    holds the initial pronation. With the survey the estimate is exactly the one without
+    magnetometers (the same filter runs); without it the scan used the first 70 % of the
+    disturbed field and found something else."""
+    from armtrack.recording import SensorData
+    from armtrack.tracker import survey_field
+
+    sim = simulate("daily", default_config(), seed=0, errors=SensorErrors.realistic(),
+                   duration_s=33.0)
+    cfg = sim.nominal_config
+    rec = sim.recording()
+    fa = rec.forearm
+    mag = fa.mag.copy()
+    mag[int(0.7 * len(mag)):] *= 1.3
+    disturbed = dataclasses.replace(rec, forearm=SensorData(fa.label, fa.sensor_id, fa.acc,
+                                                            fa.gyro, mag))
+    plain = dataclasses.replace(rec, upper_arm=SensorData(
+        rec.upper_arm.label, rec.upper_arm.sensor_id, rec.upper_arm.acc, rec.upper_arm.gyro,
+        None), forearm=SensorData(fa.label, fa.sensor_id, fa.acc, fa.gyro, None))
+    cal = calibrate(disturbed, cfg)
+    survey = survey_field(cfg, cal, [disturbed.mag_matrix()])
+    assert survey.fractions[1] > cfg.filter.mag_disturbed_max_fraction
+    with_survey = estimate_long_axis_mounting(disturbed, cfg, cal, field_survey=survey)
+    no_mag = estimate_long_axis_mounting(plain, cfg, calibrate(plain, cfg))
+    assert with_survey.long_axis_deg == no_mag.long_axis_deg
+    unsurveyed = estimate_long_axis_mounting(disturbed, cfg, cal)
+    assert unsurveyed.long_axis_deg["forearm"] != with_survey.long_axis_deg["forearm"]
+
+
 def test_elbow_only_movement_tells_the_forearm_not_the_upper_arm():
     """A static upper arm reads gravity whatever its rotation about the vertical: its
     long-axis rotation is reported as not determined and not applied; the forearm's is

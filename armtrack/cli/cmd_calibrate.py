@@ -124,8 +124,12 @@ def command(recording: Path, config_path: Path | None, output: Path | None,
         from dataclasses import replace
 
         from ..selfcal import estimate_long_axis_mounting
+        from ..tracker import survey_field
 
-        est = estimate_long_axis_mounting(rec, cfg, cal, initial_pose_deg=pose)
+        # the magnetometers where tracking this recording would use them
+        est = estimate_long_axis_mounting(rec, cfg, cal, initial_pose_deg=pose,
+                                          field_survey=survey_field(cfg, cal,
+                                                                    [rec.mag_matrix()]))
         cal = replace(est.calibration, self_calibration=est.to_dict())
         for name in ("upper_arm", "forearm"):
             sd = est.sd_deg[name]
