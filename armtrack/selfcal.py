@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -26,6 +26,9 @@ from .calibration import SENSOR_NAMES, Calibration
 from .config import Config
 from .errors import CalibrationError
 from .recording import Recording
+
+if TYPE_CHECKING:  # for annotations only: the tracker is imported inside functions here
+    from .tracker import FieldSurvey
 
 
 def _ry(deg: float) -> np.ndarray:
@@ -92,7 +95,7 @@ MAX_NIS_PER_ROW = 5.0
 
 
 def _nll(recording: Recording, config: Config, calibration: Calibration, still: int,
-         deg: tuple[float, float], pose: np.ndarray | None, field_survey: Any = None
+         deg: tuple[float, float], pose: np.ndarray | None, field_survey: FieldSurvey | None = None
          ) -> tuple[float, np.ndarray, float]:
     """Innovation NLL, angles (N, 5) deg and NIS per row of one filter run with the
     mountings turned by ``deg``.
@@ -154,7 +157,7 @@ def estimate_long_axis_mounting(recording: Recording, config: Config,
                                 initial_pose_deg: np.ndarray | None = None,
                                 search_deg: float = 20.0,
                                 min_movement_rad: float = 1.0,
-                                field_survey: Any = None) -> MountingEstimate:
+                                field_survey: FieldSurvey | None = None) -> MountingEstimate:
     """Estimate both sensors' rotation about their segment's long axis from movement.
 
     recording: a recording with ordinary arm movement (30 s of elbow flexion/extension tells
@@ -267,7 +270,8 @@ def _wants(config: Config, own_calibration: bool, calibration: Calibration) -> b
 
 def self_calibrate(head: Recording, config: Config, calibration: Calibration, *,
                    own_still_period: bool,
-                   initial_pose_deg: np.ndarray | None = None, field_survey: Any = None
+                   initial_pose_deg: np.ndarray | None = None,
+                   field_survey: FieldSurvey | None = None
                    ) -> tuple[Calibration, dict[str, Any]]:
     """The calibration with the long-axis mountings estimated from ``head``, for tracking.
 
@@ -295,7 +299,7 @@ def self_calibrate(head: Recording, config: Config, calibration: Calibration, *,
 def calibration_for_tracking(config: Config, calibration: Calibration, own_calibration: bool,
                              n_samples: int, dt: float, head: Callable[[int], Recording],
                              initial_pose_deg: np.ndarray | None = None,
-                             field_survey: Any = None
+                             field_survey: FieldSurvey | None = None
                              ) -> tuple[Calibration, dict[str, Any] | None]:
     """What ``track`` runs between calibration and filter (in memory and from a file alike).
 
