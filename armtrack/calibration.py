@@ -45,7 +45,11 @@ class SensorCalibration:
 
     gyro_bias: (3,) rad/s in the sensor frame; mounting: (3, 3) refined R_segment_sensor;
     tilt_correction_deg: angle of the refinement; gyro_std: (3,) rad/s, acc_std: (3,) m/s^2
-    spread over the still period; acc_norm: m/s^2, |mean acc|.
+    spread over the still period; acc_norm: m/s^2, |mean acc|; mag_mean: (3,) file units
+    and acc_mean: (3,) m/s^2, the still period's mean field and specific force, sensor
+    frame (the field survey's reference dip, :class:`armtrack.tracker.FieldSurvey`; None
+    where the file had no magnetometer, or in calibration files written before
+    acc_mean was stored).
     """
 
     gyro_bias: np.ndarray
@@ -55,6 +59,7 @@ class SensorCalibration:
     acc_std: np.ndarray
     acc_norm: float
     mag_mean: np.ndarray | None = None  # (3,) mean magnetometer reading, sensor frame, file units
+    acc_mean: np.ndarray | None = None  # (3,) m/s^2, mean specific force, sensor frame
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -66,6 +71,8 @@ class SensorCalibration:
             "acc_norm_m_s2": float(self.acc_norm),
             "mag_mean_ut": (None if self.mag_mean is None
                             else [float(v) for v in self.mag_mean]),
+            "acc_mean_m_s2": (None if self.acc_mean is None
+                              else [float(v) for v in self.acc_mean]),
         }
 
     @classmethod
@@ -79,6 +86,8 @@ class SensorCalibration:
             acc_norm=float(d["acc_norm_m_s2"]),
             mag_mean=(None if d.get("mag_mean_ut") is None
                       else np.asarray(d["mag_mean_ut"], dtype=float).reshape(3)),
+            acc_mean=(None if d.get("acc_mean_m_s2") is None
+                      else np.asarray(d["acc_mean_m_s2"], dtype=float).reshape(3)),
         )
 
 
@@ -278,7 +287,8 @@ def calibrate(recording: Recording, config: Config,
                 mag_mean = m.mean(axis=0)
         sensors[name] = SensorCalibration(gyro_bias=bias, mounting=mounting,
                                           tilt_correction_deg=tilt, gyro_std=g_std,
-                                          acc_std=a_std, acc_norm=a_norm, mag_mean=mag_mean)
+                                          acc_std=a_std, acc_norm=a_norm, mag_mean=mag_mean,
+                                          acc_mean=a_mean)
     thorax = None
     if recording.thorax is not None and config.filter.trunk_sensor:
         from .trunk import mounting_from_gravity

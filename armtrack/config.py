@@ -16,7 +16,7 @@ Keys beyond the contract (all optional, documented in the README):
 ``rest_window_s``,
 ``use_magnetometer``,
 ``mag_noise_var``, ``mag_gate_sigma``, ``mag_norm_tolerance``,
-``mag_disturbed_max_fraction``, ``carrying_process_noise_var``,
+``mag_disturbed_max_fraction``, ``mag_dip_tolerance_deg``, ``carrying_process_noise_var``,
 ``carrying_sd_deg``, ``carrying_limit_deg``;
 ``[sensors.thorax]``: ``label``, ``mounting``, ``upright``;
 ``[calibration]``: ``gyro_still_std``, ``accel_still_std``, ``gravity_tolerance``,
@@ -112,6 +112,7 @@ def default_dict(side: str = "right") -> dict[str, Any]:
             "mag_gate_sigma": 3.0,
             "mag_norm_tolerance": 0.15,
             "mag_disturbed_max_fraction": 0.2,
+            "mag_dip_tolerance_deg": 5.0,
             "trunk_sensor": True,
         },
         "calibration": {
@@ -245,6 +246,10 @@ class FilterConfig:
     # the magnetometers are left out of a recording in which more than this fraction of
     # either sensor's readings fail the norm test (an inhomogeneous field; 1 = no check)
     mag_disturbed_max_fraction: float = 0.2
+    # deg: ... or in which either sensor's dip (the angle between the field and gravity,
+    # the median over its quasi-static samples) differs from the still period's by more than
+    # this (a field that turned without changing its magnitude; 0 = no check)
+    mag_dip_tolerance_deg: float = 5.0
     trunk_sensor: bool = True  # track the thorax as a moving frame with [sensors.thorax]
     # when the recording has that sensor (see armtrack.trunk)
     # with [arm] carrying_joint: (rad/s^2)^2 driving the carrying joint's acceleration (the
@@ -470,6 +475,8 @@ def config_from_dict(user: dict[str, Any] | None = None, source: str = "<default
         mag_norm_tolerance=_number(f, "mag_norm_tolerance", "filter", source, positive=True),
         mag_disturbed_max_fraction=_number(f, "mag_disturbed_max_fraction", "filter", source,
                                            lo=0.0, hi=1.0),
+        mag_dip_tolerance_deg=_number(f, "mag_dip_tolerance_deg", "filter", source,
+                                      nonneg=True),
         trunk_sensor=_boolean(f, "trunk_sensor", "filter", source),
         carrying_process_noise_var=_number(f, "carrying_process_noise_var", "filter", source,
                                            nonneg=True),

@@ -104,7 +104,7 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
     # (before the self-calibration, whose scan then uses them exactly where tracking does;
     # the survey reads only the still-period magnitudes, which that does not change)
     survey = survey_field(config, calibration,
-                          (b.mag_matrix() for b in stream.blocks(block_size)))
+                          ((b.mag_matrix(), b.imu_matrix()) for b in stream.blocks(block_size)))
     calibration, self_cal = calibration_for_tracking(
         config, calibration, own, n, stream.dt, lambda k: stream.block(0, k), initial_pose_deg,
         field_survey=survey)

@@ -25,7 +25,7 @@ from .angles import (
     model_pose_deg,
     to_anatomical,
 )
-from .calibration import Calibration, calibrate
+from .calibration import Calibration, SensorCalibration, calibrate
 from .config import ANGLE_COLUMNS, CARRYING_JOINT, GRAVITY, Config
 from .errors import CalibrationError
 from .model import ArmModel
@@ -164,54 +164,128 @@ def mag_scales(calibration: Calibration) -> np.ndarray:
 
 
 class FieldSurvey:
-    """How much of a recording each arm magnetometer sees a field of the still period's
-    magnitude.
+    """How much of a recording each arm magnetometer sees the still period's field.
 
     In a field that is the same everywhere the magnitude stays that of the still period
-    however the arm moves. In a lab near steel or electronics it changes from place to
-    place, and so, unseen, does the direction the magnetometer update would pull the
-    heading towards; the samples that fail the norm test are then only the visible part of
-    the disturbance (docs/real-data.md, "The magnetometers in the lab"). Fed block by block
-    (:meth:`add`) in a pass before tracking.
+    however the arm moves, and so does the dip: the angle between the field and gravity,
+    which a sensor at rest measures in its own frame whatever its orientation. In a lab
+    near steel or electronics both change from place to place, and so, unseen, does the
+    direction the magnetometer update would pull the heading towards; the samples that fail
+    the norm test are then only the visible part of the disturbance (docs/real-data.md, "The
+    magnetometers in the lab"). A field that turns without changing its magnitude shows in
+    the dip alone. Fed block by block (:meth:`add`) in a pass before tracking.
 
     scale: (2,) still-period magnitudes (:func:`mag_scales`); tolerance: the norm test's
-    fraction (``[filter] mag_norm_tolerance``).
+    fraction (``[filter] mag_norm_tolerance``); dip0_deg: (2,) the still period's dip of
+    the upper-arm and forearm sensors, deg (NaN: no dip test for that sensor);
+    acc_norm: (2,) m/s^2, the still period's |mean specific force|.
     """
 
-    def __init__(self, scale: np.ndarray, tolerance: float):
+    QS_GYRO = 0.3  # rad/s: a sample is quasi-static when |gyro| is below this ...
+    QS_ACC = 0.3  # m/s^2: ... and | |acc| - still |acc| | below this (then acc ~ gravity)
+    MIN_QS = 50  # quasi-static samples a sensor needs for its dip test
+    BIN_DEG = 0.05  # histogram bin of the dip change (constant memory on long recordings)
+
+    def __init__(self, scale: np.ndarray, tolerance: float,
+                 dip0_deg: np.ndarray | None = None, acc_norm: np.ndarray | None = None):
         self.scale = np.asarray(scale, dtype=float)
         self.tolerance = float(tolerance)
         self.n = np.zeros(2, dtype=np.int64)  # finite readings per sensor
         self.n_off = np.zeros(2, dtype=np.int64)  # of which off the still magnitude
+        self.dip0 = np.full(2, np.nan) if dip0_deg is None else np.asarray(dip0_deg, float)
+        self.acc_norm = np.full(2, np.nan) if acc_norm is None else np.asarray(acc_norm, float)
+        nb = int(round(360.0 / self.BIN_DEG))
+        self._dip_hist = np.zeros((2, nb), dtype=np.int64)  # dip - dip0 over [-180, 180)
 
-    def add(self, mag: np.ndarray | None) -> None:
-        """mag: (n, 6) upper-arm then forearm magnetometer, file units (NaN = missing)."""
+    def add(self, mag: np.ndarray | None, imu: np.ndarray | None = None) -> None:
+        """mag: (n, 6) upper-arm then forearm magnetometer, file units (NaN = missing);
+        imu: (n, 12) the same samples' gyro rad/s and acc m/s^2 (``Recording.imu_matrix``
+        columns), for the dip test; None = the norm test only."""
         if mag is None:
             return
         for k in range(2):
-            norm = np.linalg.norm(mag[:, 3 * k:3 * k + 3], axis=1) / self.scale[k]
+            m = mag[:, 3 * k:3 * k + 3]
+            m_norm = np.linalg.norm(m, axis=1)
+            norm = m_norm / self.scale[k]
             ok = np.isfinite(norm)
             self.n[k] += int(ok.sum())
             self.n_off[k] += int((np.abs(norm[ok] - 1.0) > self.tolerance).sum())
+            if imu is None or not np.isfinite(self.dip0[k]):
+                continue
+            gyro, acc = imu[:, 6 * k:6 * k + 3], imu[:, 6 * k + 3:6 * k + 6]
+            a_norm = np.linalg.norm(acc, axis=1)
+            with np.errstate(invalid="ignore"):
+                qs = ok & (m_norm > 0) & (np.linalg.norm(gyro, axis=1) < self.QS_GYRO) \
+                    & (np.abs(a_norm - self.acc_norm[k]) < self.QS_ACC)
+            if not qs.any():
+                continue
+            cos = np.einsum("ij,ij->i", acc[qs], m[qs]) / (a_norm[qs] * m_norm[qs])
+            change = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))) - self.dip0[k]
+            b = np.floor((change + 180.0) / self.BIN_DEG).astype(np.int64)
+            np.add.at(self._dip_hist[k], np.clip(b, 0, self._dip_hist.shape[1] - 1), 1)
 
     @property
     def fractions(self) -> np.ndarray:
         """(2,) fraction of each sensor's finite readings that fail the norm test."""
         return self.n_off / np.maximum(self.n, 1)
 
+    @property
+    def dip_change_deg(self) -> np.ndarray:
+        """(2,) deg, each sensor's median dip over its quasi-static samples minus the still
+        period's (to the bin, 0.05 deg); NaN where the test was not made (no reference, no
+        IMU readings given, or fewer than MIN_QS quasi-static samples)."""
+        out = np.full(2, np.nan)
+        for k in range(2):
+            h = self._dip_hist[k]
+            total = int(h.sum())
+            if total >= self.MIN_QS:
+                i = int(np.searchsorted(np.cumsum(h), 0.5 * total))
+                out[k] = -180.0 + (i + 0.5) * self.BIN_DEG
+        return out
+
+    def verdict(self, max_fraction: float, dip_tolerance_deg: float) -> str | None:
+        """Why the field is not the same everywhere ("magnitude" or "dip"), or None."""
+        if self.fractions.max() > max_fraction:
+            return "magnitude"
+        dip = np.abs(self.dip_change_deg)
+        if dip_tolerance_deg > 0 and np.isfinite(dip).any() and np.nanmax(dip) > dip_tolerance_deg:
+            return "dip"
+        return None
+
+
+def _still_dip_deg(cal: SensorCalibration) -> float:
+    """deg, the angle between a sensor calibration's still-period field and specific force
+    (NaN where it has no acc_mean, e.g. a calibration file from before it was stored)."""
+    if cal.acc_mean is None or cal.mag_mean is None:
+        return float("nan")
+    a, m = np.asarray(cal.acc_mean, float), np.asarray(cal.mag_mean, float)
+    c = float(a @ m / (np.linalg.norm(a) * np.linalg.norm(m)))
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
 
 def survey_field(config: Config, calibration: Calibration,
-                 mag_blocks: Iterable[np.ndarray | None]) -> FieldSurvey | None:
-    """Survey ``mag_blocks`` ((n, 6) each, the whole recording in time order), or None where
-    the magnetometers would not be used anyway (off, missing from the calibration, or
-    ``[filter] mag_disturbed_max_fraction`` = 1: no check); the blocks are then not read."""
+                 blocks: Iterable[np.ndarray | tuple[np.ndarray | None, np.ndarray] | None]
+                 ) -> FieldSurvey | None:
+    """Survey ``blocks`` (the whole recording in time order), or None where the
+    magnetometers would not be used anyway (off, missing from the calibration, or
+    ``[filter] mag_disturbed_max_fraction`` = 1: no check); the blocks are then not read.
+
+    Each block is ``(mag, imu)``: (n, 6) magnetometers and (n, 12) ``imu_matrix`` rows of
+    the same samples (norm and dip tests), or a bare (n, 6) ``mag`` (the norm test only).
+    """
     f = config.filter
     if not f.use_magnetometer or f.mag_disturbed_max_fraction >= 1.0 \
             or calibration.upper_arm.mag_mean is None or calibration.forearm.mag_mean is None:
         return None
-    survey = FieldSurvey(mag_scales(calibration), f.mag_norm_tolerance)
-    for m in mag_blocks:
-        survey.add(m)
+    sensors = (calibration.upper_arm, calibration.forearm)
+    survey = FieldSurvey(mag_scales(calibration), f.mag_norm_tolerance,
+                         dip0_deg=np.array([_still_dip_deg(c) for c in sensors]),
+                         acc_norm=np.array([c.acc_norm for c in sensors]))
+    for b in blocks:
+        if isinstance(b, tuple):
+            survey.add(b[0], b[1])
+        else:
+            survey.add(b)
     return survey
 
 
@@ -270,6 +344,7 @@ class StreamingTracker:
         # whether it ruled the magnetometers out (_mag_reference)
         self.field_survey = field_survey
         self.mag_field_inhomogeneous = False
+        self.mag_field_verdict: str | None = None  # "magnitude" | "dip" | None (see _mag_reference)
         self.mag_ref = self._mag_reference()
         # the moving thorax (armtrack.trunk): built at the first block that brings trunk
         # readings, when the calibration has the trunk sensor (compiled engine only)
@@ -297,14 +372,19 @@ class StreamingTracker:
         units (uT, Gauss, Xsens' normalised a.u.) do not matter. None as well where the
         survey of the recording (``field_survey``) found more than ``[filter]
         mag_disturbed_max_fraction`` of either sensor's readings off the still period's
-        magnitude: an inhomogeneous field, left out of the whole recording.
+        magnitude, or a dip changed by more than ``mag_dip_tolerance_deg``: an
+        inhomogeneous field, left out of the whole recording.
         """
         cal = self.calibration
         if not self.config.filter.use_magnetometer or cal.upper_arm.mag_mean is None \
                 or cal.forearm.mag_mean is None:
             return None
         s = self.field_survey
-        if s is not None and s.fractions.max() > self.config.filter.mag_disturbed_max_fraction:
+        f = self.config.filter
+        self.mag_field_verdict = (None if s is None else
+                                  s.verdict(f.mag_disturbed_max_fraction,
+                                            f.mag_dip_tolerance_deg))
+        if self.mag_field_verdict is not None:
             self.mag_field_inhomogeneous = True
             return None
         q0 = joint_coordinates_for(self.model,
@@ -488,6 +568,11 @@ class StreamingTracker:
                 "magnetometer_disturbed_fraction": (
                     None if self.field_survey is None else self.field_survey.fractions.tolist()),
                 "magnetometer_field_inhomogeneous": self.mag_field_inhomogeneous,
+                "magnetometer_dip_change_deg": (
+                    None if self.field_survey is None
+                    else [None if not np.isfinite(v) else round(float(v), 3)
+                          for v in self.field_survey.dip_change_deg]),
+                "magnetometer_field_verdict": self.mag_field_verdict,
                 "trunk_sensor_used": self.trunk is not None,
                 "trunk_max_tilt_deg": (self.trunk.max_tilt_deg if self.trunk is not None
                                        else None),
@@ -554,7 +639,8 @@ def track_recording(recording: Recording, config: Config,
     # the survey reads only the still-period field magnitudes, which the long-axis
     # self-calibration does not change: it is taken first so that the scan uses the
     # magnetometers exactly where tracking does
-    survey = survey_field(config, calibration, [M])
+    Z = recording.imu_matrix()
+    survey = survey_field(config, calibration, [(M, Z)])
     calibration, self_cal = calibration_for_tracking(
         config, calibration, own_calibration, len(recording), recording.dt,
         lambda n: recording.slice(0, n), initial_pose_deg, field_survey=survey)
@@ -562,7 +648,6 @@ def track_recording(recording: Recording, config: Config,
                                initial_pose_deg=initial_pose_deg,
                                still_samples=calibration.n_samples if own_calibration else 0,
                                engine=engine, smooth=smooth, field_survey=survey)
-    Z = recording.imu_matrix()
     T = recording.trunk_matrix()
     N = len(recording)
     angles = np.empty((N, 5))

@@ -113,9 +113,22 @@ def main() -> int:
         t0 = time.perf_counter()
         with open_recording(path, cfg.sensors.upper_arm.label,
                             cfg.sensors.forearm.label) as stream:
-            survey_field(cfg, cal, (b.mag_matrix() for b in stream.blocks(DEFAULT_BLOCK)))
+            survey_field(cfg, cal, ((b.mag_matrix(), b.imu_matrix())
+                                    for b in stream.blocks(DEFAULT_BLOCK)))
         t_sv = time.perf_counter() - t0
         print(f"  field survey (pass)  {t_sv:8.3f} s  ({t_sv / n * 1e6:.2f} us/sample)")
+        # the norm and dip tests themselves, in memory, on a stand-in field (the
+        # accelerometer's axes permuted: finite, and turning with the sensor)
+        Z = rec.imu_matrix()
+        M = Z[:, [4, 5, 3, 10, 11, 9]]
+        cal = dataclasses.replace(
+            cal, upper_arm=dataclasses.replace(cal.upper_arm, mag_mean=M[:10, 0:3].mean(0)),
+            forearm=dataclasses.replace(cal.forearm, mag_mean=M[:10, 3:6].mean(0)))
+        t0 = time.perf_counter()
+        survey_field(cfg, cal, ((M[i:i + DEFAULT_BLOCK], Z[i:i + DEFAULT_BLOCK])
+                                for i in range(0, n, DEFAULT_BLOCK)))
+        t_dip = time.perf_counter() - t0
+        print(f"  survey tests (memory){t_dip:8.3f} s  ({t_dip / n * 1e6:.2f} us/sample)")
 
     model = ArmModel(cfg)
     rng = np.random.default_rng(2)

@@ -307,6 +307,7 @@ def calibration_trials_table(conv: Path) -> list[str]:
     tcfg = OUT / "calibration-trials.toml"
     tcfg.write_text((conv / f"{NAME[11]}.toml").read_text().replace(
         "[arm]\n", "[arm]\ncarrying_joint = true\n") + "\n[filter]\nuse_magnetometer = true\n")
+    notes = []
     for t in (3, 6):
         opt = OUT / f"{t:02d}.optical.csv"
         arm("optical", REAL / "raw" / "OPTO" / C3D[t], "-o", opt, "--sync-to",
@@ -324,6 +325,17 @@ def calibration_trials_table(conv: Path) -> list[str]:
                 "smoothed" if smooth else "filter")
             out.append(f"| {t} | {run} | " + " | ".join(
                 f"{m[c]['rmse']:.1f} ({m[c]['r']:.3f})" for c in COLS) + " |")
+        st = json.loads((OUT / f"{t:02d}.landmarks-smoothed.angles.json").read_text())["stats"]
+        notes.append(f"trial {t}: " + (
+            "magnetometers used" if st["magnetometer_used"] else
+            "magnetometers left out by the field survey ("
+            + ("dip " + ", ".join("n/a" if v is None else f"{v:+.1f}"
+                                 for v in st["magnetometer_dip_change_deg"])
+               + " deg from the N-pose's"
+               if st["magnetometer_field_verdict"] == "dip" else
+               "readings off the N-pose's magnitude: " + ", ".join(
+                   f"{100 * v:.0f} %" for v in st["magnetometer_disturbed_fraction"]))
+            + "; upper arm, forearm)"))
         ref = pd.read_csv(opt)
         for landmark in (False, True):
             out.append(f"| {t} | perfect sensors{', landmark forearm' * landmark} | "
@@ -331,6 +343,7 @@ def calibration_trials_table(conv: Path) -> list[str]:
                                       ref[list(COLS)].to_numpy(),
                                       ref[list(COLS)].notna().all(axis=1).to_numpy(),
                                       landmark) + " |")
+    out += ["", "Magnetometers (the default, as the survey decides): " + "; ".join(notes) + "."]
     return out
 
 

@@ -128,8 +128,8 @@ def command(recording: Path, config_path: Path | None, output: Path | None,
 
         # the magnetometers where tracking this recording would use them
         est = estimate_long_axis_mounting(rec, cfg, cal, initial_pose_deg=pose,
-                                          field_survey=survey_field(cfg, cal,
-                                                                    [rec.mag_matrix()]))
+                                          field_survey=survey_field(
+                                              cfg, cal, [(rec.mag_matrix(), rec.imu_matrix())]))
         cal = replace(est.calibration, self_calibration=est.to_dict())
         for name in ("upper_arm", "forearm"):
             sd = est.sd_deg[name]

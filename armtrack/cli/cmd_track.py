@@ -91,13 +91,22 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
             click.echo(f"mounting self-calibration: not applied ({why})")
     stats = res.sidecar["stats"]
     if stats.get("magnetometer_field_inhomogeneous"):
-        up, fore = stats["magnetometer_disturbed_fraction"]
         f = cfg.filter
-        click.echo(f"magnetometers not used: {100 * up:.0f} % of the upper arm's and "
-                   f"{100 * fore:.0f} % of the forearm's readings differ from the still "
-                   f"period's field magnitude by more than {100 * f.mag_norm_tolerance:g} % "
-                   f"(limit [filter] mag_disturbed_max_fraction = "
-                   f"{f.mag_disturbed_max_fraction:g}): the field is not the same everywhere")
+        if stats.get("magnetometer_field_verdict") == "dip":
+            up, fore = (float("nan") if v is None else v
+                        for v in stats["magnetometer_dip_change_deg"])
+            click.echo(f"magnetometers not used: the angle between the field and gravity "
+                       f"differs from the still period's by {up:+.1f} deg (upper arm) and "
+                       f"{fore:+.1f} deg (forearm) when the arm is at rest (limit [filter] "
+                       f"mag_dip_tolerance_deg = {f.mag_dip_tolerance_deg:g}): the field "
+                       "turns from place to place")
+        else:
+            up, fore = stats["magnetometer_disturbed_fraction"]
+            click.echo(f"magnetometers not used: {100 * up:.0f} % of the upper arm's and "
+                       f"{100 * fore:.0f} % of the forearm's readings differ from the still "
+                       f"period's field magnitude by more than {100 * f.mag_norm_tolerance:g} % "
+                       f"(limit [filter] mag_disturbed_max_fraction = "
+                       f"{f.mag_disturbed_max_fraction:g}): the field is not the same everywhere")
     elapsed = time.perf_counter() - t_start
     dur = res.duration_s
     click.echo(f"tracked {res.n_samples} samples ({dur:.1f} s) in {elapsed:.2f} s "
