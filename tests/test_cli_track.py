@@ -88,6 +88,58 @@ def test_initial_pose_options(tmp_path):
     np.testing.assert_allclose(side["initial_pose_deg"], 0.0, atol=0.15)
 
 
+def _optical_with_gap(tmp_path, first_valid_s, columns=ANGLE_COLUMNS):
+    """The sample's optical CSV, shifted by a known pose (10, 20, 30, 40, 50 deg) and with
+    ``columns`` blank before ``first_valid_s`` (markers missing at the start)."""
+    df = pd.read_csv(f"{SAMPLE}.optical.csv")
+    for i, c in enumerate(ANGLE_COLUMNS):
+        df[c] += 10.0 * (i + 1)
+    for c in columns:
+        df.loc[df["time_s"] < first_valid_s, c] = np.nan
+    path = tmp_path / "gap.optical.csv"
+    df.to_csv(path, index=False)
+    return path, df
+
+
+def test_an_optical_start_without_values_takes_the_first_ones_and_says_so(tmp_path):
+    """Tracking with a calibration (the pose is the optical mean over the first 0.25 s),
+    markers missing over the first 1.5 s of the still period: the pose is the mean over the
+    0.25 s from the first value (the sample's optical noise, 0.3 deg per frame over 32
+    frames, averages to ~0.05 deg; 0.25 allows five times that), not the config's zero
+    pose, and one warning line names the file, the columns and the time."""
+    path, df = _optical_with_gap(tmp_path, 1.5)
+    cal = tmp_path / "c.json"
+    assert run("calibrate", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", cal).exit_code == 0
+    out = tmp_path / "p.csv"
+    r = run("track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", out, "--calibration", cal,
+            "--initial-pose-from", path)
+    assert r.exit_code == 0, r.output
+    pose = json.loads(out.with_suffix(".json").read_text())["initial_pose_deg"]
+    np.testing.assert_allclose(pose, [10, 20, 30, 40, 50], atol=0.25)
+    t = df["time_s"]
+    window = t[t < t.iloc[0] + 0.25]
+    warn = [ln for ln in r.stderr.splitlines() if ln.startswith("armtrack: warning:")]
+    assert warn == [f"armtrack: warning: {path}: no {', '.join(ANGLE_COLUMNS)} in "
+                    f"{window.iloc[0]:.2f}-{window.iloc[-1]:.2f} s; the initial pose takes "
+                    f"the first values, from {t[t >= 1.5].iloc[0]:.2f} s (right only if the "
+                    "arm did not move before then)"]
+
+
+def test_an_optical_column_without_any_value_is_refused(tmp_path):
+    """A column empty throughout: exit 2, one line naming the file and the column, no
+    output (the config's pose would start the filter tens of degrees off; on real trial 11
+    it made the shoulder rotation error 51 deg)."""
+    path, _ = _optical_with_gap(tmp_path, 1e9, columns=["elbow_flexion_deg"])
+    out = tmp_path / "p.csv"
+    r = run("track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", out,
+            "--initial-pose-from", path)
+    assert r.exit_code == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(path) in lines[0]
+    assert "elbow_flexion_deg has no value" in lines[0] and "--initial-pose-deg" in lines[0]
+    assert not out.exists()
+
+
 @pytest.mark.parametrize("args,needle", [
     (["--initial-pose-deg", "1,2,3"], "five"),
     (["--initial-pose-deg", "a,b,c,d,e"], "five numbers"),

@@ -144,8 +144,11 @@ def command(recording: Path, config_path: Path | None, output: Path | None,
         from ..calibration import with_anatomical_offsets
         from ..io.optical_pose import pose_from_optical
 
+        notes: list[str] = []
         ref = pose_from_optical(anatomical_from, float(rec.time_s[0]), cfg.calibration.duration_s,
-                                np.asarray(cal.initial_pose_deg))
+                                np.asarray(cal.initial_pose_deg), notes)
+        for n in notes:
+            click.echo(f"armtrack: warning: {anatomical_from}: {n}", err=True)
         cal = with_anatomical_offsets(cal, cfg, ref, str(anatomical_from))
         a = cal.anatomical
         click.echo(f"anatomical frames from {anatomical_from.name}: humerus turned "

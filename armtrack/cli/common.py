@@ -77,8 +77,12 @@ def resolve_pose(config: Config, initial_pose: str | None, initial_pose_from: Pa
         return pose
     if initial_pose_from:
         window = config.calibration.duration_s if still else FIRST_POSE_S
-        return pose_from_optical(initial_pose_from, t0, window,
-                                 np.asarray(config.calibration.initial_pose_deg))
+        notes: list[str] = []
+        pose = pose_from_optical(initial_pose_from, t0, window,
+                                 np.asarray(config.calibration.initial_pose_deg), notes)
+        for n in notes:
+            click.echo(f"armtrack: warning: {initial_pose_from}: {n}", err=True)
+        return pose
     return None
 
 

@@ -14,10 +14,17 @@ FIRST_POSE_S = 0.25  # s of optical data that give the start pose of a trial tha
 
 
 def pose_from_optical(path: Path, t0: float, duration_s: float,
-                      default_deg: np.ndarray) -> np.ndarray:
-    """(5,) deg: mean optical angle over [t0, t0 + duration_s) per column, else the default.
+                      default_deg: np.ndarray, notes: list[str] | None = None) -> np.ndarray:
+    """(5,) deg: mean optical angle over [t0, t0 + duration_s) per column.
 
-    When the optical file has no row in that window, its first 0.25 s are used.
+    When the optical file has no row in that window (it starts later), its first 0.25 s
+    are used. A column with rows there but no value (markers missing at the start) takes
+    the mean over FIRST_POSE_S (0.25 s, or ``duration_s`` if shorter) from its first value
+    after the window's start, and a line saying so is
+    appended to ``notes`` (the caller prints it: the arm must not have moved before then).
+    A column with no value at or after t0 raises :class:`InputError`: falling back to the
+    config's pose would start the filter tens of degrees off without a word. default_deg:
+    the pose of a column the file does not have.
     """
     from .csvfiles import read_optical_csv
 
@@ -29,13 +36,30 @@ def pose_from_optical(path: Path, t0: float, duration_s: float,
     if t[sel].size == 0 or t[0] > t0 + duration_s + 5.0:
         raise InputError(f"no optical rows in the still period {t0:.2f}-{t0 + duration_s:.2f} s "
                          "(is it on the recording's clock?)", path)
+    start, stop = float(t[sel][0]), float(t[sel][-1])
     pose = np.asarray(default_deg, dtype=float).copy()
+    late: dict[float, list[str]] = {}  # first value's time -> the columns that start there
     for i, c in enumerate(ANGLE_COLUMNS):
-        if c in df.columns:
-            v = df[c].to_numpy()[sel]
-            v = v[np.isfinite(v)]
-            if v.size:
-                pose[i] = float(v.mean())
+        if c not in df.columns:
+            continue
+        v = df[c].to_numpy()
+        ok = np.isfinite(v)
+        if (sel & ok).any():
+            pose[i] = float(v[sel & ok].mean())
+            continue
+        later = ok & (t >= start)
+        if not later.any():
+            raise InputError(f"{c} has no value from {start:.2f} s on (markers missing?), so "
+                             "the initial pose cannot be read from this file; give "
+                             "--initial-pose-deg instead", path)
+        tf = float(t[later][0])
+        pose[i] = float(v[later & (t < tf + min(duration_s, FIRST_POSE_S))].mean())
+        late.setdefault(tf, []).append(c)
+    if notes is not None:
+        for tf, cols in late.items():
+            notes.append(f"no {', '.join(cols)} in {start:.2f}-{stop:.2f} s; the initial "
+                         f"pose takes the first values, from {tf:.2f} s (right only if the "
+                         "arm did not move before then)")
     return pose
 
 
