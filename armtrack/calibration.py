@@ -32,7 +32,7 @@ import numpy as np
 
 from .angles import rotation_angle_deg
 from .config import GRAVITY, MAX_CARRYING_DEG, Config, SensorConfig
-from .errors import CalibrationError
+from .errors import CalibrationError, InputError
 from .model import ArmModel
 from .recording import Recording
 
@@ -344,6 +344,36 @@ def _still_readings(name: str, s, win: slice, n_need: int, recording: Recording,
             f"{GRAVITY} +- {cal.gravity_tolerance:g}; check the units (m/s^2, not g) and "
             "that the sensor was still", recording.source)
     return gyro, acc, g_std, a_std, a_mean, a_norm
+
+
+UNITS_G_MAX = 3.0  # m/s^2: a moving arm's median |acc| is ~g; below this the file is in g
+UNITS_GYRO_MAX = 35.0  # rad/s (2000 deg/s, the range of common IMUs): beyond, deg/s
+
+
+def check_units(recording: Recording) -> None:
+    """Refuse a recording whose accelerometers read in g or gyroscopes in deg/s.
+
+    For recordings tracked with another recording's calibration, whose still period (where
+    |acc| is checked) is not this one's. The median |acc| of each arm sensor must be above
+    UNITS_G_MAX (in g it is ~1), and the 99th percentile of |gyro| below UNITS_GYRO_MAX (in
+    deg/s any real movement exceeds it). Raises :class:`InputError` naming the sensor.
+    """
+    for name in SENSOR_NAMES:
+        s = getattr(recording, name)
+        ok = np.isfinite(s.acc).all(axis=1) & np.isfinite(s.gyro).all(axis=1)
+        if not ok.any():
+            continue
+        a = float(np.median(np.linalg.norm(s.acc[ok], axis=1)))
+        if a < UNITS_G_MAX:
+            raise InputError(f"the {name} accelerometer reads a median |acc| of {a:.2f}, "
+                             f"expected about {GRAVITY} m/s^2: the file seems to be in g; "
+                             "convert it to m/s^2 (x 9.80665)", recording.source)
+        w = float(np.percentile(np.linalg.norm(s.gyro[ok], axis=1), 99))
+        if w > UNITS_GYRO_MAX:
+            raise InputError(f"the {name} gyroscope reads |gyro| up to {w:.0f} (99th "
+                             f"percentile), beyond the {UNITS_GYRO_MAX:g} rad/s (2000 deg/s) "
+                             "of a real sensor: the file seems to be in deg/s; convert it to "
+                             "rad/s (x pi/180)", recording.source)
 
 
 def estimate_pose_from_gravity(recording: Recording, config: Config,

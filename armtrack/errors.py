@@ -34,3 +34,7 @@ class CalibrationError(ArmtrackError):
 
 class UsageError(ArmtrackError):
     """Options that do not fit together."""
+
+
+class OutputError(ArmtrackError):
+    """An output cannot be written (its folder is a file, no permission, disk full)."""

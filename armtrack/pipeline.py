@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from . import __version__
-from .calibration import Calibration, calibrate
+from .calibration import Calibration, calibrate, check_units
 from .config import Config
 from .errors import CalibrationError, UsageError
 from .io.opal import RecordingStream
@@ -94,6 +94,8 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
         raise CalibrationError("the recording has fewer than 2 samples on the common time base",
                                stream.source)
     own = calibration is None
+    if not own:  # no still period of its own checks |acc|: at least the units (first block)
+        check_units(stream.block(0, min(n, block_size)))
     if calibration is None:
         n_need = int(round(config.calibration.duration_s / stream.dt))
         # calibrate() looks only at the first n_need samples, so this block gives the result

@@ -25,7 +25,7 @@ from .angles import (
     model_pose_deg,
     to_anatomical,
 )
-from .calibration import Calibration, SensorCalibration, calibrate
+from .calibration import Calibration, SensorCalibration, calibrate, check_units
 from .config import ANGLE_COLUMNS, CARRYING_JOINT, GRAVITY, Config
 from .errors import CalibrationError
 from .model import ArmModel
@@ -635,6 +635,8 @@ def track_recording(recording: Recording, config: Config,
     own_calibration = calibration is None
     if own_calibration:
         calibration = calibrate(recording, config, initial_pose_deg)
+    else:  # no still period of its own checks |acc|: at least the units
+        check_units(recording)
     M = recording.mag_matrix()
     # the survey reads only the still-period field magnitudes, which the long-axis
     # self-calibration does not change: it is taken first so that the scan uses the

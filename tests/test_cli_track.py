@@ -246,3 +246,67 @@ def test_self_calibration_option_overrides_the_config(tmp_path):
     assert "mounting self-calibration (first 10 s)" in r.output
     r = run("track", f"{sample}.h5", "--self-calibration", "sometimes")
     assert r.exit_code == 2 and "sometimes" in r.output
+
+
+@pytest.mark.parametrize("dataset,scale,needle", [
+    ("Accelerometer", 1 / 9.80665, "seems to be in g; convert it to m/s^2"),
+    ("Gyroscope", 180 / np.pi, "seems to be in deg/s; convert it to rad/s"),
+])
+def test_tracking_with_a_calibration_checks_the_units(tmp_path, dataset, scale, needle):
+    """With --calibration no still period of the recording's own is checked; before, a file
+    in g or deg/s tracked with exit 0 and errors of 10-120 deg. The sample's arm sensors
+    move at up to 2-3 rad/s and read ~9.8 m/s^2: far from both limits (3 m/s^2, 35 rad/s)."""
+    import shutil
+
+    import h5py
+
+    cal = tmp_path / "c.json"
+    assert run("calibrate", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", cal).exit_code == 0
+    rec = tmp_path / "bad.h5"
+    shutil.copy(f"{SAMPLE}.h5", rec)
+    with h5py.File(rec, "r+") as f:
+        for g in f["Sensors"].values():
+            g[dataset][...] = g[dataset][...] * scale
+    out = tmp_path / "x.csv"
+    r = run("track", rec, "-c", f"{SAMPLE}.toml", "--calibration", cal, "-o", out)
+    assert r.exit_code == 2, r.output
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"armtrack: error: {rec}: the ")
+    assert needle in lines[0]
+    assert not out.exists()
+
+
+def test_an_optical_file_that_starts_late_is_used_with_a_warning(tmp_path):
+    """Rows from 1.5 s on only (as real trial 13's optical recording starts 1.83 s after the
+    IMUs): its first 0.25 s give the pose, and a warning says from when."""
+    df = pd.read_csv(f"{SAMPLE}.optical.csv")
+    late = df[df["time_s"] >= 1.5]
+    path = tmp_path / "late.optical.csv"
+    late.to_csv(path, index=False)
+    cal = tmp_path / "c.json"
+    assert run("calibrate", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", cal).exit_code == 0
+    out = tmp_path / "p.csv"
+    r = run("track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", out, "--calibration", cal,
+            "--initial-pose-from", path)
+    assert r.exit_code == 0, r.output
+    t0 = float(pd.read_csv(out)["time_s"].iloc[0])
+    assert (f"armtrack: warning: {path}: no optical rows in {t0:.2f}-{t0 + 0.25:.2f} s (the "
+            f"file starts at {late['time_s'].iloc[0]:.2f} s); the initial pose takes its first "
+            "0.25 s (right only if the arm did not move before then)") in r.stderr
+
+
+@pytest.mark.parametrize("shift_s", [-100.0, 100.0])
+def test_an_optical_file_on_another_clock_is_refused(tmp_path, shift_s):
+    """Entirely before the recording (it used to be taken silently) or long after it."""
+    df = pd.read_csv(f"{SAMPLE}.optical.csv")
+    df["time_s"] += shift_s
+    path = tmp_path / "shifted.optical.csv"
+    df.to_csv(path, index=False)
+    out = tmp_path / "p.csv"
+    r = run("track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", out,
+            "--initial-pose-from", path)
+    assert r.exit_code == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(path) in lines[0]
+    assert "is it on the recording's clock?" in lines[0] and "its rows span" in lines[0]
+    assert not out.exists()

@@ -15,7 +15,7 @@ import traceback
 import click
 
 from .. import __version__
-from ..errors import ArmtrackError
+from ..errors import ArmtrackError, OutputError
 
 _COMMANDS = ("simulate", "calibrate", "track", "compare", "summarize", "batch", "import",
              "optical")
@@ -51,6 +51,14 @@ class _Group(click.Group):
             return super().invoke(ctx)
         except ArmtrackError as exc:
             abort(exc, debug=bool(ctx.obj and ctx.obj.get("debug")))
+        except OSError as exc:
+            # the inputs are checked where they are read; what reaches here is a path that
+            # cannot be written (a folder where a file should go, no permission, a full disk)
+            abort(OutputError(f"cannot write it: {exc.strerror or exc} (check the -o path: "
+                              "its folder must exist or be creatable, and be writable)",
+                              # a rename names the target second
+                              exc.filename2 if exc.filename2 is not None else exc.filename),
+                  debug=bool(ctx.obj and ctx.obj.get("debug")))
 
 
 def abort(exc: BaseException, debug: bool = False) -> None:

@@ -15,6 +15,7 @@ from .common import (
     default_output,
     load_config_option,
     pose_options,
+    refuse_overwriting_inputs,
     resolve_pose,
 )
 
@@ -88,6 +89,11 @@ def command(recording: Path, config_path: Path | None, output: Path | None,
                          "together (the landmarks are placed about the elbow's centre)")
     if markers_path is not None and landmarks_from is None:
         raise UsageError("--markers needs --landmarks-from and --elbow-centre-from")
+    refuse_overwriting_inputs(
+        [output or default_output(recording, ".calib.json")],
+        [recording, config_path, carrying_from, anatomical_from, landmarks_from, markers_path,
+         None if str(initial_pose_from) == "gravity" else initial_pose_from,
+         *functional, *elbow_centre_from])
     cfg = load_config_option(config_path)
     rec = read_recording(recording, cfg.sensors.upper_arm.label, cfg.sensors.forearm.label,
                          thorax_label=cfg.trunk_label)

@@ -11,7 +11,7 @@ from pathlib import Path
 import click
 
 from ..errors import UsageError
-from .common import config_option, load_config_option, parse_pose
+from .common import config_option, load_config_option, parse_pose, refuse_overwriting_inputs
 
 _MOTIONS = ("planar", "touch-nose", "doorknob", "daily", "still")  # = simulate.MOTIONS
 # CLI option -> motion parameter name
@@ -126,6 +126,9 @@ def command(motion: str, out_stem: str, config_path: Path | None, side: str | No
         params[_MOTION_OPTIONS[opt]] = value
 
     if config_path is not None:
+        from ..simulate import output_paths
+
+        refuse_overwriting_inputs(output_paths(out_stem).values(), [config_path])
         cfg = load_config_option(config_path)
         if side is not None and side != cfg.arm.side:
             raise UsageError(f"--side {side} contradicts the config {config_path} "

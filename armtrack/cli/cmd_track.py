@@ -14,6 +14,7 @@ from .common import (
     load_config_option,
     pose_options,
     progress_bar,
+    refuse_overwriting_inputs,
     resolve_pose,
 )
 
@@ -69,6 +70,11 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
         cfg = cfg.replace(calibration=replace(cfg.calibration, self_calibration=self_calibration))
     cal = read_calibration(calibration_path) if calibration_path else None
     out = output or default_output(recording, ".angles.csv")
+    from ..pipeline import sidecar_path_for
+
+    refuse_overwriting_inputs([out, sidecar_path_for(out)],
+                              [recording, config_path, calibration_path,
+                               None if str(initial_pose_from) == "gravity" else initial_pose_from])
     with open_recording(recording, cfg.sensors.upper_arm.label, cfg.sensors.forearm.label,
                         thorax_label=cfg.trunk_label) as stream:
         pose = resolve_pose(cfg, initial_pose, initial_pose_from,

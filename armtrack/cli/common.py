@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from collections.abc import Callable
 from contextlib import contextmanager
@@ -112,6 +113,25 @@ def progress_bar(description: str, enabled: bool | None = None):
             prog.update(task, completed=done, total=total)
 
         yield update
+
+
+def refuse_overwriting_inputs(outputs, inputs) -> None:
+    """UsageError when an output path names an input file (an -o that would overwrite the
+    recording, the config, the calibration or a reference the command reads).
+
+    outputs, inputs: paths (None entries are skipped). Compared as files when both exist,
+    else as resolved paths.
+    """
+    ins = [Path(i) for i in inputs if i is not None]
+    for o in outputs:
+        if o is None:
+            continue
+        o = Path(o)
+        for i in ins:
+            same = (os.path.samefile(o, i) if o.exists() and i.exists()
+                    else o.resolve() == i.resolve())
+            if same:
+                raise UsageError(f"the output {o} is also an input ({i}); choose another -o")
 
 
 def default_output(rec: Path, suffix: str) -> Path:

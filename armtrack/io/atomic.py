@@ -21,6 +21,16 @@ def _umask_mode() -> int:
     return 0o666 & ~mask
 
 
+def _make_temp(path: Path, suffix: str) -> tuple[int, str]:
+    """The temporary file beside ``path`` (its folder made if needed). An OSError names
+    ``path`` itself, not the temporary name, so the message points at what the user gave."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror, str(path)) from exc
+
+
 @contextlib.contextmanager
 def atomic_write(path: str | os.PathLike, mode: str = "w", **kwargs: Any) -> Iterator[IO]:
     """Open a temporary file in ``path``'s folder; on success fsync and rename it to ``path``.
@@ -28,8 +38,7 @@ def atomic_write(path: str | os.PathLike, mode: str = "w", **kwargs: Any) -> Ite
     On any exception the temporary file is removed and ``path`` is left untouched.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = _make_temp(path, ".tmp")
     try:
         with os.fdopen(fd, mode, **kwargs) as fh:
             yield fh
@@ -51,9 +60,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     on success and removed on failure.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix,
-                               dir=path.parent)
+    fd, tmp = _make_temp(path, ".tmp" + path.suffix)
     os.close(fd)
     try:
         yield Path(tmp)

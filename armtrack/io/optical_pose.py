@@ -17,25 +17,31 @@ def pose_from_optical(path: Path, t0: float, duration_s: float,
                       default_deg: np.ndarray, notes: list[str] | None = None) -> np.ndarray:
     """(5,) deg: mean optical angle over [t0, t0 + duration_s) per column.
 
-    When the optical file has no row in that window (it starts later), its first 0.25 s
-    are used. A column with rows there but no value (markers missing at the start) takes
-    the mean over FIRST_POSE_S (0.25 s, or ``duration_s`` if shorter) from its first value
-    after the window's start, and a line saying so is
-    appended to ``notes`` (the caller prints it: the arm must not have moved before then).
-    A column with no value at or after t0 raises :class:`InputError`: falling back to the
-    config's pose would start the filter tens of degrees off without a word. default_deg:
-    the pose of a column the file does not have.
+    When the optical file has no row in that window (it starts later, by up to 5 s), its
+    first FIRST_POSE_S (0.25 s) are used; a file that ends before t0 or starts more than
+    5 s after the window raises :class:`InputError`. A column with rows there but no value
+    (markers missing at the start) takes the mean over FIRST_POSE_S (or ``duration_s`` if
+    shorter) from its first value after them; one with no value from there on raises
+    :class:`InputError` (falling back to the config's pose would start the filter tens of
+    degrees off without a word). Each fallback appends a line to ``notes`` for the caller
+    to print: the pose is right only if the arm did not move before then. default_deg: the
+    pose of a column the file does not have.
     """
     from .csvfiles import read_optical_csv
 
     df = read_optical_csv(path)
     t = df["time_s"].to_numpy()
     sel = (t >= t0) & (t < t0 + duration_s)
-    if not sel.any():
-        sel = t < t[0] + 0.25
-    if t[sel].size == 0 or t[0] > t0 + duration_s + 5.0:
-        raise InputError(f"no optical rows in the still period {t0:.2f}-{t0 + duration_s:.2f} s "
-                         "(is it on the recording's clock?)", path)
+    if t.size == 0 or t[0] > t0 + duration_s + 5.0 or t[-1] < t0:
+        span = f" (its rows span {t[0]:.2f}-{t[-1]:.2f} s)" if t.size else ""
+        raise InputError(f"no optical rows in the still period {t0:.2f}-{t0 + duration_s:.2f} s"
+                         f"{span}: is it on the recording's clock?", path)
+    if not sel.any():  # the optical recording starts later than the window
+        sel = (t >= t[0]) & (t < t[0] + FIRST_POSE_S)
+        if notes is not None:
+            notes.append(f"no optical rows in {t0:.2f}-{t0 + duration_s:.2f} s (the file starts "
+                         f"at {t[0]:.2f} s); the initial pose takes its first {FIRST_POSE_S:g} s "
+                         "(right only if the arm did not move before then)")
     start, stop = float(t[sel][0]), float(t[sel][-1])
     pose = np.asarray(default_deg, dtype=float).copy()
     late: dict[float, list[str]] = {}  # first value's time -> the columns that start there

@@ -1,0 +1,85 @@
+"""Outputs that would overwrite an input, or cannot be written: one line, exit 2, inputs
+untouched and no output left behind (CliRunner, fixed NO_COLOR / COLUMNS)."""
+
+from __future__ import annotations
+
+import hashlib
+import shutil
+from pathlib import Path
+
+import pytest
+from _helpers import one_error_line
+from click.testing import CliRunner
+
+from armtrack.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = ROOT / "data-samples" / "elbow_flexion_right"
+ENV = {"NO_COLOR": "1", "COLUMNS": "120"}
+
+
+def run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args], env=ENV)
+
+
+@pytest.fixture
+def work(tmp_path):
+    for suffix in (".h5", ".toml", ".optical.csv"):
+        shutil.copy(f"{SAMPLE}{suffix}", tmp_path / f"rec{suffix}")
+    r = run("calibrate", tmp_path / "rec.h5", "-c", tmp_path / "rec.toml",
+            "-o", tmp_path / "s.json")
+    assert r.exit_code == 0, r.output
+    return tmp_path
+
+
+def _digests(folder: Path) -> dict[str, str]:
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.iterdir()) if p.is_file()}
+
+
+@pytest.mark.parametrize("args,clash", [
+    (["track", "rec.h5", "-o", "rec.h5"], "rec.h5"),
+    (["track", "rec.h5", "-c", "rec.toml", "-o", "rec.toml"], "rec.toml"),
+    # the sidecar of s.csv is s.json, the calibration the command reads
+    (["track", "rec.h5", "--calibration", "s.json", "-o", "s.csv"], "s.json"),
+    (["track", "rec.h5", "--initial-pose-from", "rec.optical.csv", "-o", "rec.optical.csv"],
+     "rec.optical.csv"),
+    (["calibrate", "rec.h5", "-o", "rec.h5"], "rec.h5"),
+    (["calibrate", "rec.h5", "-c", "rec.toml", "-o", "rec.toml"], "rec.toml"),
+    (["calibrate", "rec.h5", "--initial-pose-from", "rec.optical.csv", "-o",
+      "rec.optical.csv"], "rec.optical.csv"),
+    (["simulate", "still", "-c", "rec.toml", "-o", "rec"], "rec.toml"),
+])
+def test_an_output_that_is_an_input_is_refused(work, args, clash):
+    """Before: exit 0, the recording, config, calibration or reference overwritten."""
+    before = _digests(work)
+    r = run(*[work / a if a.endswith((".h5", ".toml", ".json", ".csv")) or a == "rec" else a
+              for a in args])
+    line = one_error_line(r)
+    assert f"is also an input ({work / clash})" in line and "choose another -o" in line
+    assert _digests(work) == before  # nothing written, nothing overwritten
+
+
+@pytest.mark.parametrize("cmd", [
+    ["track", "rec.h5"], ["calibrate", "rec.h5"], ["simulate", "still"]])
+def test_an_output_whose_folder_is_a_file_is_refused(work, cmd):
+    """-o below an existing file: before, a FileExistsError traceback with exit 1."""
+    (work / "afile").write_text("x")
+    before = _digests(work)
+    r = run(*[work / a if a.endswith(".h5") else a for a in cmd], "-o", work / "afile" / "x")
+    line = one_error_line(r)
+    assert line.startswith(f"armtrack: error: {work / 'afile'}") and "cannot write it" in line
+    assert _digests(work) == before
+
+
+def test_import_into_a_folder_is_refused_and_leaves_no_temporary(tmp_path):
+    """The rename onto a folder fails: the message names the -o path, no .tmp remains."""
+    from _helpers import real_arm_dot
+
+    (tmp_path / "odir").mkdir()
+    files = sorted((real_arm_dot() / "raw" / "IMU").glob("*_155835.csv.gz"))
+    r = run("import", "xsens-dot", *files, "-o", tmp_path / "odir")
+    line = one_error_line(r)
+    assert line.startswith(f"armtrack: error: {tmp_path / 'odir'}: cannot write it")
+    assert list((tmp_path / "odir").iterdir()) == []
+    assert [p.name for p in tmp_path.iterdir()] == ["odir"]
