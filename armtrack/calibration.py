@@ -118,9 +118,34 @@ class Calibration:
     # armtrack.angles.ElbowLandmarks.to_dict(), plus how they were found; see
     # with_elbow_landmarks): track then reports the forearm as the reference builds it
     elbow_landmarks: dict[str, Any] | None = None
+    # the arm ("right" | "left") and the arm sensors' ids ({"upper_arm": id, "forearm": id})
+    # the calibration was made for (None in files written before they were stored)
+    side: str | None = None
+    sensor_ids: dict[str, str] | None = None
 
     def sensor(self, name: str) -> SensorCalibration:
         return getattr(self, name)
+
+    def check_fits(self, config: Config, sensor_ids: dict[str, str],
+                   source: str | None = None) -> None:
+        """Refuse to track a recording (``sensor_ids``: its arm sensors' ids; ``source``:
+        its file, for the message) with a calibration made for the other arm or for other
+        sensors: its biases and mountings would be another sensor's (on a real trial,
+        errors of 20-130 deg without a word). Raises :class:`CalibrationError`."""
+        where = f"made on {self.source['path']}" if self.source.get("path") else "given"
+        if self.side is not None and self.side != config.arm.side:
+            raise CalibrationError(f"the calibration ({where}) is for the {self.side} arm, the "
+                                   f"config for the {config.arm.side} arm; calibrate with this "
+                                   "config, or use the config the calibration was made with",
+                                   source)
+        if self.sensor_ids:
+            for name in SENSOR_NAMES:
+                mine, theirs = self.sensor_ids.get(name), sensor_ids.get(name)
+                if mine and theirs and mine != theirs:
+                    raise CalibrationError(
+                        f"the {name} sensor is {theirs}, the calibration ({where}) is for "
+                        f"sensor {mine}: its gyro bias and mounting are another sensor's; "
+                        "calibrate on a static trial recorded with these sensors", source)
 
     def apply_to_config(self, config: Config) -> Config:
         """The config with the refined mountings (used to build the tracking model)."""
@@ -164,6 +189,8 @@ class Calibration:
             "anatomical_offsets": self.anatomical,
             "carrying_angle_deg": self.carrying_angle_deg,
             "elbow_landmarks": self.elbow_landmarks,
+            "arm_side": self.side,
+            "sensor_ids": self.sensor_ids,
         }
 
     @classmethod
@@ -181,6 +208,8 @@ class Calibration:
             elbow_landmarks=_elbow_landmarks(d.get("elbow_landmarks")),
             thorax=(SensorCalibration.from_dict(d["sensors"]["thorax"])
                     if d["sensors"].get("thorax") else None),
+            side=d.get("arm_side"),
+            sensor_ids=d.get("sensor_ids"),
         )
 
 
@@ -302,7 +331,9 @@ def calibrate(recording: Recording, config: Config,
         thorax = SensorCalibration(gyro_bias=gyro.mean(axis=0), mounting=mounting,
                                    tilt_correction_deg=tilt, gyro_std=g_std, acc_std=a_std,
                                    acc_norm=a_norm)
-    return Calibration(upper_arm=sensors["upper_arm"], forearm=sensors["forearm"],
+    return Calibration(side=config.arm.side,
+                       sensor_ids={n: getattr(recording, n).sensor_id for n in SENSOR_NAMES},
+                       upper_arm=sensors["upper_arm"], forearm=sensors["forearm"],
                        initial_pose_deg=tuple(float(v) for v in pose),
                        start_s=float(recording.time_s[win.start]), duration_s=cal.duration_s,
                        n_samples=n_need, source=dict(recording.identity), thorax=thorax,
@@ -386,14 +417,6 @@ def estimate_pose_from_gravity(recording: Recording, config: Config,
     default (the config's initial pose) along that direction. Returns (pose_deg (5,), note):
     the note says what was left to the defaults.
     """
-    from scipy.optimize import least_squares
-
-    from .angles import contract_angles, joint_coordinates_for
-
-    # a carrying joint at its zero is the chain without it: solve for the five angles
-    config = config.replace(arm=replace(config.arm, carrying_joint=False))
-    default = np.asarray(config.calibration.initial_pose_deg if default_deg is None
-                         else default_deg, dtype=float)
     n = max(2, int(round(window_s / recording.dt)))
     meas = []
     for name in SENSOR_NAMES:
@@ -402,8 +425,25 @@ def estimate_pose_from_gravity(recording: Recording, config: Config,
         if acc.shape[0] < 2:
             raise CalibrationError(f"no {name} accelerometer samples in the first {window_s:g} s "
                                    "to estimate the pose from gravity", recording.source)
-        m = acc.mean(axis=0)
-        meas.append(m / np.linalg.norm(m))
+        meas.append(acc.mean(axis=0))
+    return gravity_pose(config, np.array(meas), default_deg)
+
+
+def gravity_pose(config: Config, acc: np.ndarray,
+                 default_deg: np.ndarray | None = None) -> tuple[np.ndarray, str]:
+    """The pose whose gravity directions match ``acc`` (2, 3) (upper-arm and forearm mean
+    specific force, m/s^2, sensor frames), nearest ``default_deg`` (5,) (default: the
+    config's initial pose) along the heading that gravity does not see. Returns (pose_deg
+    (5,), note), as :func:`estimate_pose_from_gravity`."""
+    from scipy.optimize import least_squares
+
+    from .angles import contract_angles, joint_coordinates_for
+
+    # a carrying joint at its zero is the chain without it: solve for the five angles
+    config = config.replace(arm=replace(config.arm, carrying_joint=False))
+    default = np.asarray(config.calibration.initial_pose_deg if default_deg is None
+                         else default_deg, dtype=float)
+    meas = [a / np.linalg.norm(a) for a in np.asarray(acc, dtype=float)]
     model = ArmModel(config)
     zero = np.zeros((1, model.n_joints))
     prior_w = 0.05  # weak: it only fixes what gravity leaves free

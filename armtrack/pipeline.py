@@ -95,7 +95,10 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
                                stream.source)
     own = calibration is None
     if not own:  # no still period of its own checks |acc|: at least the units (first block)
-        check_units(stream.block(0, min(n, block_size)))
+        first = stream.block(0, min(n, block_size))
+        check_units(first)
+        calibration.check_fits(config, {k: getattr(first, k).sensor_id
+                                        for k in ("upper_arm", "forearm")}, stream.source)
     if calibration is None:
         n_need = int(round(config.calibration.duration_s / stream.dt))
         # calibrate() looks only at the first n_need samples, so this block gives the result

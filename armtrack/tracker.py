@@ -39,6 +39,12 @@ STILL_RATE_SD = 0.005  # rad/s, zero-rate pseudo-measurement during the calibrat
 SMOOTH_SEGMENT = 8192  # samples smoothed per backward pass (fixed: results do not depend on
 SMOOTH_LAG = 2560  # the read block size); samples of look-ahead beyond each segment (20 s)
 TRUNK_LEVEL_S = 0.5  # s: the trunk sensor's first samples define T's up axis
+GAP_RESET_S = 0.25  # s: a sensor missing this long restarts the filter when it is back
+GAP_ANGLE_SD_DEG = 10.0  # deg: one sigma the angles are widened by at such a restart
+GAP_GRAVITY_MIN_S = 0.4  # s: after a gap this long the angles restart from gravity (a
+# shorter one leaves the held state near the pose: on real trial 11, re-seeding after 0.25 s
+# of fast movement cost 12 deg of shoulder rotation, keeping the held state after 0.5 s 55)
+GAP_GRAVITY_S = 0.1  # s: the samples after the gap whose specific force gives that pose
 MOUNT_WALK_VAR = 1e-10  # rad^2/s: mountings are constant; a trace of noise keeps P regular
 
 
@@ -353,6 +359,8 @@ class StreamingTracker:
                           and engine == "compiled" else None)
         self.engine = engine
         self.n_done = 0
+        self.n_missing = [0, 0]  # each arm sensor's missing samples at the end of the last block
+        self.n_restarts = 0  # filter restarts after a sensor's gap (_gap_restarts)
         self.last_used = 1
         self.n_gated = 0
         self.n_skipped = 0
@@ -531,21 +539,109 @@ class StreamingTracker:
             if self.trunk is None:
                 self.trunk = self._start_trunk(trunk_imu)
             base = self.trunk.process(trunk_imu[:, 0:3], trunk_imu[:, 3:6])
-        res: FilterResult = run_filter(Z, self.x, self.P, self.params, self.model,
-                                       engine=self.engine, still=still,
-                                       still_var=STILL_RATE_SD ** 2,
-                                       first_is_prior=self.n_done == 0,
-                                       last_used=self.last_used, mag_ref=self.mag_ref,
-                                       store_covariance=self.smooth, base=base)
-        if n:
-            self.x, self.P, self.last_used = res.x_end, res.P_end, res.last_used
+        # a sensor back after a gap of GAP_RESET_S or more: the filter is restarted there
+        # (the angles from gravity, the covariance widened: _restart), and the smoother
+        # does not carry information back across it
+        restarts = self._gap_restarts(Z)
+        # while either arm sensor is missing (no reading at all) the other's rows are left
+        # out as well: one
+        # sensor cannot hold the five angles, and its updates alone drove them tens of
+        # degrees off within 2 s on a real trial; the filter then comes to rest (F_hold)
+        lost = ~(np.isfinite(Z[:, 0:6]).any(axis=1) & np.isfinite(Z[:, 6:12]).any(axis=1))
+        Z[lost] = np.nan
+        edges = [0, *restarts.keys(), n]
+        parts: list[FilterResult] = []
+        for a, b in zip(edges[:-1], edges[1:], strict=True):
+            if a in restarts:
+                after = Z[a:min(b, a + max(1, int(round(GAP_GRAVITY_S / self.dt))))]
+                self._restart(after if restarts[a] * self.dt >= GAP_GRAVITY_MIN_S else None)
+            res = run_filter(Z[a:b], self.x, self.P, self.params, self.model,
+                             engine=self.engine, still=still[a:b],
+                             still_var=STILL_RATE_SD ** 2,
+                             first_is_prior=self.n_done + a == 0,
+                             last_used=self.last_used, mag_ref=self.mag_ref,
+                             store_covariance=self.smooth,
+                             base=None if base is None else base[a:b])
+            if b > a:
+                self.x, self.P, self.last_used = res.x_end, res.P_end, res.last_used
+            self.n_gated += res.n_gated
+            self.n_skipped += res.n_skipped
+            self.nll += res.nll
+            self.nis += res.nis
+            self.n_rows += res.n_rows
+            parts.append(res)
         self.n_done += n
-        self.n_gated += res.n_gated
-        self.n_skipped += res.n_skipped
-        self.nll += res.nll
-        self.nis += res.nis
-        self.n_rows += res.n_rows
-        return res
+        if len(parts) == 1:
+            return parts[0]
+        hold = None
+        if self.smooth:  # int codes for rts_backward: 2 = a cut at the restart
+            hold = np.concatenate([r.hold for r in parts]).astype(np.int8)
+            hold[list(restarts)] = 2
+        last = parts[-1]
+        return FilterResult(np.concatenate([r.x for r in parts]),
+                            np.concatenate([r.sd for r in parts]), last.x_end, last.P_end,
+                            sum(r.n_gated for r in parts), sum(r.n_skipped for r in parts),
+                            last.last_used,
+                            np.concatenate([r.P for r in parts]) if self.smooth else None,
+                            hold, sum(r.nll for r in parts), sum(r.nis for r in parts),
+                            sum(r.n_rows for r in parts))
+
+    def _gap_restarts(self, Z: np.ndarray) -> dict[int, int]:
+        """{index in this block: gap length in samples} where an arm sensor's readings come
+        back after at least GAP_RESET_S without any (rows all NaN; the count runs across
+        blocks)."""
+        n_gap = max(1, int(round(GAP_RESET_S / self.dt)))
+        out: dict[int, int] = {}
+        for j in range(2):
+            valid = np.flatnonzero(np.isfinite(Z[:, 6 * j:6 * j + 6]).any(axis=1))
+            if valid.size == 0:
+                self.n_missing[j] += Z.shape[0]
+                continue
+            # the run of missing samples before each valid one (the first continues the
+            # previous block's run)
+            runs = np.diff(np.r_[-1 - self.n_missing[j], valid]) - 1
+            for k, r in zip(valid[runs >= n_gap], runs[runs >= n_gap], strict=True):
+                out[int(k)] = max(out.get(int(k), 0), int(r))
+            self.n_missing[j] = Z.shape[0] - 1 - int(valid[-1])
+        self.n_restarts += len(out)
+        return dict(sorted(out.items()))
+
+    def _restart(self, Z: np.ndarray | None) -> None:
+        """Restart the filter after a gap, from the samples that follow it (Z: (m, 12+)
+        bias-corrected rows, m >= 1), or None after a short gap (the state held through it
+        is still near the pose).
+
+        The angles are set to the pose that gravity shows in those samples' mean specific
+        force (:func:`armtrack.calibration.gravity_pose`), nearest the state's own heading,
+        which gravity cannot see; their covariance is widened by GAP_ANGLE_SD_DEG in every
+        direction but the heading (unobservable without magnetometers: widened, it would
+        wander for good, see initial_state); the rates and accelerations start from zero
+        with their initial one-sigma. Where Z is None or holds no finite specific force of
+        both sensors the angles are kept (only widened).
+        """
+        from .calibration import gravity_pose
+
+        f = self.config.filter
+        J = self.model.n_joints
+        acc = None
+        if Z is not None and np.isfinite(Z[:, 3:6]).any() and np.isfinite(Z[:, 9:12]).any():
+            acc = np.array([np.nanmean(Z[:, 3:6], axis=0), np.nanmean(Z[:, 9:12], axis=0)])
+        if acc is not None and np.isfinite(acc).all():
+            here = self._angles(self.x[None], np.zeros((1, self.x.size)))[0][0]
+            pose, _ = gravity_pose(self.config, acc, here)
+            q = joint_coordinates_for(self.model, np.deg2rad(pose))
+            self.x[0:5] = q[0:5]
+        nvec = heading_direction(self.config, self.x[0:J], self.model)
+        A = np.eye(J) - np.outer(nvec, nvec)
+        P = self.P.copy()
+        P[0:J, 0:J] += np.deg2rad(GAP_ANGLE_SD_DEG) ** 2 * A
+        for blk, sd in ((1, f.initial_rate_sd_deg_s), (2, f.initial_accel_sd_deg_s2)):
+            sl = slice(blk * J, (blk + 1) * J)
+            P[sl, :] = 0.0
+            P[:, sl] = 0.0
+            P[sl, sl] = np.eye(J) * np.deg2rad(sd) ** 2
+            self.x[sl] = 0.0
+        self.P = 0.5 * (P + P.T)
 
     @property
     def nis_per_row(self) -> float:
@@ -560,6 +656,7 @@ class StreamingTracker:
                 "smoothed": self.smooth,
                 "gyro_bias_states": self.config.filter.gyro_bias_states,
                 "rest_samples": self.n_rest,
+                "gap_restarts": self.n_restarts,
                 # model fit: summed innovation negative log-likelihood (lower = the model
                 # explains the readings better; compare configurations on one recording)
                 "innovation_nll": self.nll, "innovation_nis_per_row": self.nis_per_row,
@@ -637,6 +734,8 @@ def track_recording(recording: Recording, config: Config,
         calibration = calibrate(recording, config, initial_pose_deg)
     else:  # no still period of its own checks |acc|: at least the units
         check_units(recording)
+        calibration.check_fits(config, {n: getattr(recording, n).sensor_id
+                                        for n in ("upper_arm", "forearm")}, recording.source)
     M = recording.mag_matrix()
     # the survey reads only the still-period field magnitudes, which the long-axis
     # self-calibration does not change: it is taken first so that the scan uses the

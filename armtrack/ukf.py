@@ -522,7 +522,9 @@ def rts_backward(xf, Pf, hold, F, F_hold, Q, xs_end, Ps_end, nj=5):
     """Rauch-Tung-Striebel backward pass over filtered states.
 
     xf: (M, n) filtered means, Pf: (M, n, n) filtered covariances, hold: (M,) bool, True
-    where the prediction into sample k used F_hold; xs_end (n,), Ps_end (n, n): the smoothed
+    where the prediction into sample k used F_hold (or int: 0 F, 1 F_hold, 2 a cut: the
+    filter was restarted at sample k after a sensor's gap, so no information flows back
+    across it and sample k - 1 keeps its filtered state); xs_end (n,), Ps_end (n, n): the smoothed
     state at sample M-1 (the filtered one at the end of the data); nj: joints (angles are
     x[0:nj]). The process model is
     linear, so the unscented RTS smoother is exactly this one:
@@ -537,6 +539,12 @@ def rts_backward(xf, Pf, hold, F, F_hold, Q, xs_end, Ps_end, nj=5):
     for i in range(n):
         sds[M - 1, i] = np.sqrt(max(Ps[i, i], 0.0))
     for k in range(M - 2, -1, -1):
+        if hold[k + 1] == 2:  # a cut (filter restarted after a gap)
+            xs[k] = xf[k]
+            Ps = Pf[k].copy()
+            for i in range(n):
+                sds[k, i] = np.sqrt(max(Ps[i, i], 0.0))
+            continue
         Fk = F_hold if hold[k + 1] else F
         FP = Fk @ Pf[k]
         Pp = FP @ Fk.T + Q

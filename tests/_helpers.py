@@ -53,3 +53,19 @@ def corrupt(data: bytes, ops) -> bytes:
         else:
             out[pos] ^= 1 << op[2]
     return bytes(out)
+
+
+def track_raw_sensors(tmp_path, raw):
+    """Write ``raw`` (RawSensor list) as tmp_path/rec.h5 and run ``armtrack track`` on it
+    (no self-calibration, no progress bar); returns (click result, h5 path, angles CSV)."""
+    from click.testing import CliRunner
+
+    from armtrack.cli import main
+    from armtrack.io.opal import write_opal
+
+    h5 = tmp_path / "rec.h5"
+    write_opal(h5, raw)
+    out = tmp_path / "a.csv"
+    r = CliRunner().invoke(main, ["track", str(h5), "-o", str(out), "--no-progress",
+                                  "--self-calibration", "off"], env=ENV)
+    return r, h5, out

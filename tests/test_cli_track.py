@@ -310,3 +310,33 @@ def test_an_optical_file_on_another_clock_is_refused(tmp_path, shift_s):
     assert len(lines) == 1 and str(path) in lines[0]
     assert "is it on the recording's clock?" in lines[0] and "its rows span" in lines[0]
     assert not out.exists()
+
+
+def test_a_calibration_for_the_other_arm_or_other_sensors_is_refused(tmp_path):
+    """The calibration stores the arm and the sensor ids it was made for. Before, a left-arm
+    config or another session's sensors tracked with exit 0 (on real trial 11: 20-130 deg
+    errors). A file without these keys (written before they were stored) is accepted."""
+    cal = tmp_path / "c.json"
+    assert run("calibrate", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", cal).exit_code == 0
+    d = json.loads(cal.read_text())
+    assert d["arm_side"] == "right" and set(d["sensor_ids"]) == {"upper_arm", "forearm"}
+    out = tmp_path / "x.csv"
+    left = tmp_path / "left.toml"
+    # the left arm's defaults, with the sample's labels so that its sensors are found
+    left.write_text('[arm]\nside = "left"\n[sensors.upper_arm]\nlabel = "Right Upper Arm"\n'
+                    '[sensors.forearm]\nlabel = "Right Wrist"\n')
+    r = run("track", f"{SAMPLE}.h5", "-c", left, "--calibration", cal, "-o", out)
+    assert r.exit_code == 2 and not out.exists()
+    assert "is for the right arm, the config for the left arm" in r.stderr
+    other = dict(d, sensor_ids={**d["sensor_ids"], "forearm": "XI-999999"})
+    (tmp_path / "other.json").write_text(json.dumps(other))
+    r = run("track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "--calibration",
+            tmp_path / "other.json", "-o", out)
+    assert r.exit_code == 2 and not out.exists()
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "is for sensor XI-999999" in lines[0]
+    old = {k: v for k, v in d.items() if k not in ("arm_side", "sensor_ids")}
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    r = run("track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "--calibration",
+            tmp_path / "old.json", "-o", out)
+    assert r.exit_code == 0, r.output

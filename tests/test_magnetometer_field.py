@@ -16,7 +16,7 @@ import tomllib
 import numpy as np
 import pandas as pd
 import pytest
-from _helpers import ENV, real_arm_dot
+from _helpers import ENV, real_arm_dot, track_raw_sensors
 from click.testing import CliRunner
 
 from armtrack.calibration import calibrate
@@ -322,11 +322,7 @@ def test_track_says_the_field_turned(tmp_path, monkeypatch):
         r0 = raw[i]
         raw[i] = RawSensor(r0.sensor_id, r0.label, r0.fs, r0.time_us, acc=r0.acc,
                            gyro=r0.gyro, mag=s.mag)
-    h5 = tmp_path / "rec.h5"
-    write_opal(h5, raw)
-    out = tmp_path / "a.csv"
-    r = CliRunner().invoke(main, ["track", str(h5), "-o", str(out), "--no-progress",
-                                  "--self-calibration", "off"], env=ENV)
+    r, h5, out = track_raw_sensors(tmp_path, raw)
     assert r.exit_code == 0, r.output
     up, fore = json.loads(out.with_suffix(".json").read_text())["stats"][
         "magnetometer_dip_change_deg"]

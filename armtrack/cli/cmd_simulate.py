@@ -54,7 +54,7 @@ _MOTION_OPTIONS = {"--duration-s": "duration_s", "--amplitude-deg": "amplitude_d
                    "the config's initial_pose_deg, zero pose).")
 @click.option("--realistic", is_flag=True,
               help="Realistic sensors: 0.5 deg/s gyro bias + 0.01 deg/s/sqrt(s) walk, 0.05 "
-                   "m/s^2 accelerometer bias, +-3 deg mounting, +-5 %% lengths, +-1 cm "
+                   "m/s^2 accelerometer bias, +-3 deg mounting, +-5 % lengths, +-1 cm "
                    "positions, soft tissue. The options below override single values.")
 @click.option("--gyro-noise-var", type=float, default=None,
               help="Gyro white noise variance, (rad/s)^2 (default 0.001, the paper's).")

@@ -96,6 +96,14 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
             why = sc.get("why_not") or "no rotation determined to 0.5 deg"
             click.echo(f"mounting self-calibration: not applied ({why})")
     stats = res.sidecar["stats"]
+    long_gaps = [g for g in res.sidecar.get("gaps", []) if not g["bridged"]]
+    if long_gaps:
+        shown = "; ".join(f"{g['sensor']} {g['start_s']:.2f}-{g['end_s']:.2f} s"
+                          for g in long_gaps[:3]) + ("; ..." if len(long_gaps) > 3 else "")
+        click.echo(f"armtrack: warning: {recording}: {len(long_gaps)} gap(s) in the readings "
+                   f"({shown}; all in the sidecar's gaps): the angles there are held, not "
+                   f"measured, and the filter restarted after {stats.get('gap_restarts', 0)} "
+                   "of them", err=True)
     if stats.get("magnetometer_field_inhomogeneous"):
         f = cfg.filter
         if stats.get("magnetometer_field_verdict") == "dip":
@@ -116,4 +124,11 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
     elapsed = time.perf_counter() - t_start
     dur = res.duration_s
     click.echo(f"tracked {res.n_samples} samples ({dur:.1f} s) in {elapsed:.2f} s "
-               f"({dur / max(elapsed, 1e-9):.0f}x real time); wrote {out}")
+               f"({_speed(dur / max(elapsed, 1e-9))} real time); wrote {out}")
+
+
+def _speed(factor: float) -> str:
+    """A real-time factor as people read it: 281x, 3.2x, 0.4x (never "0x")."""
+    return f"{factor:.0f}x" if factor >= 10 else f"{factor:.1f}x" if factor >= 0.1 else \
+        f"{factor:.2g}x"
+

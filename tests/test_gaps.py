@@ -1,0 +1,117 @@
+"""A sensor that drops out for a while (Bluetooth sensors do): the filter holds through the
+gap and restarts after it, instead of letting one sensor's readings drive the five angles
+away and never finding its way back (before: a 2 s upper-arm gap on real trial 11 left the
+elbow 90 deg and pronation 190 deg off for the rest of the trial)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import armtrack.tracker as tracker
+from armtrack.config import default_config
+from armtrack.recording import SensorData
+from armtrack.simulate import simulate
+from armtrack.simulate.sensors import SensorErrors
+from armtrack.tracker import track_recording
+
+GAP_S = (8.0, 10.0)  # s: the sensor's readings are missing here (mid-movement)
+
+
+@pytest.fixture(scope="module")
+def doorknob():
+    sim = simulate("doorknob", default_config("right"), seed=3,
+                   errors=SensorErrors.realistic())
+    cfg = sim.nominal_config
+    return sim, cfg.replace(calibration=dataclasses.replace(cfg.calibration,
+                                                            self_calibration="off"))
+
+
+def _with_gap(rec, name, fs):
+    a, b = (int(t * fs) for t in GAP_S)
+    s = getattr(rec, name)
+    cut = [None if x is None else x.copy() for x in (s.acc, s.gyro, s.mag)]
+    for x in cut:
+        if x is not None:
+            x[a:b] = np.nan
+    return dataclasses.replace(rec, **{name: SensorData(s.label, s.sensor_id, *cut)})
+
+
+def _rmse_after(sim, angles):
+    """RMSE per angle from 2 s after the gap to the end (deg)."""
+    k = int((GAP_S[1] + 2.0) * sim.fs)
+    return np.sqrt(((angles[k:] - np.rad2deg(sim.q[k:])) ** 2).mean(axis=0))
+
+
+@pytest.mark.parametrize("name", ["upper_arm", "forearm"])
+def test_after_a_gap_the_filter_tracks_as_without_it(doorknob, name, monkeypatch):
+    """2 s of one sensor missing mid-reach: from 2 s after the gap on, every angle within
+    0.5 deg of the run without the gap (measured: 0.29 deg at most, shoulder rotation; the
+    restart's state is not the uninterrupted run's, so the two settle a little apart), and
+    the restart counted. Without the restart (its threshold set beyond the gap) the elbow
+    ends up tens of degrees off: that is what the restart is for."""
+    sim, cfg = doorknob
+    gap = _with_gap(sim.recording(), name, sim.fs)
+    ref = _rmse_after(sim, track_recording(sim.recording(), cfg).angles_deg)
+    res = track_recording(gap, cfg)
+    assert res.stats["gap_restarts"] == 1
+    assert np.abs(_rmse_after(sim, res.angles_deg) - ref).max() < 0.5
+    monkeypatch.setattr(tracker, "GAP_RESET_S", 1e9)
+    assert _rmse_after(sim, track_recording(gap, cfg).angles_deg)[3] > 20.0
+
+
+def test_a_gap_across_block_edges_gives_the_whole_run_result(doorknob):
+    """The missing run is counted across blocks: blocks of 1100 samples put an edge inside
+    the gap (samples 1024-1279), and the angles equal the one-block run exactly."""
+    sim, cfg = doorknob
+    gap = _with_gap(sim.recording(), "upper_arm", sim.fs)
+    whole = track_recording(gap, cfg, chunk_size=1 << 20)
+    blocks = track_recording(gap, cfg, chunk_size=1100)
+    np.testing.assert_array_equal(blocks.angles_deg, whole.angles_deg)
+    assert blocks.stats["gap_restarts"] == whole.stats["gap_restarts"] == 1
+
+
+def test_the_smoother_does_not_carry_information_back_across_a_restart(doorknob):
+    """Smoothed: after the gap within 0.5 deg of the smoothed run without it (measured
+    0.25), and up to 2 s before the gap within 0.3 deg, sample by sample (measured 0.12:
+    the backward pass stops at the restart, so the restarted state, and what the held gap
+    looks like, reach back only through the held samples' own smoothing)."""
+    sim, cfg = doorknob
+    gap = _with_gap(sim.recording(), "forearm", sim.fs)
+    ref = track_recording(sim.recording(), cfg, smooth=True).angles_deg
+    res = track_recording(gap, cfg, smooth=True).angles_deg
+    assert np.abs(_rmse_after(sim, res) - _rmse_after(sim, ref)).max() < 0.5
+    before = slice(int(3 * sim.fs), int((GAP_S[0] - 2.0) * sim.fs))
+    assert np.abs(res[before] - ref[before]).max() < 0.3
+
+
+def test_track_warns_with_the_gap_times(tmp_path):
+    """From a file whose upper-arm sensor skips 2 s of samples: exit 0, one warning line with
+    the sensor and the gap's times, and the sidecar's stats count one restart."""
+    import json
+
+    from _helpers import track_raw_sensors
+
+    from armtrack.io.opal import RawSensor
+
+    sim = simulate("doorknob", default_config("right"), seed=3,
+                   errors=SensorErrors.realistic())
+    raw = sim.raw_sensors(sternum=False)
+    ua = raw[0]
+    t = (ua.time_us - ua.time_us[0]) / 1e6
+    keep = (t < GAP_S[0]) | (t >= GAP_S[1])
+    raw[0] = RawSensor(ua.sensor_id, ua.label, ua.fs, ua.time_us[keep], acc=ua.acc[keep],
+                       gyro=ua.gyro[keep], mag=None if ua.mag is None else ua.mag[keep])
+    r, h5, out = track_raw_sensors(tmp_path, raw)
+    assert r.exit_code == 0, r.output
+    side = json.loads(out.with_suffix(".json").read_text())
+    (g,) = side["gaps"]
+    assert g["sensor"] == "upper_arm" and not g["bridged"]
+    assert side["stats"]["gap_restarts"] == 1
+    warn = [ln for ln in r.stderr.splitlines() if "gap(s)" in ln]
+    assert warn == [f"armtrack: warning: {h5}: 1 gap(s) in the readings (upper_arm "
+                    f"{g['start_s']:.2f}-{g['end_s']:.2f} s; all in the sidecar's gaps): the "
+                    "angles there are held, not measured, and the filter restarted after 1 "
+                    "of them"]
