@@ -625,6 +625,10 @@ def compare(
         for k, c in enumerate(cols):
             m = scored[:, k] & inside
             tm[c] = angle_metrics(E[m, k], Xc[m, k], Yf[m, k], min_samples)
+        few = [f"{c} {mt.n}" for c, mt in tm.items() if mt.n < min_samples]
+        if few:
+            warnings.append(f"task {name!r} ({start:g}-{end:g} s): fewer than {min_samples} "
+                            f"scored samples ({', '.join(few)}), metrics not computed")
         tasks.append(TaskMetrics(name=str(name), start_s=float(start), end_s=float(end),
                                  angles=tm))
 

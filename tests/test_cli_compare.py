@@ -136,6 +136,24 @@ def test_segments_give_per_task_metrics(tmp_path):
     assert "RMSE (deg) per task" in res.stdout and "touch nose" in res.stdout
 
 
+def test_a_task_with_too_few_samples_is_named_in_a_warning(tmp_path):
+    """A segment past the data (50-60 s) and one of 0.05 s (3 samples at 60 Hz): null
+    metrics and, as docs/compare.md says, a warning naming each task (before: none)."""
+    a, o = write_pair(tmp_path)
+    seg = tmp_path / "segments.csv"
+    seg.write_text("start_s,end_s,name\n3,8,reach\n4,4.05,blink\n50,60,later\n")
+    res = run("compare", a, o, "--segments", seg, "-o", tmp_path / "r", "--no-figures")
+    assert res.exit_code == 0, res.output
+    tasks = json.loads((tmp_path / "r" / "report.json").read_text())["tasks"]
+    assert [t["angles"][ANGLE_COLUMNS[0]]["rmse"] is None for t in tasks] == [False, True, True]
+    warn = [ln for ln in res.stderr.splitlines() if "task " in ln]
+    assert len(warn) == 2
+    assert warn[0].startswith("armtrack: warning: task 'blink' (4-4.05 s): fewer than 10 "
+                              "scored samples (shoulder_flexion_deg 3,")
+    assert warn[1].startswith("armtrack: warning: task 'later' (50-60 s): fewer than 10 "
+                              "scored samples (shoulder_flexion_deg 0,")
+
+
 def test_recording_annotations_are_tasks(tmp_path, monkeypatch):
     fake = types.ModuleType("armtrack.io.opal")
     fake.read_annotations = lambda path: [(3.0, "reach"), (8.0, "touch nose")]

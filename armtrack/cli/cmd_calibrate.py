@@ -8,7 +8,7 @@ import click
 import numpy as np
 
 from .. import __version__
-from ..errors import UsageError
+from ..errors import CalibrationError, UsageError
 from .common import (
     add_options,
     config_option,
@@ -116,7 +116,12 @@ def command(recording: Path, config_path: Path | None, output: Path | None,
 
         moves = [read_recording(p, cfg.sensors.upper_arm.label, cfg.sensors.forearm.label)
                  for p in functional]
-        axes = functional_axes(moves, cal, cfg)
+        try:
+            axes = functional_axes(moves, cal, cfg)
+        except CalibrationError as exc:
+            if exc.path is not None:
+                raise
+            raise CalibrationError(exc.message, ", ".join(str(p) for p in functional)) from exc
         cfg = cfg.replace(arm=replace(cfg.arm, elbow_axis=tuple(axes["elbow_axis"]),
                                       pronation_axis=tuple(axes["pronation_axis"])))
         cal = replace(calibrate(rec, cfg, pose), joint_axes=axes)  # tilt with the new axes

@@ -16,7 +16,7 @@ from ..compare import (
     compare,
     segments_from_annotations,
 )
-from ..errors import UsageError
+from ..errors import InputError, UsageError
 
 _FILE = click.Path(dir_okay=True, path_type=Path)  # existence is checked by the readers
 
@@ -89,12 +89,18 @@ def command(angles_csv: Path, optical_csv: Path, out_dir: Path | None, skip_s: f
         end_s = float(t[-1] + (t[-1] - t[0]) / max(len(t) - 1, 1))  # end of the last sample
         segments += segments_from_annotations(_read_annotations(recording), end_s)
 
-    result = compare(
-        inertial, optical, skip_s=skip_s, still_s=still_s, align=align, max_lag_s=max_lag_s,
-        remove_offset=remove_offset, max_gap_frames=max_gap_frames, optical_valid=valid,
-        segments=segments, min_samples=min_samples,
-        sources={"angles": str(angles_csv), "optical": str(optical_csv)},
-    )
+    try:
+        result = compare(
+            inertial, optical, skip_s=skip_s, still_s=still_s, align=align,
+            max_lag_s=max_lag_s, remove_offset=remove_offset, max_gap_frames=max_gap_frames,
+            optical_valid=valid, segments=segments, min_samples=min_samples,
+            sources={"angles": str(angles_csv), "optical": str(optical_csv)},
+        )
+    except InputError as exc:
+        if exc.path is not None:
+            raise
+        # a problem of the pair (no common time, nothing to align on): name both files
+        raise InputError(exc.message, f"{angles_csv} with {optical_csv}") from exc
     for w in result.warnings:
         click.echo(f"armtrack: warning: {w}", err=True)
     _print_summary(result)
