@@ -47,6 +47,8 @@ DEFAULT_STILL_S = 3.0  # s, still period for offsets when skip_s is 0
 DEFAULT_MAX_LAG_S = 2.0  # s, clock-offset search range (+-)
 MAX_GAP_FRAMES = 6  # optical frames bridged by interpolation (seed paper: "six frames or less")
 MIN_SAMPLES = 10  # fewest scored samples for which an angle's metrics are computed
+RADIANS_SPAN_DEG = 30.0  # deg: inertial angles spanning more, optical ones all within +-pi
+# -> the reference is probably in radians (a warning)
 R_SPREAD_RATIO = 1.5  # warn about a low r (< R_LOW) where the optical SD is below this many
 R_LOW = 0.9  # RMSEs: such an r follows from the error's size alone (see compare())
 TIME_EPS_S = 1e-6  # s, tolerance of time comparisons: the CSVs hold time with %.6f
@@ -564,6 +566,13 @@ def compare(
     usable = np.isfinite(Yf) & ~inertial_missing
 
     warnings: list[str] = []
+    opt_abs = np.abs(Yf[np.isfinite(Yf)])
+    in_span = np.nanmax(Xr, axis=0) - np.nanmin(Xr, axis=0) if np.isfinite(Xr).any() else [0]
+    if opt_abs.size and opt_abs.max() <= math.pi + 1e-9 and np.nanmax(in_span) > RADIANS_SPAN_DEG:
+        warnings.append(
+            f"every optical angle in {src['optical']} lies within +-3.14 while the inertial "
+            f"ones span up to {np.nanmax(in_span):.0f} deg: is the reference in radians? "
+            "compare expects degrees")
     if n_branch:
         warnings.append(
             f"shoulder angles: {src['optical']} writes {n_branch} rows' poses with the other "

@@ -270,6 +270,19 @@ def test_summarize_means_and_spreads(tmp_path):
         assert len({ln.count("|") for ln in rows}) <= 1, block
 
 
+def test_summarize_counts_a_report_given_twice_once(tmp_path):
+    """The same report as a folder and as its report.json: one recording, one warning."""
+    a, o = write_pair(tmp_path)
+    d = tmp_path / "report"
+    assert run("compare", a, o, "-o", d, "--no-figures").exit_code == 0
+    out = tmp_path / "summary"
+    res = run("summarize", d, d / "report.json", "-o", out)
+    assert res.exit_code == 0, res.output
+    assert pd.read_csv(out / "summary.csv")["n_recordings"].max() == 1
+    assert f"armtrack: warning: {d / 'report.json'}: the same report as {d}; counted once" \
+        in res.stderr
+
+
 def test_summarize_errors(tmp_path):
     empty = tmp_path / "empty"
     empty.mkdir()
@@ -279,3 +292,22 @@ def test_summarize_errors(tmp_path):
     assert "not valid JSON" in one_error_line(run("summarize", empty))
     (empty / "report.json").write_text('{"angles": {}}')
     assert "missing clock_offset_s" in one_error_line(run("summarize", empty))
+
+
+def test_a_reference_in_radians_is_suspected(tmp_path):
+    """The same pair with the optical angles in radians: every value within +-pi while the
+    inertial angles span 2 A deg: one warning says so (the metrics are still computed, in
+    the units given). The pair in degrees gets no such warning."""
+    a, o = write_pair(tmp_path)
+    ok = run("compare", a, o, "-o", tmp_path / "deg", "--no-figures")
+    assert ok.exit_code == 0 and "radians" not in ok.stderr
+    opt = pd.read_csv(o)
+    opt[list(ANGLE_COLUMNS)] = np.deg2rad(opt[list(ANGLE_COLUMNS)])
+    rad = tmp_path / "rad.optical.csv"
+    opt.to_csv(rad, index=False, float_format="%.6f")
+    r = run("compare", a, rad, "-o", tmp_path / "rad", "--no-figures")
+    assert r.exit_code == 0, r.output
+    warn = [ln for ln in r.stderr.splitlines() if "radians" in ln]
+    assert warn == [f"armtrack: warning: every optical angle in {rad} lies within +-3.14 while "
+                    f"the inertial ones span up to {2 * A:.0f} deg: is the reference in "
+                    "radians? compare expects degrees"]

@@ -340,3 +340,16 @@ def test_a_calibration_for_the_other_arm_or_other_sensors_is_refused(tmp_path):
     r = run("track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "--calibration",
             tmp_path / "old.json", "-o", out)
     assert r.exit_code == 0, r.output
+
+
+def test_an_initial_pose_outside_the_range_of_motion_is_warned_about(tmp_path):
+    """Elbow 200 deg (beyond the 160 deg limit): tracked (exit 0) with one warning naming
+    the angle, the value and the limits."""
+    out = tmp_path / "p.csv"
+    r = run("track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", out,
+            "--initial-pose-deg", "0,0,0,200,0")
+    assert r.exit_code == 0, r.output
+    warn = [ln for ln in r.stderr.splitlines() if "range of motion" in ln]
+    assert warn == ["armtrack: warning: --initial-pose-deg: elbow_flexion_deg 200 is outside "
+                    "the range of motion [-10, 160] deg ([filter] rom_min_deg / rom_max_deg); "
+                    "the filter holds it at the limit"]

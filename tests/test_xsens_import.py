@@ -302,3 +302,20 @@ def test_generic_csv_with_column_and_unit_mapping(tmp_path):
                               "--acc", "ax,ay,az", "--gyro", "gx,gy,nope"))
     assert "missing column(s) nope" in line and "upper.csv" in line
     assert not (tmp_path / "x.h5").exists()
+
+
+@needs_data
+def test_sensors_of_two_recordings_are_refused(tmp_path):
+    """The upper arm of trial 11 with the forearm of trial 13: their samples never overlap
+    (0-12.7 s against 165.6-183.0 s on one clock). Before, the file was written and `track`
+    failed later; now one line names both files and their spans, exit 2, no output."""
+    files = [next((DATA / "raw" / "IMU").glob("3RUA_*_155835.csv.gz")),
+             next((DATA / "raw" / "IMU").glob("4RLA_*_160121.csv.gz"))]
+    out = tmp_path / "mix.h5"
+    r = CliRunner(env=ENV).invoke(main, ["import", "xsens-dot", *map(str, files), "-o",
+                                         str(out)])
+    assert r.exit_code == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "do not overlap in time" in lines[0]
+    assert f"{files[0].name} 0.0-12.7 s, {files[1].name} 165.6-183.0 s" in lines[0]
+    assert not out.exists()

@@ -145,6 +145,9 @@ def command(motion: str, out_stem: str, config_path: Path | None, side: str | No
                "length_error": length_error, "position_error_m": position_error_m,
                "shoulder_shift_m": (None if shoulder_shift_cm is None
                                     else shoulder_shift_cm / 100.0)}
+    if shoulder_shift_cm is not None and not 0.0 <= shoulder_shift_cm <= 10.0:
+        raise UsageError(f"--shoulder-shift-cm must be between 0 and 10 cm, got "
+                         f"{shoulder_shift_cm:g}")
     changes = {k: v for k, v in changes.items() if v is not None}
     if no_noise:
         changes.update(gyro_noise_var=0.0, accel_noise_var=0.0, mag_noise_ut=0.0)

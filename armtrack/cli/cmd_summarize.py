@@ -29,6 +29,16 @@ def command(report_dirs: tuple[Path, ...], out_dir: Path | None) -> None:
     from ..io.atomic import atomic_write
     from ..reporting.tables import summarize_reports, summary_csv, summary_markdown
 
+    # the same report given twice (a glob and a name, dir and dir/report.json) counts once
+    seen: dict[Path, Path] = {}
+    for d in report_dirs:
+        key = (d / "report.json" if d.is_dir() else d).resolve()
+        if key in seen:
+            click.echo(f"armtrack: warning: {d}: the same report as {seen[key]}; counted once",
+                       err=True)
+            continue
+        seen[key] = d
+    report_dirs = tuple(seen.values())
     labels = [str(d) for d in report_dirs]
     reports = [read_report(d) for d in report_dirs]
     summary = summarize_reports(reports)

@@ -66,7 +66,18 @@ def resolve_pose(config: Config, initial_pose: str | None, initial_pose_from: Pa
     if initial_pose and initial_pose_from:
         raise UsageError("give either --initial-pose-deg or --initial-pose-from, not both")
     if initial_pose:
-        return parse_pose(initial_pose)
+        pose = parse_pose(initial_pose)
+        f = config.filter
+        if f.rom_limits:
+            from ..config import ANGLE_COLUMNS
+
+            for c, v, lo, hi in zip(ANGLE_COLUMNS, pose, f.rom_min_deg, f.rom_max_deg,
+                                    strict=True):
+                if not lo <= v <= hi:
+                    click.echo(f"armtrack: warning: --initial-pose-deg: {c} {v:g} is outside "
+                               f"the range of motion [{lo:g}, {hi:g}] deg ([filter] rom_min_deg "
+                               "/ rom_max_deg); the filter holds it at the limit", err=True)
+        return pose
     if initial_pose_from is not None and str(initial_pose_from) == "gravity":
         if first is None:
             raise UsageError("--initial-pose-from gravity is not available here")

@@ -225,7 +225,8 @@ def read_segments_csv(path: str | os.PathLike) -> list[tuple[float, float, str]]
         label = "" if pd.isna(name) else str(name).strip()
         if not (np.isfinite(a) and np.isfinite(b)) or b <= a:
             raise InputError(
-                f"segment in data row {i + 1} needs finite start_s < end_s, got {a!r}, {b!r}",
+                f"segment in data row {i + 1} needs finite start_s < end_s, got "
+                f"{float(a):g}, {float(b):g}",
                 path,
             )
         if not label:

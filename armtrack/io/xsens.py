@@ -421,6 +421,13 @@ def dot_to_raw_sensors(files: Sequence[DotFile], labels: Mapping[str, str] | Non
     firsts = [int(s[0]) for s in shifted]
     j = int(np.argmin(firsts))
     origin = firsts[j]
+    lasts = [int(s[-1]) for s in shifted]
+    if len(files) > 1 and max(firsts) > min(lasts):
+        spans = ", ".join(f"{f.path.name} {(a - origin) / 1e6:.1f}-{(b - origin) / 1e6:.1f} s"
+                          for f, a, b in zip(files, firsts, lasts, strict=True))
+        raise UsageError(f"the sensors' samples do not overlap in time ({spans}): they are "
+                         "from different recordings; give the files of one recording (the "
+                         "same clock time in their names)")
     if start_utc is not None:
         start_us = epoch_us(start_utc)
     elif files[j].clock_utc is not None:
