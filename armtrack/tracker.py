@@ -544,12 +544,11 @@ class StreamingTracker:
         # does not carry information back across it
         restarts = self._gap_restarts(Z)
         # while either arm sensor is missing (no reading at all) the other's rows are left
-        # out as well: one
-        # sensor cannot hold the five angles, and its updates alone drove them tens of
-        # degrees off within 2 s on a real trial; the filter then comes to rest (F_hold)
+        # out as well: one sensor cannot hold the five angles, and its updates alone drove
+        # them tens of degrees off within 2 s on a real trial; the filter comes to rest
         lost = ~(np.isfinite(Z[:, 0:6]).any(axis=1) & np.isfinite(Z[:, 6:12]).any(axis=1))
         Z[lost] = np.nan
-        edges = [0, *restarts.keys(), n]
+        edges = sorted({0, *restarts.keys(), n})  # a restart at 0 starts the first part
         parts: list[FilterResult] = []
         for a, b in zip(edges[:-1], edges[1:], strict=True):
             if a in restarts:

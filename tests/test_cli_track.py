@@ -125,19 +125,26 @@ def test_an_optical_start_without_values_takes_the_first_ones_and_says_so(tmp_pa
                     "arm did not move before then)"]
 
 
-def test_an_optical_column_without_any_value_is_refused(tmp_path):
-    """A column empty throughout: exit 2, one line naming the file and the column, no
-    output (the config's pose would start the filter tens of degrees off; on real trial 11
-    it made the shoulder rotation error 51 deg)."""
-    path, _ = _optical_with_gap(tmp_path, 1e9, columns=["elbow_flexion_deg"])
+def _refused_pose_from(tmp_path, path) -> str:
+    """track --initial-pose-from PATH: exit 2, one stderr line naming PATH, no output; the
+    line."""
     out = tmp_path / "p.csv"
     r = run("track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", out,
             "--initial-pose-from", path)
     assert r.exit_code == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and str(path) in lines[0]
-    assert "elbow_flexion_deg has no value" in lines[0] and "--initial-pose-deg" in lines[0]
     assert not out.exists()
+    return lines[0]
+
+
+def test_an_optical_column_without_any_value_is_refused(tmp_path):
+    """A column empty throughout: exit 2, one line naming the file and the column, no
+    output (the config's pose would start the filter tens of degrees off; on real trial 11
+    it made the shoulder rotation error 51 deg)."""
+    path, _ = _optical_with_gap(tmp_path, 1e9, columns=["elbow_flexion_deg"])
+    line = _refused_pose_from(tmp_path, path)
+    assert "elbow_flexion_deg has no value" in line and "--initial-pose-deg" in line
 
 
 @pytest.mark.parametrize("args,needle", [
@@ -302,14 +309,8 @@ def test_an_optical_file_on_another_clock_is_refused(tmp_path, shift_s):
     df["time_s"] += shift_s
     path = tmp_path / "shifted.optical.csv"
     df.to_csv(path, index=False)
-    out = tmp_path / "p.csv"
-    r = run("track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", out,
-            "--initial-pose-from", path)
-    assert r.exit_code == 2
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and str(path) in lines[0]
-    assert "is it on the recording's clock?" in lines[0] and "its rows span" in lines[0]
-    assert not out.exists()
+    line = _refused_pose_from(tmp_path, path)
+    assert "is it on the recording's clock?" in line and "its rows span" in line
 
 
 def test_a_calibration_for_the_other_arm_or_other_sensors_is_refused(tmp_path):

@@ -115,3 +115,14 @@ def test_track_warns_with_the_gap_times(tmp_path):
                     f"{g['start_s']:.2f}-{g['end_s']:.2f} s; all in the sidecar's gaps): the "
                     "angles there are held, not measured, and the filter restarted after 1 "
                     "of them"]
+
+
+def test_a_gap_that_ends_at_a_block_edge_restarts_once(doorknob):
+    """Blocks of 1280 samples: the gap (samples 1024-1279) ends exactly at the second
+    block's first sample. One restart, and the angles equal the one-block run."""
+    sim, cfg = doorknob
+    gap = _with_gap(sim.recording(), "upper_arm", sim.fs)
+    whole = track_recording(gap, cfg, chunk_size=1 << 20)
+    edge = track_recording(gap, cfg, chunk_size=int(GAP_S[1] * sim.fs))
+    assert edge.stats["gap_restarts"] == 1
+    np.testing.assert_array_equal(edge.angles_deg, whole.angles_deg)
