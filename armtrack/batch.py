@@ -344,13 +344,14 @@ def _process(job: Job) -> dict[str, Any]:
     with open_recording(job.recording, cfg.sensors.upper_arm.label, cfg.sensors.forearm.label,
                         identity=identity, thorax_label=cfg.trunk_label) as stream:
         pose = None
+        notes: list[str] = []  # what the run had to fall back on (the row's "warnings")
         if job.pose_from_optical and job.optical is not None:
             from .io.optical_pose import FIRST_POSE_S, pose_from_optical
 
             pose = pose_from_optical(Path(job.optical), float(stream.time_s_block(0, 1)[0]),
                                      cfg.calibration.duration_s if cal is None
                                      else FIRST_POSE_S,
-                                     np.asarray(cfg.calibration.initial_pose_deg))
+                                     np.asarray(cfg.calibration.initial_pose_deg), notes)
         res = track_to_files(stream, cfg, job.angles_csv, command="batch", started=t_start,
                              argv=job.argv, calibration=cal,
                              calibration_source=job.calibration, initial_pose_deg=pose)
@@ -369,7 +370,8 @@ def _process(job: Job) -> dict[str, Any]:
                 "finished": datetime.now().astimezone().isoformat(timespec="seconds")}
     write_json(job.manifest, manifest)  # last: its presence marks a complete result
     return _row(job, status="ok", duration_s=res.duration_s, n_samples=res.n_samples,
-                magnetometers=mags, rmse_deg=rmse, report=report)
+                magnetometers=mags, rmse_deg=rmse, report=report,
+                **({"warnings": [f"{job.optical}: {n}" for n in notes]} if notes else {}))
 
 
 def magnetometer_status(stats: dict[str, Any]) -> str:

@@ -388,6 +388,33 @@ def test_session_calibration_and_optical_start_pose(tmp_path):
         == "ok"
 
 
+def test_an_optical_start_pose_fallback_is_a_warning_of_the_row(tmp_path):
+    """The real sample's optical CSV with its first 0.5 s blank: the pose comes from the
+    first values after them, and the recording's log line and summary row say so."""
+    import json
+    import shutil
+
+    import pandas as pd
+
+    samples = Path(__file__).resolve().parents[1] / "data-samples"
+    inp = tmp_path / "in"
+    inp.mkdir()
+    for suffix in (".h5", ".toml", ".optical_extra.csv"):
+        shutil.copy(samples / f"real_elbow_flexion{suffix}", inp / f"real_elbow_flexion{suffix}")
+    opt = pd.read_csv(samples / "real_elbow_flexion.optical.csv")
+    cols = [c for c in opt.columns if c.endswith("_deg")]
+    opt.loc[opt["time_s"] < opt["time_s"].iloc[0] + 0.5, cols] = float("nan")
+    opt.to_csv(inp / "real_elbow_flexion.optical.csv", index=False)
+    out = tmp_path / "out"
+    r = run(inp, "-o", out, "--jobs", "1", "--no-figures", "--no-progress", "--calibration",
+            samples / "real_session.calib.json", "--initial-pose-from-optical")
+    assert r.exit_code == 0, r.output + r.stderr
+    (row,) = json.loads((out / "batch-summary.json").read_text())["recordings"]
+    (warning,) = row["warnings"]
+    assert "the initial pose takes the first values" in warning
+    assert f"; warning: {warning}" in r.output
+
+
 def test_bad_session_calibration_is_bad_usage(tmp_path):
     bad = tmp_path / "c.json"
     bad.write_text("{}")

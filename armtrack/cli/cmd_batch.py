@@ -44,7 +44,10 @@ def _describe(row: dict[str, Any]) -> str:
         shown = ", ".join(f"{_SHORT.get(k, k)} {v:.1f}" for k, v in rmse.items()
                           if v is not None)
         parts.append(f"RMSE deg: {shown}")
-    return "  (" + "; ".join(parts) + ")"
+    text = "  (" + "; ".join(parts) + ")"
+    for w in row.get("warnings") or []:
+        text += f"; warning: {w}"
+    return text
 
 
 class _Reporter:
