@@ -542,12 +542,12 @@ class StreamingTracker:
         # a sensor back after a gap of GAP_RESET_S or more: the filter is restarted there
         # (the angles from gravity, the covariance widened: _restart), and the smoother
         # does not carry information back across it
-        restarts = self._gap_restarts(Z)
+        present = [np.isfinite(Z[:, 6 * j:6 * j + 6]).any(axis=1) for j in range(2)]
+        restarts = self._gap_restarts(present)
         # while either arm sensor is missing (no reading at all) the other's rows are left
         # out as well: one sensor cannot hold the five angles, and its updates alone drove
         # them tens of degrees off within 2 s on a real trial; the filter comes to rest
-        lost = ~(np.isfinite(Z[:, 0:6]).any(axis=1) & np.isfinite(Z[:, 6:12]).any(axis=1))
-        Z[lost] = np.nan
+        Z[~(present[0] & present[1])] = np.nan
         edges = sorted({0, *restarts.keys(), n})  # a restart at 0 starts the first part
         parts: list[FilterResult] = []
         for a, b in zip(edges[:-1], edges[1:], strict=True):
@@ -585,23 +585,25 @@ class StreamingTracker:
                             hold, sum(r.nll for r in parts), sum(r.nis for r in parts),
                             sum(r.n_rows for r in parts))
 
-    def _gap_restarts(self, Z: np.ndarray) -> dict[int, int]:
+    def _gap_restarts(self, present: list[np.ndarray]) -> dict[int, int]:
         """{index in this block: gap length in samples} where an arm sensor's readings come
-        back after at least GAP_RESET_S without any (rows all NaN; the count runs across
-        blocks)."""
+        back after at least GAP_RESET_S without any. present: (2,) of (n,) bool, whether
+        the upper-arm / forearm sensor has any reading at each sample of the block; the
+        count of missing samples runs across blocks."""
         n_gap = max(1, int(round(GAP_RESET_S / self.dt)))
         out: dict[int, int] = {}
         for j in range(2):
-            valid = np.flatnonzero(np.isfinite(Z[:, 6 * j:6 * j + 6]).any(axis=1))
+            n = present[j].shape[0]
+            valid = np.flatnonzero(present[j])
             if valid.size == 0:
-                self.n_missing[j] += Z.shape[0]
+                self.n_missing[j] += n
                 continue
             # the run of missing samples before each valid one (the first continues the
             # previous block's run)
             runs = np.diff(np.r_[-1 - self.n_missing[j], valid]) - 1
             for k, r in zip(valid[runs >= n_gap], runs[runs >= n_gap], strict=True):
                 out[int(k)] = max(out.get(int(k), 0), int(r))
-            self.n_missing[j] = Z.shape[0] - 1 - int(valid[-1])
+            self.n_missing[j] = n - 1 - int(valid[-1])
         self.n_restarts += len(out)
         return dict(sorted(out.items()))
 

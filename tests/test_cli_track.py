@@ -101,6 +101,18 @@ def _optical_with_gap(tmp_path, first_valid_s, columns=ANGLE_COLUMNS):
     return path, df
 
 
+def _track_calibrated_from(tmp_path, path):
+    """Calibrate on the sample, then track it with that calibration and
+    --initial-pose-from PATH (exit 0 asserted); returns (result, angles CSV)."""
+    cal = tmp_path / "c.json"
+    assert run("calibrate", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", cal).exit_code == 0
+    out = tmp_path / "p.csv"
+    r = run("track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", out, "--calibration", cal,
+            "--initial-pose-from", path)
+    assert r.exit_code == 0, r.output
+    return r, out
+
+
 def test_an_optical_start_without_values_takes_the_first_ones_and_says_so(tmp_path):
     """Tracking with a calibration (the pose is the optical mean over the first 0.25 s),
     markers missing over the first 1.5 s of the still period: the pose is the mean over the
@@ -108,12 +120,7 @@ def test_an_optical_start_without_values_takes_the_first_ones_and_says_so(tmp_pa
     frames, averages to ~0.05 deg; 0.25 allows five times that), not the config's zero
     pose, and one warning line names the file, the columns and the time."""
     path, df = _optical_with_gap(tmp_path, 1.5)
-    cal = tmp_path / "c.json"
-    assert run("calibrate", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", cal).exit_code == 0
-    out = tmp_path / "p.csv"
-    r = run("track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", out, "--calibration", cal,
-            "--initial-pose-from", path)
-    assert r.exit_code == 0, r.output
+    r, out = _track_calibrated_from(tmp_path, path)
     pose = json.loads(out.with_suffix(".json").read_text())["initial_pose_deg"]
     np.testing.assert_allclose(pose, [10, 20, 30, 40, 50], atol=0.25)
     t = df["time_s"]
@@ -290,12 +297,7 @@ def test_an_optical_file_that_starts_late_is_used_with_a_warning(tmp_path):
     late = df[df["time_s"] >= 1.5]
     path = tmp_path / "late.optical.csv"
     late.to_csv(path, index=False)
-    cal = tmp_path / "c.json"
-    assert run("calibrate", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", cal).exit_code == 0
-    out = tmp_path / "p.csv"
-    r = run("track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", out, "--calibration", cal,
-            "--initial-pose-from", path)
-    assert r.exit_code == 0, r.output
+    r, out = _track_calibrated_from(tmp_path, path)
     t0 = float(pd.read_csv(out)["time_s"].iloc[0])
     assert (f"armtrack: warning: {path}: no optical rows in {t0:.2f}-{t0 + 0.25:.2f} s (the "
             f"file starts at {late['time_s'].iloc[0]:.2f} s); the initial pose takes its first "

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import click
 import numpy as np
 
 from ..errors import UsageError
+from .common import refuse_overwriting_inputs
 
 _FILE = click.Path(path_type=Path)  # existence is checked by the readers (one-line errors)
 
@@ -60,10 +60,8 @@ def command(c3d_path: Path, output: Path, markers_path: Path | None, side: str,
         raise UsageError(f"--start-s must be a finite number of seconds, got {start_s!r}")
     if repair_threshold_mm is not None and repair_from is None:
         raise UsageError("--repair-threshold-mm needs --repair-from STATIC.c3d")
-    for src in (c3d_path, markers_path, repair_from, sync_to, sync_config):
-        if src is not None and src.exists() and output.exists() \
-                and os.path.samefile(src, output):
-            raise UsageError(f"the output {output} is also an input; choose another -o")
+    refuse_overwriting_inputs([output],
+                              [c3d_path, markers_path, repair_from, sync_to, sync_config])
     cfg = load_marker_config(markers_path)
     if sync_to is not None:
         start_s = _synced_start(c3d_path, cfg, sync_to, sync_config, side)
