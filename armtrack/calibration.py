@@ -49,7 +49,9 @@ class SensorCalibration:
     and acc_mean: (3,) m/s^2, the still period's mean field and specific force, sensor
     frame (the field survey's reference dip, :class:`armtrack.tracker.FieldSurvey`; None
     where the file had no magnetometer, or in calibration files written before
-    acc_mean was stored).
+    acc_mean was stored); acc_bias: (3,) m/s^2, sensor frame, the accelerometer bias that
+    tracking subtracts (None: none; set by :func:`armtrack.accbias.corrected_calibration`,
+    which also re-aligns the mounting on acc_mean - acc_bias).
     """
 
     gyro_bias: np.ndarray
@@ -60,9 +62,10 @@ class SensorCalibration:
     acc_norm: float
     mag_mean: np.ndarray | None = None  # (3,) mean magnetometer reading, sensor frame, file units
     acc_mean: np.ndarray | None = None  # (3,) m/s^2, mean specific force, sensor frame
+    acc_bias: np.ndarray | None = None  # (3,) m/s^2, subtracted from the readings, sensor frame
 
     def to_dict(self) -> dict[str, Any]:
-        return {
+        d = {
             "gyro_bias_rad_s": [float(v) for v in self.gyro_bias],
             "mounting": [[float(v) for v in row] for row in self.mounting],
             "tilt_correction_deg": float(self.tilt_correction_deg),
@@ -74,6 +77,9 @@ class SensorCalibration:
             "acc_mean_m_s2": (None if self.acc_mean is None
                               else [float(v) for v in self.acc_mean]),
         }
+        if self.acc_bias is not None:  # only where estimated: older readers never see it
+            d["acc_bias_m_s2"] = [float(v) for v in self.acc_bias]
+        return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> SensorCalibration:
@@ -88,6 +94,8 @@ class SensorCalibration:
                       else np.asarray(d["mag_mean_ut"], dtype=float).reshape(3)),
             acc_mean=(None if d.get("acc_mean_m_s2") is None
                       else np.asarray(d["acc_mean_m_s2"], dtype=float).reshape(3)),
+            acc_bias=(None if d.get("acc_bias_m_s2") is None
+                      else np.asarray(d["acc_bias_m_s2"], dtype=float).reshape(3)),
         )
 
 

@@ -20,7 +20,7 @@ Keys beyond the contract (all optional, documented in the README):
 ``carrying_sd_deg``, ``carrying_limit_deg``;
 ``[sensors.thorax]``: ``label``, ``mounting``, ``upright``;
 ``[calibration]``: ``gyro_still_std``, ``accel_still_std``, ``gravity_tolerance``,
-``self_calibration``, ``self_calibration_s``.
+``self_calibration``, ``self_calibration_s``, ``accel_bias``.
 """
 
 from __future__ import annotations
@@ -123,6 +123,7 @@ def default_dict(side: str = "right") -> dict[str, Any]:
             "gravity_tolerance": 0.6,
             "self_calibration": "auto",
             "self_calibration_s": 30.0,
+            "accel_bias": "auto",
         },
     }
 
@@ -270,6 +271,9 @@ class CalibrationConfig:
     # "auto" (when the calibration is the recording's own still period), "on", "off"
     self_calibration: str = "auto"
     self_calibration_s: float = 30.0  # s of the recording's start the estimate looks at
+    # accelerometer biases from the recording's rests in different orientations (a sphere
+    # fit, armtrack.accbias) before tracking: "auto" (where the rests determine them), "off"
+    accel_bias: str = "auto"
 
 
 @dataclass(frozen=True)
@@ -499,12 +503,14 @@ def config_from_dict(user: dict[str, Any] | None = None, source: str = "<default
                                  SELF_CALIBRATION_MODES),
         self_calibration_s=_number(c, "self_calibration_s", "calibration", source,
                                    positive=True),
+        accel_bias=_choice(c, "accel_bias", "calibration", source, ACCEL_BIAS_MODES),
     )
     return Config(arm=arm_cfg, sensors=SensorsConfig(**sensors), filter=filt, calibration=cal,
                   source=str(source))
 
 
 SELF_CALIBRATION_MODES = ("auto", "on", "off")
+ACCEL_BIAS_MODES = ("auto", "off")
 TRUNK_UPRIGHT_MODES = ("calibration", "recording")
 
 

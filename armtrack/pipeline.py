@@ -81,7 +81,7 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
     """
     from .io.atomic import write_json
     from .io.stream import AnglesCsvWriter
-    from .tracker import StreamingTracker, survey_field
+    from .tracker import StreamingTracker, accel_bias_stats, survey_recording, with_accel_bias
 
     t_start = time.perf_counter() if started is None else started
     out = Path(output)
@@ -108,8 +108,12 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
     # a first pass over the magnetometers: is the field the same wherever the arm goes?
     # (before the self-calibration, whose scan then uses them exactly where tracking does;
     # the survey reads only the still-period magnitudes, which that does not change)
-    survey = survey_field(config, calibration,
-                          ((b.mag_matrix(), b.imu_matrix()) for b in stream.blocks(block_size)))
+    survey, acc_bias = survey_recording(
+        config, calibration, stream.dt,
+        ((b.mag_matrix(), b.imu_matrix()) for b in stream.blocks(block_size)))
+    # the accelerometer biases from the rests (armtrack.accbias), and the mountings
+    # re-aligned on them, before the self-calibration scans with them
+    calibration = with_accel_bias(calibration, acc_bias)
     calibration, self_cal = calibration_for_tracking(
         config, calibration, own, n, stream.dt, lambda k: stream.block(0, k), initial_pose_deg,
         field_survey=survey)
@@ -136,6 +140,7 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
     stats = tracker.stats()
     stats["sample_period_s"] = stream.dt
     stats["self_calibration"] = self_cal
+    stats["accel_bias"] = accel_bias_stats(config, calibration, acc_bias)
     pose = initial_pose_deg if initial_pose_deg is not None else calibration.initial_pose_deg
     elapsed = time.perf_counter() - t_start
     sidecar = {

@@ -15,6 +15,14 @@ from typing import Any
 
 import numpy as np
 
+from .accbias import (
+    AccelBias,
+    RestCollector,
+    corrected_calibration,
+    estimate_accel_bias,
+    still_acc_sd,
+    tilt_change_deg,
+)
 from .angles import (
     ElbowLandmarks,
     anatomical_of,
@@ -269,6 +277,19 @@ def _still_dip_deg(cal: SensorCalibration) -> float:
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
 
+def _new_survey(config: Config, calibration: Calibration) -> FieldSurvey | None:
+    """An empty survey, or None where the magnetometers would not be used anyway (off,
+    missing from the calibration, or ``[filter] mag_disturbed_max_fraction`` = 1)."""
+    f = config.filter
+    if not f.use_magnetometer or f.mag_disturbed_max_fraction >= 1.0 \
+            or calibration.upper_arm.mag_mean is None or calibration.forearm.mag_mean is None:
+        return None
+    sensors = (calibration.upper_arm, calibration.forearm)
+    return FieldSurvey(mag_scales(calibration), f.mag_norm_tolerance,
+                       dip0_deg=np.array([_still_dip_deg(c) for c in sensors]),
+                       acc_norm=np.array([c.acc_norm for c in sensors]))
+
+
 def survey_field(config: Config, calibration: Calibration,
                  blocks: Iterable[np.ndarray | tuple[np.ndarray | None, np.ndarray] | None]
                  ) -> FieldSurvey | None:
@@ -279,20 +300,71 @@ def survey_field(config: Config, calibration: Calibration,
     Each block is ``(mag, imu)``: (n, 6) magnetometers and (n, 12) ``imu_matrix`` rows of
     the same samples (norm and dip tests), or a bare (n, 6) ``mag`` (the norm test only).
     """
-    f = config.filter
-    if not f.use_magnetometer or f.mag_disturbed_max_fraction >= 1.0 \
-            or calibration.upper_arm.mag_mean is None or calibration.forearm.mag_mean is None:
+    survey = _new_survey(config, calibration)
+    if survey is None:
         return None
-    sensors = (calibration.upper_arm, calibration.forearm)
-    survey = FieldSurvey(mag_scales(calibration), f.mag_norm_tolerance,
-                         dip0_deg=np.array([_still_dip_deg(c) for c in sensors]),
-                         acc_norm=np.array([c.acc_norm for c in sensors]))
     for b in blocks:
         if isinstance(b, tuple):
             survey.add(b[0], b[1])
         else:
             survey.add(b)
     return survey
+
+
+def survey_recording(config: Config, calibration: Calibration, dt: float,
+                     blocks: Iterable[tuple[np.ndarray | None, np.ndarray]]
+                     ) -> tuple[FieldSurvey | None, AccelBias | None]:
+    """One pass over ``blocks`` (the whole recording in time order) before tracking.
+
+    dt: s, the sample period. Each block is ``(mag, imu)``: (n, 6) magnetometers (or None)
+    and (n, 12) ``imu_matrix`` rows of the same samples. Returns the magnetometer survey
+    (None as in :func:`survey_field`) and the accelerometer-bias sphere fit
+    (:mod:`armtrack.accbias`; None where ``[calibration] accel_bias = "off"``, or where the
+    calibration already holds biases, e.g. a sidecar's calibration given back to ``track
+    --calibration``). The blocks are not read when neither is wanted.
+    """
+    survey = _new_survey(config, calibration)
+    rests = None
+    if config.calibration.accel_bias != "off" and calibration.upper_arm.acc_bias is None \
+            and calibration.forearm.acc_bias is None:
+        rests = RestCollector(dt, np.array([calibration.upper_arm.gyro_bias,
+                                            calibration.forearm.gyro_bias]),
+                              still_acc_sd(calibration))
+    if survey is None and rests is None:
+        return None, None
+    for mag, imu in blocks:
+        if survey is not None:
+            survey.add(mag, imu)
+        if rests is not None:
+            rests.add(imu)
+    return survey, None if rests is None else estimate_accel_bias(rests)
+
+
+def with_accel_bias(calibration: Calibration, estimate: AccelBias | None) -> Calibration:
+    """``calibration`` corrected by the sphere fit where it was applied (unchanged for
+    None); see :func:`armtrack.accbias.corrected_calibration`."""
+    return calibration if estimate is None else corrected_calibration(calibration, estimate)
+
+
+def accel_bias_stats(config: Config, calibration: Calibration,
+                     estimate: AccelBias | None) -> dict[str, Any]:
+    """The sidecar's ``stats.accel_bias``: the mode, each sensor's fit (rests, bias and
+    one-sigma m/s^2, whether applied and why not) and how far its mounting was turned
+    (``calibration``: the corrected one)."""
+    if estimate is None:
+        given = (calibration.upper_arm.acc_bias is not None
+                 or calibration.forearm.acc_bias is not None)
+        return {"mode": config.calibration.accel_bias,
+                "estimated": False,
+                "why_not": ("the calibration holds biases already" if given
+                            else "[calibration] accel_bias = \"off\"")}
+    d: dict[str, Any] = {"mode": config.calibration.accel_bias, "estimated": True,
+                         "applied": estimate.applied}
+    d.update(estimate.as_dict())
+    for name, tilt in zip(("upper_arm", "forearm"), tilt_change_deg(calibration, estimate),
+                          strict=True):
+        d[name]["mounting_turned_deg"] = round(float(tilt), 4)
+    return d
 
 
 class StreamingTracker:
@@ -341,6 +413,9 @@ class StreamingTracker:
         self.x, self.P = initial_state(self.config, np.rad2deg(q0), calibration.n_samples,
                                        self.model)
         self.bias = np.r_[calibration.upper_arm.gyro_bias, calibration.forearm.gyro_bias]
+        ab = [calibration.upper_arm.acc_bias, calibration.forearm.acc_bias]
+        self.acc_bias = (None if ab[0] is None and ab[1] is None else np.concatenate(
+            [np.zeros(3) if b is None else np.asarray(b, float).reshape(3) for b in ab]))
         self.still_samples = int(still_samples)
         f = self.config.filter
         self.rest_window = max(2, int(round(f.rest_window_s / dt))) if f.rest_detection else 0
@@ -514,6 +589,9 @@ class StreamingTracker:
         Z = np.array(imu, dtype=float, copy=True)
         Z[:, 0:3] -= self.bias[0:3]
         Z[:, 6:9] -= self.bias[3:6]
+        if self.acc_bias is not None:  # the sphere fit's (armtrack.accbias), sensor frames
+            Z[:, 3:6] -= self.acc_bias[0:3]
+            Z[:, 9:12] -= self.acc_bias[3:6]
         if self.mag_ref is not None and mag is not None:
             M = np.array(mag, dtype=float, copy=True)
             tol = self.config.filter.mag_norm_tolerance
@@ -742,7 +820,8 @@ def track_recording(recording: Recording, config: Config,
     # self-calibration does not change: it is taken first so that the scan uses the
     # magnetometers exactly where tracking does
     Z = recording.imu_matrix()
-    survey = survey_field(config, calibration, [(M, Z)])
+    survey, acc_bias = survey_recording(config, calibration, recording.dt, [(M, Z)])
+    calibration = with_accel_bias(calibration, acc_bias)
     calibration, self_cal = calibration_for_tracking(
         config, calibration, own_calibration, len(recording), recording.dt,
         lambda n: recording.slice(0, n), initial_pose_deg, field_survey=survey)
@@ -769,5 +848,6 @@ def track_recording(recording: Recording, config: Config,
     stats = tracker.stats()
     stats["sample_period_s"] = recording.dt
     stats["self_calibration"] = self_cal
+    stats["accel_bias"] = accel_bias_stats(config, calibration, acc_bias)
     return TrackResult(time_s=recording.time_s.copy(), angles_deg=angles, sd_deg=sd,
                        calibration=calibration, stats=stats)

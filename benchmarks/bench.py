@@ -28,6 +28,7 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from armtrack.accbias import RestCollector, estimate_accel_bias, still_acc_sd  # noqa: E402
 from armtrack.angles import ElbowLandmarks  # noqa: E402
 from armtrack.calibration import calibrate  # noqa: E402
 from armtrack.config import default_config  # noqa: E402
@@ -129,6 +130,16 @@ def main() -> int:
                                 for i in range(0, n, DEFAULT_BLOCK)))
         t_dip = time.perf_counter() - t0
         print(f"  survey tests (memory){t_dip:8.3f} s  ({t_dip / n * 1e6:.2f} us/sample)")
+        # the accelerometer-bias rest finder and sphere fit (armtrack.accbias), in memory,
+        # block by block as in the pass
+        t0 = time.perf_counter()
+        rests = RestCollector(rec.dt, np.array([cal.upper_arm.gyro_bias,
+                                                cal.forearm.gyro_bias]), still_acc_sd(cal))
+        for i in range(0, n, DEFAULT_BLOCK):
+            rests.add(Z[i:i + DEFAULT_BLOCK])
+        estimate_accel_bias(rests)
+        t_ab = time.perf_counter() - t0
+        print(f"  accel-bias rests     {t_ab:8.3f} s  ({t_ab / n * 1e6:.2f} us/sample)")
 
     model = ArmModel(cfg)
     rng = np.random.default_rng(2)

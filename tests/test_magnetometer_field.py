@@ -359,3 +359,30 @@ def test_the_real_lab_field_turns_on_the_pronation_trial(tmp_path):
     assert frac["3"].max() == 0.0
     np.testing.assert_allclose(dip["3"], [7.4, 3.6], atol=0.1)
     np.testing.assert_allclose(dip["11"], [2.3, 0.8], atol=0.1)
+
+
+def test_an_all_zero_magnetometer_is_named_not_dropped_silently(tmp_path):
+    """A forearm magnetometer that reads zero throughout (switched off in the sensor's
+    settings, which some exports write as zeros): the magnetometers cannot be used, and
+    track says which one and why on one warning line, exit 0; with use_magnetometer =
+    false it says nothing."""
+    sim, _ = _sim()
+    ua, fa = sim.raw_sensors(sternum=False)
+    h5 = tmp_path / "dead.h5"
+    write_opal(h5, [ua, dataclasses.replace(fa, mag=np.zeros_like(fa.mag))])
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('[calibration]\nself_calibration = "off"\n')
+    out = tmp_path / "a.csv"
+    r = CliRunner().invoke(main, ["track", str(h5), "-c", str(cfg), "-o", str(out),
+                                  "--no-progress"], env=ENV)
+    assert r.exit_code == 0, r.output
+    assert (f"armtrack: warning: {h5}: magnetometers not used: the forearm magnetometer "
+            "gives no field over the still period (readings all zero, or missing)") in r.output
+    assert json.loads(out.with_suffix(".json").read_text())["stats"]["magnetometer_used"] \
+        is False
+    cfg.write_text('[calibration]\nself_calibration = "off"\n[filter]\n'
+                   'use_magnetometer = false\n')
+    r = CliRunner().invoke(main, ["track", str(h5), "-c", str(cfg), "-o", str(out),
+                                  "--no-progress"], env=ENV)
+    assert r.exit_code == 0, r.output
+    assert "magnetometers not used" not in r.output

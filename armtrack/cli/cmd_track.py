@@ -80,6 +80,8 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
         pose = resolve_pose(cfg, initial_pose, initial_pose_from,
                             float(stream.time_s_block(0, 1)[0]), still=cal is None,
                             first=lambda: stream.block(0, min(stream.n, 512)))
+        has_mag = [getattr(stream.block(0, min(stream.n, 16)), n).mag is not None
+                   for n in ("upper_arm", "forearm")]
         with progress_bar(f"tracking {recording.name}", progress) as cb:
             res = track_to_files(stream, cfg, out, calibration=cal,
                                  calibration_source=str(calibration_path) if calibration_path
@@ -96,6 +98,18 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
             why = sc.get("why_not") or "no rotation determined to 0.5 deg"
             click.echo(f"mounting self-calibration: not applied ({why})")
     stats = res.sidecar["stats"]
+    dead = [what for what, name, there in (("upper arm", "upper_arm", has_mag[0]),
+                                           ("forearm", "forearm", has_mag[1]))
+            if there and res.calibration.sensor(name).mag_mean is None]
+    if cfg.filter.use_magnetometer and dead:
+        click.echo(f"armtrack: warning: {recording}: magnetometers not used: the "
+                   f"{' and the '.join(dead)} magnetometer gives no field over the still "
+                   "period (readings all zero, or missing); the heading rests on the "
+                   "gyroscopes alone ([filter] use_magnetometer = false says so and "
+                   "silences this)", err=True)
+    line = accel_bias_line(stats.get("accel_bias"))
+    if line:
+        click.echo(line)
     long_gaps = [g for g in res.sidecar.get("gaps", []) if not g["bridged"]]
     if long_gaps:
         shown = "; ".join(f"{g['sensor']} {g['start_s']:.2f}-{g['end_s']:.2f} s"
@@ -125,6 +139,23 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
     dur = res.duration_s
     click.echo(f"tracked {res.n_samples} samples ({dur:.1f} s) in {elapsed:.2f} s "
                f"({_speed(dur / max(elapsed, 1e-9))} real time); wrote {out}")
+
+
+def accel_bias_line(ab: dict | None) -> str | None:
+    """The one line ``track`` prints about the accelerometer-bias sphere fit (None: nothing
+    to say: off, or given by the calibration)."""
+    if not ab or not ab.get("estimated"):
+        return None
+    parts = []
+    for name, what in (("upper_arm", "upper arm"), ("forearm", "forearm")):
+        f = ab[name]
+        if f["applied"]:
+            b = ", ".join(f"{v:+.3f}" for v in f["bias_m_s2"])
+            parts.append(f"{what} ({b}) m/s^2 ± {max(f['sd_m_s2']):.3f} from {f['rests']} rests, "
+                         f"mounting turned {f['mounting_turned_deg']:.2f} deg")
+        else:
+            parts.append(f"{what} not estimated ({f['reason']})")
+    return "accelerometer bias: " + "; ".join(parts)
 
 
 def _speed(factor: float) -> str:
