@@ -245,10 +245,26 @@ class AccelBias:
     def as_dict(self) -> dict[str, Any]:
         return {name: f.as_dict() for name, f in zip(SENSORS, self.fits, strict=True)}
 
+    def refused(self, k: int, reason: str) -> AccelBias:
+        """The same fits with sensor k's not applied, for ``reason``."""
+        fits = list(self.fits)
+        fits[k] = dataclasses.replace(fits[k], bias=np.zeros(3), applied=False, reason=reason)
+        return AccelBias((fits[0], fits[1]))
 
-def estimate_accel_bias(collector: RestCollector) -> AccelBias:
-    """The sphere fit of each arm sensor's rests (see :func:`fit_sphere`)."""
-    return AccelBias(tuple(fit_sphere(collector.rests(k)[0]) for k in range(2)))
+
+def estimate_accel_bias(collector: RestCollector,
+                        calibration: Calibration | None = None) -> AccelBias:
+    """The sphere fit of each arm sensor's rests (see :func:`fit_sphere`). With the
+    ``calibration`` it is to correct, a sensor whose still-period mean reading the
+    calibration does not hold (files written before it was kept) is not applied: its
+    mounting could not be re-aligned."""
+    est = AccelBias((fit_sphere(collector.rests(0)[0]), fit_sphere(collector.rests(1)[0])))
+    for k, name in enumerate(SENSORS):
+        if calibration is not None and calibration.sensor(name).acc_mean is None \
+                and est.fits[k].applied:
+            est = est.refused(k, "the calibration file does not hold the still period's mean "
+                                 "reading (acc_mean_m_s2); calibrate again to use it")
+    return est
 
 
 def corrected_calibration(calibration: Calibration, estimate: AccelBias) -> Calibration:
@@ -259,14 +275,18 @@ def corrected_calibration(calibration: Calibration, estimate: AccelBias) -> Cali
     the model's gravity; with the bias b known it should have used a - b. So the mounting
     R_segment_sensor becomes R_segment_sensor D, D the smallest rotation taking a - b to a
     (both in the sensor frame); whatever else was estimated (self-calibration about the long
-    axis, functional axes) stays. Sensors without a stored still-period mean (calibration
-    files from before it was kept) are left as they are.
+    axis, functional axes) stays. A sensor without a stored still-period mean (calibration
+    files from before it was kept) must not be applied (:func:`estimate_accel_bias` with the
+    calibration sees to it).
     """
     out = {}
     for name, fit in zip(SENSORS, estimate.fits, strict=True):
         sc = calibration.sensor(name)
-        if not fit.applied or sc.acc_mean is None:
+        if not fit.applied:
             continue
+        if sc.acc_mean is None:
+            raise ValueError(f"{name}: a bias to apply but no acc_mean to re-align on "
+                             "(estimate_accel_bias(collector, calibration) refuses it)")
         a = np.asarray(sc.acc_mean, dtype=float)
         D = rotation_between(a - fit.bias, a)  # D @ (a - b) is along a (sensor frame)
         out[name] = dataclasses.replace(sc, mounting=sc.mounting @ D,

@@ -337,7 +337,7 @@ def survey_recording(config: Config, calibration: Calibration, dt: float,
             survey.add(mag, imu)
         if rests is not None:
             rests.add(imu)
-    return survey, None if rests is None else estimate_accel_bias(rests)
+    return survey, None if rests is None else estimate_accel_bias(rests, calibration)
 
 
 def with_accel_bias(calibration: Calibration, estimate: AccelBias | None) -> Calibration:

@@ -320,3 +320,21 @@ def test_the_still_sd_feeds_the_rest_threshold():
     c = RestCollector(sim.fs ** -1, np.zeros((2, 3)), sd)
     np.testing.assert_allclose(c.acc_limit, 2 * sd + 0.02)
     assert estimate_accel_bias(c).fits[0].reason == f"0 rests, {MIN_RESTS} needed"
+
+
+def test_a_calibration_without_the_still_mean_keeps_its_mountings(daily_runs):
+    """A calibration file from before acc_mean_m_s2 was stored: the fit is made, but a
+    mounting cannot be re-aligned without the still period's mean, so nothing is applied
+    (the stats say why) and the angles equal those with accel_bias = "off" exactly."""
+    sim, on, _ = daily_runs
+    _, cfg = _daily()
+    cal = calibrate(sim.recording(), cfg)
+    old = dataclasses.replace(cal, **{n: dataclasses.replace(cal.sensor(n), acc_mean=None)
+                                      for n in ("upper_arm", "forearm")})
+    res = track_recording(sim.recording(), cfg, old)
+    ab = res.stats["accel_bias"]
+    assert ab["estimated"] and not ab["applied"]
+    assert "does not hold the still period's mean reading" in ab["forearm"]["reason"]
+    assert res.calibration.forearm.acc_bias is None
+    np.testing.assert_array_equal(
+        res.angles_deg, track_recording(sim.recording(), _off(cfg), old).angles_deg)
