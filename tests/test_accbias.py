@@ -338,3 +338,20 @@ def test_a_calibration_without_the_still_mean_keeps_its_mountings(daily_runs):
     assert res.calibration.forearm.acc_bias is None
     np.testing.assert_array_equal(
         res.angles_deg, track_recording(sim.recording(), _off(cfg), old).angles_deg)
+
+
+def test_track_accel_bias_off_overrides_the_config(tmp_path):
+    """`track --accel-bias off`: no fit, no line, the stats say so; the config's auto is
+    the default (the test above)."""
+    sim, _ = _daily(seconds=12.0)
+    h5 = tmp_path / "daily.h5"
+    write_opal(h5, sim.raw_sensors(sternum=False))
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('[arm]\nside = "left"\n[calibration]\nself_calibration = "off"\n')
+    out = tmp_path / "a.csv"
+    r = CliRunner().invoke(main, ["track", str(h5), "-c", str(cfg), "-o", str(out),
+                                  "--no-progress", "--accel-bias", "off"], env=ENV)
+    assert r.exit_code == 0, r.output
+    assert "accelerometer bias" not in r.output
+    stats = json.loads(out.with_suffix(".json").read_text())["stats"]
+    assert stats["accel_bias"]["mode"] == "off" and stats["accel_bias"]["estimated"] is False

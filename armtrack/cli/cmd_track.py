@@ -44,11 +44,15 @@ from .common import (
                    "tracking: auto (when calibrating on its own still period), on (also with "
                    "--calibration), off. Default: the config's [calibration] "
                    "self_calibration (auto).")
+@click.option("--accel-bias", "accel_bias", type=click.Choice(["auto", "off"]), default=None,
+              help="Estimate each arm accelerometer's bias from the recording's rests in "
+                   "different orientations (a sphere fit) and use it where they determine "
+                   "it: auto, or off. Default: the config's [calibration] accel_bias (auto).")
 @click.option("--progress/--no-progress", default=None,
               help="Progress bar (default: only when stderr is a terminal).")
 def command(recording: Path, config_path: Path | None, calibration_path: Path | None,
             output: Path | None, initial_pose: str | None, initial_pose_from: Path | None,
-            engine: str, smooth: bool, self_calibration: str | None,
+            engine: str, smooth: bool, self_calibration: str | None, accel_bias: str | None,
             progress: bool | None) -> None:
     """Track shoulder and elbow angles of RECORDING with the unscented Kalman filter.
 
@@ -64,10 +68,12 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
 
     t_start = time.perf_counter()
     cfg = load_config_option(config_path)
-    if self_calibration is not None:
-        from dataclasses import replace
+    from dataclasses import replace
 
+    if self_calibration is not None:
         cfg = cfg.replace(calibration=replace(cfg.calibration, self_calibration=self_calibration))
+    if accel_bias is not None:
+        cfg = cfg.replace(calibration=replace(cfg.calibration, accel_bias=accel_bias))
     cal = read_calibration(calibration_path) if calibration_path else None
     out = output or default_output(recording, ".angles.csv")
     from ..pipeline import sidecar_path_for
