@@ -282,15 +282,21 @@ def test_a_calibration_holding_biases_is_not_corrected_twice(daily_runs):
     assert d.max() < 0.05, d
 
 
-def test_track_prints_the_bias_and_writes_it_in_the_sidecar(tmp_path):
-    sim, _ = _daily(seconds=120.0)
+def _track_daily_file(tmp_path, seconds, *options):
+    """`armtrack track` on a simulated daily-life file (left arm, seed 11): the result and
+    the angles CSV's path."""
+    sim, _ = _daily(seconds=seconds)
     h5 = tmp_path / "daily.h5"
     write_opal(h5, sim.raw_sensors(sternum=False))
     cfg = tmp_path / "c.toml"
     cfg.write_text('[arm]\nside = "left"\n[calibration]\nself_calibration = "off"\n')
     out = tmp_path / "a.csv"
-    r = CliRunner().invoke(main, ["track", str(h5), "-c", str(cfg), "-o", str(out),
-                                  "--no-progress"], env=ENV)
+    return CliRunner().invoke(main, ["track", str(h5), "-c", str(cfg), "-o", str(out),
+                                     "--no-progress", *options], env=ENV), out
+
+
+def test_track_prints_the_bias_and_writes_it_in_the_sidecar(tmp_path):
+    r, out = _track_daily_file(tmp_path, 120.0)
     assert r.exit_code == 0, r.output
     side = json.loads(out.with_suffix(".json").read_text())
     fa = side["stats"]["accel_bias"]["forearm"]
@@ -343,14 +349,7 @@ def test_a_calibration_without_the_still_mean_keeps_its_mountings(daily_runs):
 def test_track_accel_bias_off_overrides_the_config(tmp_path):
     """`track --accel-bias off`: no fit, no line, the stats say so; the config's auto is
     the default (the test above)."""
-    sim, _ = _daily(seconds=12.0)
-    h5 = tmp_path / "daily.h5"
-    write_opal(h5, sim.raw_sensors(sternum=False))
-    cfg = tmp_path / "c.toml"
-    cfg.write_text('[arm]\nside = "left"\n[calibration]\nself_calibration = "off"\n')
-    out = tmp_path / "a.csv"
-    r = CliRunner().invoke(main, ["track", str(h5), "-c", str(cfg), "-o", str(out),
-                                  "--no-progress", "--accel-bias", "off"], env=ENV)
+    r, out = _track_daily_file(tmp_path, 12.0, "--accel-bias", "off")
     assert r.exit_code == 0, r.output
     assert "accelerometer bias" not in r.output
     stats = json.loads(out.with_suffix(".json").read_text())["stats"]
