@@ -288,8 +288,8 @@ def is_up_to_date(job: Job, manifest: dict[str, Any] | None, fingerprint: dict[s
 
 def _row(job: Job, **values: Any) -> dict[str, Any]:
     row = {"recording": job.key, "status": "failed", "error": "", "duration_s": None,
-           "n_samples": None, "run_time_s": None, "magnetometers": None, "rmse_deg": None,
-           "angles_csv": str(job.angles_csv), "report": None}
+           "n_samples": None, "run_time_s": None, "magnetometers": None, "accel_bias": None,
+           "rmse_deg": None, "angles_csv": str(job.angles_csv), "report": None}
     row.update(values)
     return row
 
@@ -299,8 +299,8 @@ def run_job(job: Job) -> dict[str, Any]:
 
     Returns its summary row: recording, status ("ok", "skipped" = up to date, "failed"),
     error (one line), duration_s (of the recording), n_samples, run_time_s (s spent in this
-    run), magnetometers (:func:`magnetometer_status`), rmse_deg ({angle: deg} where
-    compared), angles_csv, report.
+    run), magnetometers (:func:`magnetometer_status`), accel_bias
+    (:func:`accel_bias_status`), rmse_deg ({angle: deg} where compared), angles_csv, report.
     """
     t0 = time.perf_counter()
     try:
@@ -330,6 +330,7 @@ def _process(job: Job) -> dict[str, Any]:
         return _row(job, status="skipped", duration_s=manifest.get("duration_s"),
                     n_samples=manifest.get("n_samples"),
                     magnetometers=manifest.get("magnetometers"),
+                    accel_bias=manifest.get("accel_bias"),
                     rmse_deg=manifest.get("rmse_deg"),
                     report=manifest.get("report"))
     # from here on the old outputs no longer describe a finished result
@@ -356,6 +357,7 @@ def _process(job: Job) -> dict[str, Any]:
                              argv=job.argv, calibration=cal,
                              calibration_source=job.calibration, initial_pose_deg=pose)
     mags = magnetometer_status(res.sidecar["stats"])
+    acc_bias = accel_bias_status(res.sidecar["stats"])
     rmse = report = None
     if job.optical is not None:
         rmse = _compare(job, cfg)
@@ -365,12 +367,12 @@ def _process(job: Job) -> dict[str, Any]:
                 "optical": job.optical, "optical_valid": job.optical_valid,
                 "outputs": [os.path.relpath(p, job.manifest.parent) for p in job.outputs()],
                 "duration_s": res.duration_s, "n_samples": res.n_samples,
-                "magnetometers": mags, "rmse_deg": rmse,
+                "magnetometers": mags, "accel_bias": acc_bias, "rmse_deg": rmse,
                 "report": report, "run_time_s": time.perf_counter() - t_start,
                 "finished": datetime.now().astimezone().isoformat(timespec="seconds")}
     write_json(job.manifest, manifest)  # last: its presence marks a complete result
     return _row(job, status="ok", duration_s=res.duration_s, n_samples=res.n_samples,
-                magnetometers=mags, rmse_deg=rmse, report=report,
+                magnetometers=mags, accel_bias=acc_bias, rmse_deg=rmse, report=report,
                 **({"warnings": [f"{job.optical}: {n}" for n in notes]} if notes else {}))
 
 
@@ -381,6 +383,19 @@ def magnetometer_status(stats: dict[str, Any]) -> str:
     if stats.get("magnetometer_used"):
         return "used"
     return "disturbed field" if stats.get("magnetometer_field_inhomogeneous") else "not used"
+
+
+def accel_bias_status(stats: dict[str, Any]) -> str:
+    """Which accelerometers' biases the tracking estimated and used (:mod:`armtrack.accbias`),
+    from a sidecar's stats: "upper arm, forearm", "upper arm", "forearm", "none" (fitted,
+    not determined: rests in too few orientations), "off" (``[calibration] accel_bias``) or
+    "given" (the calibration held them)."""
+    ab = stats.get("accel_bias") or {}
+    if not ab.get("estimated"):
+        return "off" if ab.get("mode") == "off" or not ab else "given"
+    used = [what for name, what in (("upper_arm", "upper arm"), ("forearm", "forearm"))
+            if ab.get(name, {}).get("applied")]
+    return ", ".join(used) if used else "none"
 
 
 def _compare(job: Job, cfg) -> dict[str, float | None]:
@@ -719,7 +734,8 @@ def clean_stale_temporaries(folder: str | os.PathLike) -> list[Path]:
 
 
 SUMMARY_COLUMNS = ("recording", "status", "error", "duration_s", "n_samples", "run_time_s",
-                   "magnetometers", *(f"rmse_{a}" for a in _ANGLES), "angles_csv", "report")
+                   "magnetometers", "accel_bias", *(f"rmse_{a}" for a in _ANGLES), "angles_csv",
+                   "report")
 
 
 def counts(rows: Iterable[dict[str, Any]]) -> dict[str, int]:
@@ -761,6 +777,7 @@ def write_summary(output_dir: str | os.PathLike, rows: Sequence[dict[str, Any]],
         w.writerow([r["recording"], r["status"], r.get("error", ""),
                     _cell(r.get("duration_s"), "{:.3f}"), _cell(r.get("n_samples")),
                     _cell(r.get("run_time_s"), "{:.3f}"), _cell(r.get("magnetometers")),
+                    _cell(r.get("accel_bias")),
                     *(_cell(rmse.get(a)) for a in _ANGLES),
                     _cell(r.get("angles_csv")),
                     _cell(r.get("report"))])

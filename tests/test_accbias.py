@@ -354,3 +354,21 @@ def test_track_accel_bias_off_overrides_the_config(tmp_path):
     assert "accelerometer bias" not in r.output
     stats = json.loads(out.with_suffix(".json").read_text())["stats"]
     assert stats["accel_bias"]["mode"] == "off" and stats["accel_bias"]["estimated"] is False
+
+
+def test_the_batch_summary_names_the_corrected_sensors(daily_runs):
+    """batch's `accel_bias` column from a sidecar's stats: the 2-minute daily life corrects
+    the forearm only; off, and biases given by the calibration, are said as such."""
+    from armtrack.batch import accel_bias_status
+
+    sim, on, off = daily_runs
+    assert accel_bias_status(on.stats) == "forearm"
+    assert accel_bias_status(off.stats) == "off"
+    _, cfg = _daily()
+    again = track_recording(sim.recording(), cfg, on.calibration)
+    assert accel_bias_status(again.stats) == "given"
+    both = json.loads(json.dumps(on.stats))
+    both["accel_bias"]["upper_arm"]["applied"] = True
+    assert accel_bias_status(both) == "upper arm, forearm"
+    both["accel_bias"]["upper_arm"]["applied"] = both["accel_bias"]["forearm"]["applied"] = False
+    assert accel_bias_status(both) == "none"

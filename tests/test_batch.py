@@ -89,6 +89,8 @@ def test_batch_summary_rerun_and_changed_inputs(tmp_path, study):
     # these files have no magnetometers (tests/test_magnetometer_field.py has the others)
     assert [rows[k]["magnetometers"] for k in rows] == ["not used", "not used", None,
                                                         "not used"]
+    # their only rest is the still period: no accelerometer bias can be told
+    assert [rows[k]["accel_bias"] for k in rows] == ["none", "none", None, "none"]
     report = json.loads((out / "s01" / "a.report" / "report.json").read_text())
     assert report["angles"]["elbow_flexion_deg"]["rmse"] == pytest.approx(
         rmse["elbow_flexion_deg"], rel=1e-12)
@@ -110,6 +112,7 @@ def test_batch_summary_rerun_and_changed_inputs(tmp_path, study):
         rmse["elbow_flexion_deg"], rel=1e-5)  # written with 6 significant digits
     assert table[1]["rmse_elbow_flexion_deg"] == "" and table[2]["error"]
     assert [t["magnetometers"] for t in table] == ["not used", "not used", "", "not used"]
+    assert [t["accel_bias"] for t in table] == ["none", "none", "", "none"]
     # cron log: a start line, one time-stamped line per recording, a final line with counts
     lines = r.output.splitlines()
     per = [x for x in lines if re.match(STAMP + r" \[\d/4\] ", x)]
