@@ -27,6 +27,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from .calibration import Calibration, rotation_between
+from .windows import trailing_window_stats
 
 SENSORS = ("upper_arm", "forearm")
 
@@ -88,24 +89,10 @@ class RestCollector:
     @staticmethod
     def _quiet(gyro: np.ndarray, acc: np.ndarray, w: int, acc_limit: np.ndarray) -> np.ndarray:
         """(len - w + 1,) bool: the trailing window of w samples ending at each of the last
-        len - w + 1 rows is quiet (moving sums; a window holding a NaN never is)."""
-        x = np.hstack([gyro, acc])
-        bad = ~np.isfinite(x).all(axis=1)
-        n = x.shape[0] - w + 1
-        if bad.all():
-            return np.zeros(n, dtype=bool)
-        centre = x[~bad].mean(axis=0)  # centred sums keep the moving sd precise
-        x = np.where(bad[:, None], 0.0, x - centre)
-        c1 = np.vstack([np.zeros((1, 6)), np.cumsum(x, axis=0)])
-        c2 = np.vstack([np.zeros((1, 6)), np.cumsum(x * x, axis=0)])
-        cb = np.r_[0, np.cumsum(bad)]
-        mean = (c1[w:] - c1[:-w]) / w
-        var = np.maximum((c2[w:] - c2[:-w]) / w - mean ** 2, 0.0)
-        mean += centre
-        ok = np.linalg.norm(mean[:, 0:3], axis=1) < REST_GYRO
-        ok &= (np.sqrt(var[:, 3:6]) < acc_limit).all(axis=1)
-        ok &= (cb[w:] - cb[:-w]) == 0
-        return ok
+        len - w + 1 rows is quiet (a window holding a NaN never is)."""
+        mean, sd, complete = trailing_window_stats(np.hstack([gyro, acc]), w)
+        return (complete & (np.linalg.norm(mean[:, 0:3], axis=1) < REST_GYRO)
+                & (sd[:, 3:6] < acc_limit).all(axis=1))
 
     def _runs(self, k: int, quiet: np.ndarray, acc: np.ndarray) -> None:
         """Add the quiet runs of one block (acc: (n, 3) its readings) to sensor k's rests;

@@ -41,6 +41,7 @@ from .recording import Recording
 from .selfcal import calibration_for_tracking
 from .trunk import TrunkMotion
 from .ukf import FilterResult, make_params, rts_backward, run_filter
+from .windows import trailing_window_stats
 
 PAPER_FS = 128.0  # Hz, the rate at which the paper's process noise variance was set
 STILL_RATE_SD = 0.005  # rad/s, zero-rate pseudo-measurement during the calibration period
@@ -766,28 +767,14 @@ def detect_rest(imu: np.ndarray, window: int, gyro_var: float, acc_var: float) -
     (about 1 deg/s at 128 Hz and 0.4 s) and sd < 1.5 sd_noise, and every accelerometer axis
     has sd < 2 sd_noise (+0.02 m/s^2): slow motion of a few deg/s is not taken for rest.
     """
-    n = imu.shape[0] - window + 1
-    if n <= 0:
-        return np.zeros(0, dtype=bool)
-    # moving mean and sd from cumulative sums, centred on the block mean for precision
-    bad = ~np.isfinite(imu).all(axis=1)
-    if bad.all():
-        return np.zeros(n, dtype=bool)
-    centre = np.nanmean(imu[~bad], axis=0)
-    x = np.where(bad[:, None], 0.0, imu - centre)
-    c1 = np.vstack([np.zeros((1, 12)), np.cumsum(x, axis=0)])
-    c2 = np.vstack([np.zeros((1, 12)), np.cumsum(x * x, axis=0)])
-    cb = np.r_[0, np.cumsum(bad)]
-    mean_c = (c1[window:] - c1[:-window]) / window
-    sd = np.sqrt(np.maximum((c2[window:] - c2[:-window]) / window - mean_c ** 2, 0.0))
-    mean = mean_c + centre
+    mean, sd, complete = trailing_window_stats(imu, window)
     g_sd, a_sd = np.sqrt(gyro_var), np.sqrt(acc_var)
     gyro = np.r_[0:3, 6:9]
     acc = np.r_[3:6, 9:12]
     ok = (np.abs(mean[:, gyro]) < 4.0 * g_sd / np.sqrt(window) + 0.005).all(axis=1)
     ok &= (sd[:, gyro] < 1.5 * g_sd).all(axis=1)
     ok &= (sd[:, acc] < 2.0 * a_sd + 0.02).all(axis=1)
-    ok &= (cb[window:] - cb[:-window]) == 0  # a window that holds a gap is never rest
+    ok &= complete  # a window that holds a gap is never rest
     return ok
 
 
