@@ -109,23 +109,28 @@ class RestCollector:
             if b < n:  # it ends inside this block
                 self._close(k)
 
-    def _close(self, k: int) -> None:
-        """End sensor k's open run: without its last ``tail`` samples (the trailing window
-        is still quiet for a few samples after a movement has begun), a rest if long enough."""
+    def _as_rest(self, k: int) -> tuple[np.ndarray, int] | None:
+        """Sensor k's open run as a rest: (mean reading, samples) without its last ``tail``
+        samples (the trailing window is still quiet for a few samples after a movement has
+        begun), or None if that leaves fewer than ``min_count``."""
         total, count, tail = self._open[k]
         total, count = total - tail.sum(axis=0), count - tail.shape[0]
-        if count >= self.min_count:
-            self._rests[k].append((total / count, count))
+        return (total / count, count) if count >= self.min_count else None
+
+    def _close(self, k: int) -> None:
+        """End sensor k's open run, keeping it if it is a rest."""
+        rest = self._as_rest(k)
+        if rest is not None:
+            self._rests[k].append(rest)
         self._open[k] = (np.zeros(3), 0, np.zeros((0, 3)))
 
     def rests(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Sensor k's rests so far (an open one included if long enough): (R, 3) mean
         readings, m/s^2, sensor frame; (R,) samples in each."""
         found = list(self._rests[k])
-        total, count, tail = self._open[k]
-        total, count = total - tail.sum(axis=0), count - tail.shape[0]
-        if count >= self.min_count:
-            found.append((total / count, count))
+        rest = self._as_rest(k)
+        if rest is not None:
+            found.append(rest)
         if not found:
             return np.zeros((0, 3)), np.zeros(0, dtype=np.int64)
         return (np.array([m for m, _ in found]), np.array([c for _, c in found]))
