@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from ..config import ACCEL_BIAS_MODES, SELF_CALIBRATION_MODES
 from .common import (
     add_options,
     config_option,
@@ -38,13 +39,13 @@ from .common import (
               help="Offline: a Rauch-Tung-Striebel smoother behind the filter (more "
                    "accurate, ~2x the time, memory still bounded).")
 @click.option("--self-calibration", "self_calibration",
-              type=click.Choice(["auto", "on", "off"]), default=None,
+              type=click.Choice(SELF_CALIBRATION_MODES), default=None,
               help="Estimate the sensors' rotation about the segments' long axes from the "
                    "recording's first [calibration] self_calibration_s seconds before "
                    "tracking: auto (when calibrating on its own still period), on (also with "
                    "--calibration), off. Default: the config's [calibration] "
                    "self_calibration (auto).")
-@click.option("--accel-bias", "accel_bias", type=click.Choice(["auto", "off"]), default=None,
+@click.option("--accel-bias", "accel_bias", type=click.Choice(ACCEL_BIAS_MODES), default=None,
               help="Estimate each arm accelerometer's bias from the recording's rests in "
                    "different orientations (a sphere fit) and use it where they determine "
                    "it: auto, or off. Default: the config's [calibration] accel_bias (auto).")
@@ -86,8 +87,8 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
         pose = resolve_pose(cfg, initial_pose, initial_pose_from,
                             float(stream.time_s_block(0, 1)[0]), still=cal is None,
                             first=lambda: stream.block(0, min(stream.n, 512)))
-        has_mag = [getattr(stream.block(0, min(stream.n, 16)), n).mag is not None
-                   for n in ("upper_arm", "forearm")]
+        head = stream.block(0, min(stream.n, 16))  # which sensors the file gives a field
+        has_mag = [getattr(head, n).mag is not None for n in ("upper_arm", "forearm")]
         with progress_bar(f"tracking {recording.name}", progress) as cb:
             res = track_to_files(stream, cfg, out, calibration=cal,
                                  calibration_source=str(calibration_path) if calibration_path
