@@ -60,24 +60,34 @@ def track_full(recording: str | os.PathLike | Recording,
                config: Config | str | os.PathLike | None = None,
                calibration: Calibration | str | os.PathLike | None = None, *,
                initial_pose_deg: np.ndarray | None = None, engine: str = "compiled",
+               smooth: bool = False, still_start_s: float | str | None = None,
                progress: Callable[[int, int], None] | None = None) -> TrackResult:
     """Like :func:`track` but returns the full :class:`TrackResult` (calibration, stats)."""
+    from .tracker import still_blocks, still_start_index
+
     cfg = _as_config(config)
     rec = _as_recording(recording, cfg)
+    i0 = still_start_index(still_start_s, float(rec.time_s[0]), len(rec), rec.dt, cfg,
+                           still_blocks([rec]) if still_start_s == "auto" else None,
+                           rec.source)
     return track_recording(rec, cfg, _as_calibration(calibration),
-                           initial_pose_deg=initial_pose_deg, engine=engine, progress=progress)
+                           initial_pose_deg=initial_pose_deg, engine=engine, smooth=smooth,
+                           progress=progress, still_start=i0)
 
 
 def track(recording: str | os.PathLike | Recording,
           config: Config | str | os.PathLike | None = None,
           calibration: Calibration | str | os.PathLike | None = None, *,
-          initial_pose_deg: np.ndarray | None = None, engine: str = "compiled"):
+          initial_pose_deg: np.ndarray | None = None, engine: str = "compiled",
+          smooth: bool = False, still_start_s: float | str | None = None):
     """Joint angles of a recording as a pandas DataFrame.
 
     Columns: time_s (s, the file's clock), the five contract angles (deg) and their
     one-sigma uncertainties ``<angle>_sd_deg``. ``config`` may be a Config, a TOML path or
     None (defaults); ``calibration`` a Calibration, a calibration JSON path or None (the
-    recording's own still period).
+    recording's own still period); ``smooth``: the Rauch-Tung-Striebel smoother behind the
+    filter (``track --smooth``); ``still_start_s``: where the still period starts, seconds on
+    the file's clock or "auto" (``track --still-start-s``; default: the first sample).
     """
     return track_full(recording, config, calibration, initial_pose_deg=initial_pose_deg,
-                      engine=engine).to_dataframe()
+                      engine=engine, smooth=smooth, still_start_s=still_start_s).to_dataframe()

@@ -51,7 +51,7 @@ from typing import Any
 import numpy as np
 
 from . import __version__
-from .errors import ArmtrackError, UsageError
+from .errors import ArmtrackError, CalibrationError, UsageError
 
 MANIFEST_FORMAT = "armtrack-batch-manifest"
 SUMMARY_FORMAT = "armtrack-batch-summary"
@@ -96,7 +96,9 @@ class Job:
     size_bytes: of the recording (the largest go first); calibration: a calibration JSON
     (e.g. a session's N-pose and functional trials) used instead of each recording's own
     still period; pose_from_optical: take each recording's start pose from its optical CSV
-    (the mean over the still period, or over the first 0.25 s with a calibration).
+    (the mean over the still period, or over the first 0.25 s with a calibration);
+    find_still: each recording's still period is the first one anywhere in it
+    (``track --still-start-s auto``), not necessarily at its start.
     """
 
     key: str
@@ -111,6 +113,7 @@ class Job:
     argv: tuple[str, ...] = ()
     calibration: str | None = None  # a session calibration JSON for every recording
     pose_from_optical: bool = False  # start pose: the optical CSV's first samples
+    find_still: bool = False  # the still period: the first one anywhere (--still-start-s auto)
 
     @property
     def angles_csv(self) -> Path:
@@ -195,7 +198,7 @@ def plan_jobs(input_dir: str | os.PathLike, output_dir: str | os.PathLike, *,
               optical_dir: str | os.PathLike | None = None, force: bool = False,
               figures: bool = True, argv: Sequence[str] = (),
               calibration: str | os.PathLike | None = None,
-              pose_from_optical: bool = False) -> list[Job]:
+              pose_from_optical: bool = False, find_still: bool = False) -> list[Job]:
     """One :class:`Job` per recording below ``input_dir`` (see :func:`discover`).
 
     config: the study's TOML; a ``NAME.toml`` beside a recording is merged over it for that
@@ -225,7 +228,7 @@ def plan_jobs(input_dir: str | os.PathLike, output_dir: str | os.PathLike, *,
                         figures=figures, size_bytes=size, argv=tuple(argv),
                         calibration=(str(Path(calibration).absolute()) if calibration
                                      else None),
-                        pose_from_optical=pose_from_optical))
+                        pose_from_optical=pose_from_optical, find_still=find_still))
     return jobs
 
 
@@ -263,7 +266,8 @@ def _fingerprint(job: Job, input_sha256: str, config_sha256: str) -> dict[str, A
             "optical_valid_sha256": sha(job.optical_valid),
             "calibration_sha256": sha(job.calibration),
             "options": {"figures": job.figures if job.optical else None,
-                        "pose_from_optical": job.pose_from_optical}}
+                        "pose_from_optical": job.pose_from_optical,
+                        **({"find_still": True} if job.find_still else {})}}
 
 
 def read_manifest(path: str | os.PathLike) -> dict[str, Any] | None:
@@ -319,7 +323,7 @@ def _process(job: Job) -> dict[str, Any]:
     from .io.atomic import write_json
     from .io.configfile import load_config_layers
     from .io.opal import file_identity, open_recording
-    from .pipeline import track_to_files
+    from .pipeline import track_to_files, with_still_hint
 
     cfg = load_config_layers(job.config_files)
     identity = file_identity(job.recording)
@@ -346,16 +350,29 @@ def _process(job: Job) -> dict[str, Any]:
                         identity=identity, thorax_label=cfg.trunk_label) as stream:
         pose = None
         notes: list[str] = []  # what the run had to fall back on (the row's "warnings")
+        i0 = 0
+        if job.find_still:
+            from .tracker import still_blocks, still_start_index
+
+            i0 = still_start_index("auto", float(stream.time_s_block(0, 1)[0]), stream.n,
+                                   stream.dt, cfg, still_blocks(stream.blocks(16384)),
+                                   str(stream.source))
         if job.pose_from_optical and job.optical is not None:
             from .io.optical_pose import FIRST_POSE_S, pose_from_optical
 
-            pose = pose_from_optical(Path(job.optical), float(stream.time_s_block(0, 1)[0]),
+            pose = pose_from_optical(Path(job.optical), float(stream.time_s_block(i0, i0 + 1)[0]),
                                      cfg.calibration.duration_s if cal is None
                                      else FIRST_POSE_S,
                                      np.asarray(cfg.calibration.initial_pose_deg), notes)
-        res = track_to_files(stream, cfg, job.angles_csv, command="batch", started=t_start,
-                             argv=job.argv, calibration=cal,
-                             calibration_source=job.calibration, initial_pose_deg=pose)
+        try:
+            res = track_to_files(stream, cfg, job.angles_csv, command="batch",
+                                 started=t_start, argv=job.argv, calibration=cal,
+                                 calibration_source=job.calibration, initial_pose_deg=pose,
+                                 still_start=i0)
+        except CalibrationError as exc:
+            if job.find_still or cal is not None:
+                raise
+            raise with_still_hint(exc, stream, cfg, "--find-still-period") from exc
     mags = magnetometer_status(res.sidecar["stats"])
     acc_bias = accel_bias_status(res.sidecar["stats"])
     rmse = report = None

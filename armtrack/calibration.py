@@ -543,3 +543,70 @@ def with_elbow_landmarks(calibration: Calibration, static_mm: dict[str, np.ndarr
         "landmarks": lm.to_dict(),
         "centre_from_epicondyles_H_mm": (H0.T @ (np.asarray(centre_mm, float) - e)).tolist(),
         **info})
+
+
+class StillFinder:
+    """The first still period in a stream of blocks: where ``calibrate`` could calibrate.
+
+    Feed blocks in time order with :meth:`add`; it returns the index of the first sample of
+    the first window of ``n_need`` samples in which every sensor passes the still tests of
+    :func:`calibrate` (each gyro axis' sd under ``gyro_still_std``, each accelerometer axis'
+    under ``accel_still_std``, the mean |acc| within ``gravity_tolerance`` of 9.81 m/s^2, no
+    missing sample), or None while there is none yet. A window that does not open the
+    recording must also have been preceded by ``guard`` samples of the same stillness (the
+    window ``guard`` samples earlier passes too), so that the last slow moments of a
+    movement, which the thresholds tolerate, stay out of it.
+
+    blocks: (n, 6 k) readings, k sensors of 6 columns each (gyro rad/s, then acc m/s^2,
+    sensor frames): the arm sensors' (n, 12), with the trunk sensor's appended when it
+    must be still too.
+    """
+
+    def __init__(self, n_need: int, config: Config, guard: int = 0):
+        self.n_need = max(2, int(n_need))
+        self.guard = max(0, int(guard))
+        self.cal = config.calibration
+        self.history: np.ndarray | None = None  # the last n_need - 1 rows seen
+        self.passed = np.zeros(0, dtype=bool)  # the last ``guard`` windows' verdicts
+        self.seen = 0  # rows fed so far
+        self.found: int | None = None
+
+    def add(self, block: np.ndarray) -> int | None:
+        from .windows import trailing_window_stats
+
+        if self.found is not None:
+            return self.found
+        block = np.asarray(block, dtype=float)
+        buf = block if self.history is None else np.vstack([self.history, block])
+        first = self.seen - (buf.shape[0] - block.shape[0])  # absolute index of buf's row 0
+        mean, sd, complete = trailing_window_stats(buf, self.n_need)  # window k: rows k..
+        ok = complete.copy()
+        for s in range(buf.shape[1] // 6):
+            g, a = slice(6 * s, 6 * s + 3), slice(6 * s + 3, 6 * s + 6)
+            ok &= (sd[:, g] < self.cal.gyro_still_std).all(axis=1)
+            ok &= (sd[:, a] < self.cal.accel_still_std).all(axis=1)
+            ok &= np.abs(np.linalg.norm(mean[:, a], axis=1) - GRAVITY) <= self.cal.gravity_tolerance
+        if ok.size:
+            flags = np.r_[self.passed, ok]  # flags[j]: the window starting at first - P + j
+            P = self.passed.size
+            start = first + np.arange(ok.size)  # absolute starts of this block's windows
+            earlier = np.arange(ok.size) + P - self.guard  # index in flags of start - guard
+            settled = np.where(earlier >= 0, flags[np.maximum(earlier, 0)], False)
+            good = ok & ((start == 0) | settled) if self.guard else ok
+            hit = np.flatnonzero(good)
+            if hit.size:
+                self.found = int(start[hit[0]])
+            self.passed = flags[max(0, flags.size - self.guard):] if self.guard else self.passed
+        self.seen += block.shape[0]
+        self.history = buf[max(0, buf.shape[0] - (self.n_need - 1)):]
+        return self.found
+
+
+def find_still_start(blocks, n_need: int, config: Config, guard: int = 0) -> int | None:
+    """Index of the first sample of the first still period in ``blocks`` (an iterable of
+    (n, 6 k) arrays in time order, see :class:`StillFinder`), or None if there is none."""
+    finder = StillFinder(n_need, config, guard)
+    for b in blocks:
+        if finder.add(b) is not None:
+            return finder.found
+    return None

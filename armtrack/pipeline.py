@@ -66,7 +66,7 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
                    smooth: bool = False, block_size: int = DEFAULT_BLOCK,
                    progress: Callable[[int, int], None] | None = None,
                    command: str = "track", started: float | None = None,
-                   argv: Sequence[str] | None = None) -> TrackFiles:
+                   argv: Sequence[str] | None = None, still_start: int = 0) -> TrackFiles:
     """Track ``stream`` into ``output`` (angles CSV) and its sidecar JSON, atomically.
 
     calibration: a :class:`Calibration` (e.g. from a static trial; ``calibration_source``
@@ -75,13 +75,22 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
     smooth: Rauch-Tung-Striebel smoothing behind the filter (bounded memory too, see
     :class:`armtrack.tracker.StreamingTracker`); block_size: samples per block;
     progress(done, total) after each block; started: ``time.perf_counter()`` at the start of
-    the command (for ``run_time_s``).
+    the command (for ``run_time_s``); still_start: index of the sample where the still
+    period starts (:func:`armtrack.tracker.still_start_index`): tracking starts there, and
+    the samples before it are tracked backwards in time from it
+    (:func:`armtrack.tracker.track_before_still`, which holds their rows in memory).
     Raises :class:`CalibrationError` for an unusable still period before anything is written;
     on any error no output file is left (an older complete file stays as it was).
     """
     from .io.atomic import write_json
     from .io.stream import AnglesCsvWriter
-    from .tracker import StreamingTracker, accel_bias_stats, survey_recording, with_accel_bias
+    from .tracker import (
+        StreamingTracker,
+        accel_bias_stats,
+        survey_recording,
+        track_before_still,
+        with_accel_bias,
+    )
 
     t_start = time.perf_counter() if started is None else started
     out = Path(output)
@@ -93,9 +102,10 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
     if n < 2:
         raise CalibrationError("the recording has fewer than 2 samples on the common time base",
                                stream.source)
+    i0 = int(still_start)
     own = calibration is None
     if not own:  # no still period of its own checks |acc|: at least the units (first block)
-        first = stream.block(0, min(n, block_size))
+        first = stream.block(i0, min(n, i0 + block_size))
         check_units(first)
         calibration.check_fits(config, {k: getattr(first, k).sensor_id
                                         for k in ("upper_arm", "forearm")}, stream.source)
@@ -103,20 +113,20 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
         n_need = int(round(config.calibration.duration_s / stream.dt))
         # calibrate() looks only at the first n_need samples, so this block gives the result
         # (and the message, if the recording is shorter) a whole-file call gives
-        calibration = calibrate(stream.block(0, min(n, max(n_need, 1))), config,
+        calibration = calibrate(stream.block(i0, min(n, i0 + max(n_need, 1))), config,
                                 initial_pose_deg)
     # a first pass over the magnetometers: is the field the same wherever the arm goes?
     # (before the self-calibration, whose scan then uses them exactly where tracking does;
     # the survey reads only the still-period magnitudes, which that does not change)
     survey, acc_bias = survey_recording(
         config, calibration, stream.dt,
-        ((b.mag_matrix(), b.imu_matrix()) for b in stream.blocks(block_size)))
+        ((b.mag_matrix(), b.imu_matrix()) for b in stream.blocks(block_size, start=i0)))
     # the accelerometer biases from the rests (armtrack.accbias), and the mountings
     # re-aligned on them, before the self-calibration scans with them
     calibration = with_accel_bias(calibration, acc_bias)
     calibration, self_cal = calibration_for_tracking(
-        config, calibration, own, n, stream.dt, lambda k: stream.block(0, k), initial_pose_deg,
-        field_survey=survey)
+        config, calibration, own, n - i0, stream.dt, lambda k: stream.block(i0, i0 + k),
+        initial_pose_deg, field_survey=survey)
     tracker = StreamingTracker(config, calibration, stream.dt, initial_pose_deg=initial_pose_deg,
                                still_samples=calibration.n_samples if own else 0, engine=engine,
                                smooth=smooth, field_survey=survey)
@@ -128,8 +138,20 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
             if len(angles):
                 writer.write(stream.time_s_block(done, done + len(angles)), angles, sd)
 
-        fed = 0
-        for block in stream.blocks(block_size):
+        back = None
+        if i0:
+            def read(a: int, b: int):
+                r = stream.block(a, b)
+                return r.imu_matrix(), r.mag_matrix(), r.trunk_matrix()
+
+            ang, sd, back = track_before_still(
+                config, calibration, stream.dt, read, i0,
+                calibration.n_samples if own else 0, initial_pose_deg=initial_pose_deg,
+                engine=engine, smooth=smooth, field_survey=survey, block_size=block_size)
+            emit(ang, sd)
+            del ang, sd
+        fed = i0
+        for block in stream.blocks(block_size, start=i0):
             emit(*tracker.process(block.imu_matrix(), block.mag_matrix(), block.trunk_matrix()))
             fed += len(block)
             if progress is not None:
@@ -141,6 +163,8 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
     stats["sample_period_s"] = stream.dt
     stats["self_calibration"] = self_cal
     stats["accel_bias"] = accel_bias_stats(config, calibration, acc_bias)
+    if back is not None:
+        stats["before_still_period"] = back
     pose = initial_pose_deg if initial_pose_deg is not None else calibration.initial_pose_deg
     elapsed = time.perf_counter() - t_start
     sidecar = {
@@ -165,3 +189,27 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
             out.unlink()
         raise
     return TrackFiles(out, side, n, stream.duration_s, elapsed, calibration, sidecar)
+
+
+def with_still_hint(exc: Exception, stream, cfg: Config, option: str) -> Exception:
+    """``exc`` if it is not a moving still period; else the same error with where the
+    recording's first still period is (or that it has none), and the ``option`` that uses it.
+
+    stream: the :class:`~armtrack.io.opal.RecordingStream` or
+    :class:`~armtrack.recording.Recording` the error came from (read again, block by block,
+    only here, on the way out)."""
+    from .tracker import still_blocks, still_start_index
+
+    if not isinstance(exc, CalibrationError) or "still period (" not in exc.message:
+        return exc
+    if hasattr(stream, "blocks"):
+        n, t0, blocks = stream.n, float(stream.time_s_block(0, 1)[0]), stream.blocks(16384)
+    else:
+        n, t0, blocks = len(stream), float(stream.time_s[0]), [stream]
+    try:
+        i0 = still_start_index("auto", t0, n, stream.dt, cfg, still_blocks(blocks))
+    except CalibrationError:
+        return CalibrationError(exc.message + "; the recording holds no still period of "
+                                f"{cfg.calibration.duration_s:g} s anywhere", exc.path)
+    return CalibrationError(exc.message + f"; the first still period starts at "
+                            f"{t0 + i0 * stream.dt:.2f} s ({option} uses it)", exc.path)

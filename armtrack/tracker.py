@@ -55,6 +55,7 @@ GAP_GRAVITY_MIN_S = 0.4  # s: after a gap this long the angles restart from grav
 # of fast movement cost 12 deg of shoulder rotation, keeping the held state after 0.5 s 55)
 GAP_GRAVITY_S = 0.1  # s: the samples after the gap whose specific force gives that pose
 MOUNT_WALK_VAR = 1e-10  # rad^2/s: mountings are constant; a trace of noise keeps P regular
+STILL_GUARD_S = 0.25  # s: a still period found by "auto" starts this long after the movement
 
 
 @dataclass
@@ -778,11 +779,130 @@ def detect_rest(imu: np.ndarray, window: int, gyro_var: float, acc_var: float) -
     return ok
 
 
+def reversed_calibration(calibration: Calibration) -> Calibration:
+    """The calibration of the time-reversed recording (:func:`reversed_readings`): every
+    gyro bias negated, the rest as it is."""
+    def neg(s: SensorCalibration | None) -> SensorCalibration | None:
+        return None if s is None else replace(s, gyro_bias=-np.asarray(s.gyro_bias, float))
+
+    return replace(calibration, upper_arm=neg(calibration.upper_arm),
+                   forearm=neg(calibration.forearm), thorax=neg(calibration.thorax))
+
+
+def reversed_readings(imu: np.ndarray, mag: np.ndarray | None, trunk: np.ndarray | None
+                      ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """The same samples backwards in time: rows reversed, gyroscopes negated.
+
+    imu: (n, 12) arm readings, mag: (n, 6) or None, trunk: (n, 6) or None (columns as
+    :meth:`StreamingTracker.process` takes them). Played backwards, a segment turns the
+    other way (omega -> -omega) while its angular acceleration and every specific force stay
+    as they are (the centripetal term is even in omega, d(-omega)/d(-t) = d omega/dt), so
+    the filter's model fits the reversed readings exactly as it fits the forward ones.
+    """
+    imu = np.array(imu[::-1], dtype=float)
+    imu[:, 0:3] *= -1.0
+    imu[:, 6:9] *= -1.0
+    if trunk is not None:
+        trunk = np.array(trunk[::-1], dtype=float)
+        trunk[:, 0:3] *= -1.0
+    return imu, None if mag is None else np.array(mag[::-1], dtype=float), trunk
+
+
+def track_before_still(config: Config, calibration: Calibration, dt: float,
+                       read: Callable[[int, int], tuple[np.ndarray, np.ndarray | None,
+                                                        np.ndarray | None]],
+                       start: int, n_still: int, *, initial_pose_deg: np.ndarray | None = None,
+                       engine: str = "compiled", smooth: bool = False,
+                       field_survey: FieldSurvey | None = None, block_size: int = 16384
+                       ) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+    """The samples before a still period that does not open the recording, tracked
+    backwards in time from it.
+
+    The filter starts in the still pose at the period's last sample and runs over the
+    reversed readings (:func:`reversed_readings`, :func:`reversed_calibration`) down to
+    the recording's first sample; the still period itself is fed first, as forward
+    tracking feeds it. read(a, b): the readings of samples a..b-1 in time order, as
+    (imu (b-a, 12), mag (b-a, 6) or None, trunk (b-a, 6) or None); start: index of the still
+    period's first sample (> 0); n_still: its length in samples (0 with a calibration from
+    another recording: the run then starts at sample ``start``). Returns angles_deg
+    (start, 5), sd_deg (start, 5) of samples 0..start-1 in time order, and the run's stats.
+    Memory holds those rows (the backward run cannot write the file in its order).
+    """
+    end = start + max(n_still, 1)
+    tracker = StreamingTracker(config, reversed_calibration(calibration), dt,
+                               initial_pose_deg=initial_pose_deg, still_samples=n_still,
+                               engine=engine, smooth=smooth, field_survey=field_survey)
+    angles, sds = [], []
+    for b in range(end, 0, -block_size):
+        a = max(0, b - block_size)
+        imu, mag, trunk = reversed_readings(*read(a, b))
+        out = tracker.process(imu, mag, trunk)
+        angles.append(out[0])
+        sds.append(out[1])
+    out = tracker.flush()
+    angles.append(out[0])
+    sds.append(out[1])
+    ang = np.concatenate(angles)[::-1]  # row k: sample k, for k < end
+    sd = np.concatenate(sds)[::-1]
+    if ang.shape[0] != end:
+        raise RuntimeError(f"the backward run returned {ang.shape[0]} rows for {end} samples")
+    st = tracker.stats()
+    stats = {"samples": int(start), "rest_samples": st.get("rest_samples"),
+             "gap_restarts": st.get("gap_restarts")}
+    return ang[:start].copy(), sd[:start].copy(), stats
+
+
+def still_start_index(spec: float | str | None, t0: float, n: int, dt: float,
+                      config: Config, blocks=None, source: str = "") -> int:
+    """The sample where the still period starts: ``spec`` None or 0 = the first sample;
+    seconds on the file's clock (the first sample at or after it; t0: s, the first sample's
+    time, dt: s, the sample period, n: samples); or "auto": the first window of
+    ``[calibration] duration_s`` in which the sensors are still
+    (:class:`armtrack.calibration.StillFinder` over ``blocks``, an iterable of (m, 6 k)
+    readings in time order), begun STILL_GUARD_S after the movement before it. Raises
+    :class:`CalibrationError` where there is no such period (source: the file, for the
+    message)."""
+    from .calibration import find_still_start
+
+    if spec is None or (not isinstance(spec, str) and float(spec) == 0.0):
+        return 0
+    n_need = int(round(config.calibration.duration_s / dt))
+    if isinstance(spec, str):
+        if spec != "auto":
+            raise ValueError(f"still start must be seconds or 'auto', got {spec!r}")
+        i0 = find_still_start(blocks, n_need, config, int(round(STILL_GUARD_S / dt)))
+        if i0 is None:
+            raise CalibrationError(
+                f"no still period of {config.calibration.duration_s:g} s anywhere in the "
+                "recording (every window moves beyond [calibration] gyro_still_std / "
+                "accel_still_std, or |acc| is off gravity by more than gravity_tolerance); "
+                "record one, or calibrate on another recording (--calibration)", source)
+        return i0
+    t = float(spec)
+    i0 = int(np.ceil((t - t0) / dt - 1e-6)) if np.isfinite(t) else -1
+    if not 0 <= i0 < n - 1:
+        raise CalibrationError(
+            f"the still period cannot start at {t:g} s: the recording's samples run from "
+            f"{t0:.2f} to {t0 + (n - 1) * dt:.2f} s; give a time inside them, or 'auto'",
+            source)
+    return i0
+
+
+def still_blocks(recordings) -> Any:
+    """(m, 12) or (m, 18) readings of each block for :class:`StillFinder`: the arm sensors',
+    with the trunk sensor's appended when the recording has one."""
+    for r in recordings:
+        z = r.imu_matrix()
+        t = r.trunk_matrix()
+        yield z if t is None else np.hstack([z, t])
+
+
 def track_recording(recording: Recording, config: Config,
                     calibration: Calibration | None = None, *,
                     initial_pose_deg: np.ndarray | None = None, engine: str = "compiled",
                     chunk_size: int = 16384, smooth: bool = False,
-                    progress: Callable[[int, int], None] | None = None) -> TrackResult:
+                    progress: Callable[[int, int], None] | None = None,
+                    still_start: int = 0) -> TrackResult:
     """Track the joint angles of ``recording``.
 
     calibration: from :func:`armtrack.calibration.calibrate` (on another recording, e.g. a
@@ -791,10 +911,17 @@ def track_recording(recording: Recording, config: Config,
     engine: "compiled" or "pinocchio" (see :func:`armtrack.ukf.run_filter`).
     smooth: Rauch-Tung-Striebel smoothing after the filter (offline, more accurate).
     progress: called as progress(samples_done, samples_total) after each chunk.
+    still_start: index of the sample where the still period starts (where tracking starts,
+    in the pose ``initial_pose_deg``); the samples before it are tracked backwards in time
+    from there (:func:`track_before_still`). See :func:`still_start_index`.
     """
     if len(recording) < 2:
         raise CalibrationError("the recording has fewer than 2 samples on the common time base",
                                recording.source)
+    i0 = int(still_start)
+    if i0:
+        before = recording
+        recording = recording.slice(i0, len(recording))
     own_calibration = calibration is None
     if own_calibration:
         calibration = calibrate(recording, config, initial_pose_deg)
@@ -836,5 +963,17 @@ def track_recording(recording: Recording, config: Config,
     stats["sample_period_s"] = recording.dt
     stats["self_calibration"] = self_cal
     stats["accel_bias"] = accel_bias_stats(config, calibration, acc_bias)
+    if i0:
+        Zb, Mb, Tb = before.imu_matrix(), before.mag_matrix(), before.trunk_matrix()
+        a, s, back = track_before_still(
+            config, calibration, recording.dt,
+            lambda a, b: (Zb[a:b], None if Mb is None else Mb[a:b],
+                          None if Tb is None else Tb[a:b]),
+            i0, calibration.n_samples if own_calibration else 0,
+            initial_pose_deg=initial_pose_deg, engine=engine, smooth=smooth,
+            field_survey=survey, block_size=chunk_size)
+        angles, sd = np.vstack([a, angles]), np.vstack([s, sd])
+        stats["before_still_period"] = back
+        recording = before
     return TrackResult(time_s=recording.time_s.copy(), angles_deg=angles, sd_deg=sd,
                        calibration=calibration, stats=stats)

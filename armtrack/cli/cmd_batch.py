@@ -143,6 +143,10 @@ def _sigterm_as_interrupt():
 @click.option("--initial-pose-from-optical", is_flag=True,
               help="Start each recording from its optical CSV's pose (mean over the still "
                    "period; over the first 0.25 s with --calibration).")
+@click.option("--find-still-period", "find_still", is_flag=True,
+              help="Each recording's still period is the first one anywhere in it ('track "
+                   "--still-start-s auto'; the samples before it are tracked backwards), not "
+                   "necessarily at its start.")
 @click.option("--no-figures", is_flag=True,
               help="Compare reports without the PNG figures (faster).")
 @click.option("--progress/--no-progress", default=None,
@@ -150,7 +154,7 @@ def _sigterm_as_interrupt():
 def command(input_dir: Path, output_dir: Path | None, config_path: Path | None,
             jobs: int | None, optical_dir: Path | None, force: bool, scheduler: str | None,
             calibration_path: Path | None, initial_pose_from_optical: bool,
-            no_figures: bool, progress: bool | None) -> None:
+            find_still: bool, no_figures: bool, progress: bool | None) -> None:
     """Track every *.h5 recording below INPUT_DIR into OUTPUT_DIR, safe to rerun (cron).
 
     Per recording: NAME.angles.csv, NAME.angles.json and, where an optical CSV of the same
@@ -217,7 +221,8 @@ def command(input_dir: Path, output_dir: Path | None, config_path: Path | None,
                                    optical_dir=optical_dir, force=force,
                                    figures=not no_figures, argv=sys.argv,
                                    calibration=calibration_path,
-                                   pose_from_optical=initial_pose_from_optical)
+                                   pose_from_optical=initial_pose_from_optical,
+                                   find_still=find_still)
         where = f"Dask scheduler {scheduler}" if scheduler else f"{n_jobs} worker process(es)"
         log(f"armtrack batch {__version__}: {len(job_list)} recording(s) in {input_dir} -> "
             f"{output_dir}, {where}")
@@ -245,6 +250,7 @@ def command(input_dir: Path, output_dir: Path | None, config_path: Path | None,
                 "optical_dir": str(optical_dir) if optical_dir else None, "force": force,
                 "calibration": str(calibration_path) if calibration_path else None,
                 "initial_pose_from_optical": initial_pose_from_optical,
+                "find_still_period": find_still,
                 "jobs": None if scheduler else n_jobs, "scheduler": scheduler,
                 "started": started, "finished": _now(),
                 "wall_time_s": time.perf_counter() - t0, "interrupted": interrupted}

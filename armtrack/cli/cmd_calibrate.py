@@ -14,9 +14,13 @@ from .common import (
     config_option,
     default_output,
     load_config_option,
+    parse_still_start,
     pose_options,
     refuse_overwriting_inputs,
     resolve_pose,
+    still_hint,
+    still_start_in,
+    still_start_option,
 )
 
 
@@ -26,6 +30,7 @@ from .common import (
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Calibration JSON to write (default: ./REC.calib.json).")
 @add_options(pose_options)
+@still_start_option
 @click.option("--self-calibrate", is_flag=True,
               help="Also estimate each sensor's rotation about its segment's long axis from "
                    "the movement that follows the still period (30 s of ordinary movement; "
@@ -69,13 +74,15 @@ from .common import (
                    "'armtrack optical').")
 def command(recording: Path, config_path: Path | None, output: Path | None,
             initial_pose: str | None, initial_pose_from: Path | None,
-            self_calibrate: bool, functional: tuple[Path, ...],
+            still_start: str | None, self_calibrate: bool, functional: tuple[Path, ...],
             anatomical_from: Path | None, carrying_from: Path | None,
             landmarks_from: Path | None, elbow_centre_from: tuple[Path, ...],
             markers_path: Path | None) -> None:
     """Estimate gyro biases and mounting tilt from the still period at the start of RECORDING.
 
-    The still period is [calibration] duration_s seconds (default 3) in the initial pose.
+    The still period is [calibration] duration_s seconds (default 3) in the initial pose,
+    at the start (or where --still-start-s says; --self-calibrate then uses the movement
+    after it).
     A still pose cannot tell a sensor's rotation about the vertical (with the arm hanging,
     its rotation about the segment's long axis): that part of the mounting stays as
     configured. Exit 2 if the period is not still.
@@ -94,9 +101,14 @@ def command(recording: Path, config_path: Path | None, output: Path | None,
         [recording, config_path, carrying_from, anatomical_from, landmarks_from, markers_path,
          None if str(initial_pose_from) == "gravity" else initial_pose_from,
          *functional, *elbow_centre_from])
+    still_spec = parse_still_start(still_start)
     cfg = load_config_option(config_path)
     rec = read_recording(recording, cfg.sensors.upper_arm.label, cfg.sensors.forearm.label,
                          thorax_label=cfg.trunk_label)
+    i0 = still_start_in(rec, cfg, still_spec)
+    if i0:  # everything below reads the recording from its still period on
+        rec = rec.slice(i0, len(rec))
+        click.echo(f"still period from {rec.time_s[0]:.2f} s")
     pose = resolve_pose(cfg, initial_pose, initial_pose_from, float(rec.time_s[0]),
                         first=lambda: rec)
     if carrying_from is not None:
@@ -108,7 +120,12 @@ def command(recording: Path, config_path: Path | None, output: Path | None,
                                   cfg.calibration.duration_s)
         cfg = cfg.replace(arm=replace(cfg.arm, carrying_angle_deg=c))
         click.echo(f"carrying angle from {carrying_from.name}: {c:.1f} deg")
-    cal = calibrate(rec, cfg, pose)
+    try:
+        cal = calibrate(rec, cfg, pose)
+    except CalibrationError as exc:
+        if still_spec is not None:
+            raise
+        raise still_hint(exc, rec, cfg) from exc
     if functional:
         from dataclasses import replace
 

@@ -8,15 +8,20 @@ from pathlib import Path
 import click
 
 from ..config import ACCEL_BIAS_MODES, SELF_CALIBRATION_MODES
+from ..errors import CalibrationError
 from .common import (
     add_options,
     config_option,
     default_output,
     load_config_option,
+    parse_still_start,
     pose_options,
     progress_bar,
     refuse_overwriting_inputs,
     resolve_pose,
+    still_hint,
+    still_start_in,
+    still_start_option,
 )
 
 
@@ -31,6 +36,7 @@ from .common import (
               help="Angles CSV to write (default: ./REC.angles.csv); a sidecar JSON is "
                    "written beside it with the .json suffix.")
 @add_options(pose_options)
+@still_start_option
 @click.option("--engine", type=click.Choice(["compiled", "pinocchio"]), default="compiled",
               show_default=True,
               help="Measurement model: compiled kernel (fast) or Pinocchio per sigma point "
@@ -53,8 +59,8 @@ from .common import (
               help="Progress bar (default: only when stderr is a terminal).")
 def command(recording: Path, config_path: Path | None, calibration_path: Path | None,
             output: Path | None, initial_pose: str | None, initial_pose_from: Path | None,
-            engine: str, smooth: bool, self_calibration: str | None, accel_bias: str | None,
-            progress: bool | None) -> None:
+            still_start: str | None, engine: str, smooth: bool, self_calibration: str | None,
+            accel_bias: str | None, progress: bool | None) -> None:
     """Track shoulder and elbow angles of RECORDING with the unscented Kalman filter.
 
     Writes the contract's CSV (time_s, five angles in degrees, one-sigma columns
@@ -68,6 +74,7 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
     from ..pipeline import track_to_files
 
     t_start = time.perf_counter()
+    still_spec = parse_still_start(still_start)
     cfg = load_config_option(config_path)
     from dataclasses import replace
 
@@ -84,17 +91,27 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
                                None if str(initial_pose_from) == "gravity" else initial_pose_from])
     with open_recording(recording, cfg.sensors.upper_arm.label, cfg.sensors.forearm.label,
                         thorax_label=cfg.trunk_label) as stream:
-        pose = resolve_pose(cfg, initial_pose, initial_pose_from,
-                            float(stream.time_s_block(0, 1)[0]), still=cal is None,
-                            first=lambda: stream.block(0, min(stream.n, 512)))
+        i0 = still_start_in(stream, cfg, still_spec)
+        t_still = float(stream.time_s_block(i0, i0 + 1)[0])
+        pose = resolve_pose(cfg, initial_pose, initial_pose_from, t_still, still=cal is None,
+                            first=lambda: stream.block(i0, min(stream.n, i0 + 512)))
         head = stream.block(0, min(stream.n, 16))  # which sensors the file gives a field
         has_mag = [getattr(head, n).mag is not None for n in ("upper_arm", "forearm")]
-        with progress_bar(f"tracking {recording.name}", progress) as cb:
-            res = track_to_files(stream, cfg, out, calibration=cal,
-                                 calibration_source=str(calibration_path) if calibration_path
-                                 else None, initial_pose_deg=pose, engine=engine,
-                                 smooth=smooth,
-                                 progress=cb, started=t_start)
+        try:
+            with progress_bar(f"tracking {recording.name}", progress) as cb:
+                res = track_to_files(stream, cfg, out, calibration=cal,
+                                     calibration_source=str(calibration_path)
+                                     if calibration_path else None, initial_pose_deg=pose,
+                                     engine=engine, smooth=smooth, progress=cb,
+                                     started=t_start, still_start=i0)
+        except CalibrationError as exc:
+            if still_spec is not None or cal is not None:
+                raise
+            raise still_hint(exc, stream, cfg) from exc
+    if i0:
+        back = res.sidecar["stats"]["before_still_period"]
+        click.echo(f"still period from {t_still:.2f} s: the {back['samples']} samples before "
+                   "it were tracked backwards in time from it")
     sc = res.sidecar["stats"].get("self_calibration")
     if sc is not None:
         if sc["applied"]:

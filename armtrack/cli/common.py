@@ -32,6 +32,55 @@ pose_options = [
 ]
 
 
+still_start_option = click.option(
+    "--still-start-s", "still_start", default=None, metavar="S|auto",
+    help="Where the still period starts: seconds on the file's clock, or 'auto' (the first "
+         "[calibration] duration_s seconds anywhere in the recording in which the sensors "
+         "are still). Default: the recording's first sample. track tracks the samples "
+         "before it backwards in time from it.")
+
+
+def parse_still_start(text: str | None) -> float | str | None:
+    """--still-start-s: None, "auto" or a finite number of seconds (UsageError otherwise)."""
+    if text is None:
+        return None
+    t = text.strip().lower()
+    if t == "auto":
+        return "auto"
+    try:
+        v = float(t)
+    except ValueError:
+        v = float("nan")
+    if not np.isfinite(v):
+        raise UsageError(f"--still-start-s takes seconds on the file's clock or 'auto', got "
+                         f"{text!r}")
+    return v
+
+
+def still_start_in(stream, cfg, spec: float | str | None) -> int:
+    """The sample index --still-start-s names in ``stream`` (a RecordingStream or a
+    Recording), reading blocks only for 'auto'."""
+    from ..tracker import still_blocks, still_start_index
+
+    if spec is None:
+        return 0
+    if hasattr(stream, "blocks"):
+        n, t0, dt = stream.n, float(stream.time_s_block(0, 1)[0]), stream.dt
+        blocks = still_blocks(stream.blocks(16384)) if spec == "auto" else None
+    else:
+        n, t0, dt = len(stream), float(stream.time_s[0]), stream.dt
+        blocks = still_blocks([stream]) if spec == "auto" else None
+    return still_start_index(spec, t0, n, dt, cfg, blocks, str(stream.source))
+
+
+def still_hint(exc: Exception, stream, cfg) -> Exception:
+    """A still period that does not hold still: the same error, with where the recording's
+    first still period is (or that it has none), for --still-start-s."""
+    from ..pipeline import with_still_hint
+
+    return with_still_hint(exc, stream, cfg, "--still-start-s auto")
+
+
 def add_options(options):
     def deco(f):
         for o in reversed(options):
