@@ -98,7 +98,9 @@ class Job:
     still period; pose_from_optical: take each recording's start pose from its optical CSV
     (the mean over the still period, or over the first 0.25 s with a calibration);
     find_still: each recording's still period is the first one anywhere in it
-    (``track --still-start-s auto``), not necessarily at its start.
+    (``track --still-start-s auto``), not necessarily at its start; realign: with a
+    calibration, each recording's mounting tilts re-aligned on its first 0.25 s in its start
+    pose (``track --realign-at-start``).
     """
 
     key: str
@@ -114,6 +116,7 @@ class Job:
     calibration: str | None = None  # a session calibration JSON for every recording
     pose_from_optical: bool = False  # start pose: the optical CSV's first samples
     find_still: bool = False  # the still period: the first one anywhere (--still-start-s auto)
+    realign: bool = False  # with a calibration: re-align the tilts at the start (track's)
 
     @property
     def angles_csv(self) -> Path:
@@ -198,7 +201,8 @@ def plan_jobs(input_dir: str | os.PathLike, output_dir: str | os.PathLike, *,
               optical_dir: str | os.PathLike | None = None, force: bool = False,
               figures: bool = True, argv: Sequence[str] = (),
               calibration: str | os.PathLike | None = None,
-              pose_from_optical: bool = False, find_still: bool = False) -> list[Job]:
+              pose_from_optical: bool = False, find_still: bool = False,
+              realign: bool = False) -> list[Job]:
     """One :class:`Job` per recording below ``input_dir`` (see :func:`discover`).
 
     config: the study's TOML; a ``NAME.toml`` beside a recording is merged over it for that
@@ -228,7 +232,8 @@ def plan_jobs(input_dir: str | os.PathLike, output_dir: str | os.PathLike, *,
                         figures=figures, size_bytes=size, argv=tuple(argv),
                         calibration=(str(Path(calibration).absolute()) if calibration
                                      else None),
-                        pose_from_optical=pose_from_optical, find_still=find_still))
+                        pose_from_optical=pose_from_optical, find_still=find_still,
+                        realign=realign))
     return jobs
 
 
@@ -267,7 +272,8 @@ def _fingerprint(job: Job, input_sha256: str, config_sha256: str) -> dict[str, A
             "calibration_sha256": sha(job.calibration),
             "options": {"figures": job.figures if job.optical else None,
                         "pose_from_optical": job.pose_from_optical,
-                        **({"find_still": True} if job.find_still else {})}}
+                        **({"find_still": True} if job.find_still else {}),
+                        **({"realign": True} if job.realign else {})}}
 
 
 def read_manifest(path: str | os.PathLike) -> dict[str, Any] | None:
@@ -368,7 +374,7 @@ def _process(job: Job) -> dict[str, Any]:
             res = track_to_files(stream, cfg, job.angles_csv, command="batch",
                                  started=t_start, argv=job.argv, calibration=cal,
                                  calibration_source=job.calibration, initial_pose_deg=pose,
-                                 still_start=i0)
+                                 still_start=i0, realign=job.realign)
         except CalibrationError as exc:
             if job.find_still or cal is not None:
                 raise

@@ -66,7 +66,8 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
                    smooth: bool = False, block_size: int = DEFAULT_BLOCK,
                    progress: Callable[[int, int], None] | None = None,
                    command: str = "track", started: float | None = None,
-                   argv: Sequence[str] | None = None, still_start: int = 0) -> TrackFiles:
+                   argv: Sequence[str] | None = None, still_start: int = 0,
+                   realign: bool = False) -> TrackFiles:
     """Track ``stream`` into ``output`` (angles CSV) and its sidecar JSON, atomically.
 
     calibration: a :class:`Calibration` (e.g. from a static trial; ``calibration_source``
@@ -78,7 +79,9 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
     the command (for ``run_time_s``); still_start: index of the sample where the still
     period starts (:func:`armtrack.tracker.still_start_index`): tracking starts there, and
     the samples before it are tracked backwards in time from it
-    (:func:`armtrack.tracker.track_before_still`, which holds their rows in memory).
+    (:func:`armtrack.tracker.track_before_still`, which holds their rows in memory);
+    realign: with a ``calibration``, re-align the mounting tilts on the first samples in the
+    start pose (:func:`armtrack.tracker.realign_at_start`).
     Raises :class:`CalibrationError` for an unusable still period before anything is written;
     on any error no output file is left (an older complete file stays as it was).
     """
@@ -87,6 +90,7 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
     from .tracker import (
         StreamingTracker,
         accel_bias_stats,
+        realign_at_start,
         survey_recording,
         track_before_still,
         with_accel_bias,
@@ -124,6 +128,15 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
     # the accelerometer biases from the rests (armtrack.accbias), and the mountings
     # re-aligned on them, before the self-calibration scans with them
     calibration = with_accel_bias(calibration, acc_bias)
+    realigned = None
+    if realign:
+        if own:
+            raise UsageError("re-aligning at the start needs a calibration from another "
+                             "recording (--calibration): the recording's own still period "
+                             "aligns the tilts")
+        calibration, realigned = realign_at_start(
+            config, calibration, stream.block(i0, min(n, i0 + int(1.0 / stream.dt) + 2)),
+            initial_pose_deg)
     calibration, self_cal = calibration_for_tracking(
         config, calibration, own, n - i0, stream.dt, lambda k: stream.block(i0, i0 + k),
         initial_pose_deg, field_survey=survey)
@@ -165,6 +178,8 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
     stats["accel_bias"] = accel_bias_stats(config, calibration, acc_bias)
     if back is not None:
         stats["before_still_period"] = back
+    if realigned is not None:
+        stats["realign"] = realigned
     pose = initial_pose_deg if initial_pose_deg is not None else calibration.initial_pose_deg
     elapsed = time.perf_counter() - t_start
     sidecar = {

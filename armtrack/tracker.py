@@ -31,11 +31,12 @@ from .angles import (
     landmark_forearm,
     landmark_model_pose_deg,
     model_pose_deg,
+    rotation_angle_deg,
     to_anatomical,
 )
 from .calibration import Calibration, SensorCalibration, calibrate, check_units
 from .config import ANGLE_COLUMNS, CARRYING_JOINT, GRAVITY, Config
-from .errors import CalibrationError
+from .errors import CalibrationError, UsageError
 from .model import ArmModel
 from .recording import Recording
 from .selfcal import calibration_for_tracking
@@ -779,6 +780,81 @@ def detect_rest(imu: np.ndarray, window: int, gyro_var: float, acc_var: float) -
     return ok
 
 
+REALIGN_S = 0.25  # s: the recording's first samples the start re-alignment reads
+REALIGN_GYRO = 0.2  # rad/s: largest mean |gyro| there for a sensor to count as still
+REALIGN_ACC_SD = 0.25  # m/s^2: largest accelerometer sd per axis there
+
+
+def realign_at_start(config: Config, calibration: Calibration, head: Recording,
+                     initial_pose_deg: np.ndarray | None = None
+                     ) -> tuple[Calibration, dict[str, Any]]:
+    """Each arm sensor's mounting tilt re-aligned on the recording's first REALIGN_S s.
+
+    For a recording tracked with another recording's calibration (a session's N-pose) from
+    a known start pose (``initial_pose_deg``, (5,) deg in the reported frames, e.g. an
+    optical reference's first 0.25 s; None: the calibration's): each sensor's mean
+    accelerometer reading there (bias-corrected where the calibration holds a bias) is
+    taken for gravity, and its mounting is turned by the smallest rotation that makes the
+    model at that pose predict it (as :func:`armtrack.calibration.calibrate` does on a still
+    period; with a trunk sensor the thorax's lean at the start, from the sternum's first
+    TRUNK_LEVEL_S, is taken into account). What a still pose cannot tell (the rotation
+    about the vertical) stays as calibrated, and so does the magnetic field's direction in
+    the thorax frame (the still period's readings are turned with the sensor frame). A
+    sensor that moves there (mean |gyro| above
+    REALIGN_GYRO or an accelerometer axis' sd above REALIGN_ACC_SD) keeps its mounting.
+    head: the recording's first samples (at least REALIGN_S). Returns the calibration and a
+    report {"window_s", sensor: {"applied", "turn_deg", "why_not"}}.
+    """
+    from .calibration import rotation_between
+
+    tracker = StreamingTracker(config, calibration, head.dt, initial_pose_deg=initial_pose_deg)
+    J = tracker.config.arm.n_joints
+    q0 = tracker.x[:J]  # the start pose in the filter's joint coordinates
+    n = max(2, int(round(REALIGN_S / head.dt)))
+    up = np.array([0.0, 1.0, 0.0])  # world up in T
+    if tracker.trunk_cal is not None and head.thorax is not None:
+        a = head.thorax.acc[: max(1, int(round(TRUNK_LEVEL_S / head.dt)))]
+        a = a[np.isfinite(a).all(axis=1)]
+        if a.shape[0]:
+            up = tracker.trunk_cal.mounting @ a.mean(axis=0)  # in T, at rest f = -g
+            up = up / np.linalg.norm(up)
+    report: dict[str, Any] = {"window_s": n * head.dt}
+    new = {}
+    for name in ("upper_arm", "forearm"):
+        sc = calibration.sensor(name)
+        s = getattr(head, name)
+        gyro, acc = s.gyro[:n] - sc.gyro_bias, s.acc[:n]
+        if sc.acc_bias is not None:
+            acc = acc - np.asarray(sc.acc_bias, float)
+        ok = np.isfinite(gyro).all(axis=1) & np.isfinite(acc).all(axis=1)
+        why = None
+        if ok.sum() < max(2, n // 2):
+            why = "readings missing at the start"
+        else:
+            w = float(np.linalg.norm(gyro[ok], axis=1).mean())
+            a_sd = float(acc[ok].std(axis=0).max())
+            if w > REALIGN_GYRO or a_sd > REALIGN_ACC_SD:
+                why = (f"it moves there (mean |gyro| {np.rad2deg(w):.1f} deg/s, accelerometer "
+                       f"sd {a_sd:.2f} m/s^2; still: under {np.rad2deg(REALIGN_GYRO):.1f} deg/s "
+                       f"and {REALIGN_ACC_SD:g} m/s^2)")
+        if why is not None:
+            report[name] = {"applied": False, "turn_deg": 0.0, "why_not": why}
+            continue
+        R_TS = tracker.model.frame_pose(q0, name).rotation  # sensor frame -> T
+        predicted = R_TS.T @ (GRAVITY * up)  # specific force at rest, sensor frame
+        R_corr = rotation_between(acc[ok].mean(axis=0), predicted)
+        # the still period's field and gravity readings turn with the sensor frame, so that
+        # the field's direction in T (StreamingTracker._mag_reference) and the dip stay
+        def turn(v, R=R_corr):
+            return None if v is None else R.T @ np.asarray(v, float)
+
+        new[name] = replace(sc, mounting=sc.mounting @ R_corr, mag_mean=turn(sc.mag_mean),
+                            acc_mean=turn(sc.acc_mean))
+        report[name] = {"applied": True, "turn_deg": rotation_angle_deg(R_corr),
+                        "why_not": None}
+    return replace(calibration, **new), report
+
+
 def reversed_calibration(calibration: Calibration) -> Calibration:
     """The calibration of the time-reversed recording (:func:`reversed_readings`): every
     gyro bias negated, the rest as it is."""
@@ -902,7 +978,7 @@ def track_recording(recording: Recording, config: Config,
                     initial_pose_deg: np.ndarray | None = None, engine: str = "compiled",
                     chunk_size: int = 16384, smooth: bool = False,
                     progress: Callable[[int, int], None] | None = None,
-                    still_start: int = 0) -> TrackResult:
+                    still_start: int = 0, realign: bool = False) -> TrackResult:
     """Track the joint angles of ``recording``.
 
     calibration: from :func:`armtrack.calibration.calibrate` (on another recording, e.g. a
@@ -914,6 +990,8 @@ def track_recording(recording: Recording, config: Config,
     still_start: index of the sample where the still period starts (where tracking starts,
     in the pose ``initial_pose_deg``); the samples before it are tracked backwards in time
     from there (:func:`track_before_still`). See :func:`still_start_index`.
+    realign: with a ``calibration`` from another recording, re-align the mounting tilts on
+    the first samples in the start pose (:func:`realign_at_start`; stats ``realign``).
     """
     if len(recording) < 2:
         raise CalibrationError("the recording has fewer than 2 samples on the common time base",
@@ -936,6 +1014,13 @@ def track_recording(recording: Recording, config: Config,
     Z = recording.imu_matrix()
     survey, acc_bias = survey_recording(config, calibration, recording.dt, [(M, Z)])
     calibration = with_accel_bias(calibration, acc_bias)
+    realigned = None
+    if realign:
+        if own_calibration:
+            raise UsageError("re-aligning at the start needs a calibration from another "
+                             "recording: the recording's own still period aligns the tilts")
+        head = recording.slice(0, min(len(recording), int(1.0 / recording.dt) + 2))
+        calibration, realigned = realign_at_start(config, calibration, head, initial_pose_deg)
     calibration, self_cal = calibration_for_tracking(
         config, calibration, own_calibration, len(recording), recording.dt,
         lambda n: recording.slice(0, n), initial_pose_deg, field_survey=survey)
@@ -963,6 +1048,8 @@ def track_recording(recording: Recording, config: Config,
     stats["sample_period_s"] = recording.dt
     stats["self_calibration"] = self_cal
     stats["accel_bias"] = accel_bias_stats(config, calibration, acc_bias)
+    if realigned is not None:
+        stats["realign"] = realigned
     if i0:
         Zb, Mb, Tb = before.imu_matrix(), before.mag_matrix(), before.trunk_matrix()
         a, s, back = track_before_still(

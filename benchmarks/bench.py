@@ -187,6 +187,11 @@ def main() -> int:
     t_l, _ = best_of(lambda: track_recording(rec, cfg, lm))
     print(f"  track, landmark forearm {t_l:5.2f} s  {t_l / n * 1e6:6.1f} us/sample  "
           f"({t_l / t_g:.2f}x the same run without it)")
+    # a still period in the middle (track --still-start-s): the first half is tracked
+    # backwards in time from there, the second forwards; same given calibration
+    t_h, _ = best_of(lambda: track_recording(rec, cfg, given, still_start=n // 2))
+    print(f"  track, from mid-file   {t_h:5.2f} s  {t_h / n * 1e6:6.1f} us/sample  "
+          f"({t_h / t_g:.2f}x the same run from the start; the first half backwards)")
     t_a, res = best_of(lambda: track_recording(rec, auto))
     sc = res.stats["self_calibration"]
     print(f"  track, self-calibrating {t_a:5.2f} s  (+{t_a - t_trk:.2f} s for the scan of the "

@@ -50,7 +50,13 @@ RUNS = (("plain", "plain", False, False, False),
         ("functional + trunk + carrying joint + landmark forearm, magnetometers on",
          "landmarks", True, True, False),
         ("functional + trunk + carrying joint + landmark forearm, smoothed, magnetometers on",
-         "landmarks", True, True, True))
+         "landmarks", True, True, True),
+        # and each sensor's mounting tilt re-aligned on the trial's first 0.25 s in the optical
+        # start pose, as the orientation pipeline aligns (track --realign-at-start)
+        ("functional + trunk + carrying joint + landmark forearm, magnetometers on, "
+         "re-aligned at the start", "landmarks", True, True, False),
+        ("functional + trunk + carrying joint + landmark forearm, smoothed, magnetometers on, "
+         "re-aligned at the start", "landmarks", True, True, True))
 COLS = ("shoulder_flexion_deg", "shoulder_abduction_deg", "shoulder_rotation_deg",
         "elbow_flexion_deg", "forearm_pronation_deg")
 
@@ -101,7 +107,8 @@ def main() -> int:
             ang = OUT / f"{t:02d}.{tag}.angles.csv"
             arm("track", OUT / f"{t:02d}.h5", "-c", tcfg, "--calibration",
                 OUT / f"{calib}.calib.json", "--initial-pose-from", OUT / f"{t:02d}.optical.csv",
-                "-o", ang, "--no-progress", *(["--smooth"] if smooth else []))
+                "-o", ang, "--no-progress", *(["--smooth"] if smooth else []),
+                *(["--realign-at-start"] if "re-aligned" in kind else []))
             rep = OUT / f"{t:02d}.{tag}.report"
             arm("compare", ang, conv / f"{NAME[t]}.optical.csv", "--align", "--skip-s", "0",
                 "--ref-ok", conv / f"{NAME[t]}.optical_extra.csv", "-o", rep, "--no-figures")
@@ -312,17 +319,19 @@ def calibration_trials_table(conv: Path) -> list[str]:
         opt = OUT / f"{t:02d}.optical.csv"
         arm("optical", REAL / "raw" / "OPTO" / C3D[t], "-o", opt, "--sync-to",
             OUT / f"{t:02d}.h5", "--repair-from", REAL / "raw" / "OPTO" / C3D[1])
-        for calib, smooth in (("functional", False), ("functional", True),
-                              ("landmarks", True)):
-            tag = f"{t:02d}.{calib}{'-smoothed' * smooth}"
+        for calib, smooth, realign in (("functional", False, False),
+                                       ("functional", True, False),
+                                       ("landmarks", True, False), ("landmarks", True, True)):
+            tag = f"{t:02d}.{calib}{'-smoothed' * smooth}{'-realigned' * realign}"
             arm("track", OUT / f"{t:02d}.h5", "-c", tcfg, "--calibration",
                 OUT / f"{calib}.calib.json", "--initial-pose-from", opt, "-o",
-                OUT / f"{tag}.angles.csv", "--no-progress", *(["--smooth"] * smooth))
+                OUT / f"{tag}.angles.csv", "--no-progress", *(["--smooth"] * smooth),
+                *(["--realign-at-start"] * realign))
             arm("compare", OUT / f"{tag}.angles.csv", opt, "--align", "--skip-s", "0",
                 "-o", OUT / f"{tag}.report", "--no-figures")
             m = json.loads((OUT / f"{tag}.report" / "report.json").read_text())["angles"]
             run = ("landmark forearm, " if calib == "landmarks" else "") + (
-                "smoothed" if smooth else "filter")
+                "smoothed" if smooth else "filter") + (", re-aligned at the start" * realign)
             out.append(f"| {t} | {run} | " + " | ".join(
                 f"{m[c]['rmse']:.1f} ({m[c]['r']:.3f})" for c in COLS) + " |")
         st = json.loads((OUT / f"{t:02d}.landmarks-smoothed.angles.json").read_text())["stats"]

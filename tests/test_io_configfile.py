@@ -166,6 +166,25 @@ def test_dump_round_trips_unusual_values(tmp_path):
     np.testing.assert_array_equal(again.sensors.upper_arm.R, base.sensors.upper_arm.R)
 
 
+def test_dump_writes_numpy_scalars_as_numbers(tmp_path):
+    """A config built in Python with numpy values (a mounting from a matrix product) is
+    written as plain TOML numbers (numpy 2's repr, ``np.float64(0.5)``, is not TOML) and
+    reads back bit for bit."""
+    import dataclasses
+
+    cfg = default_config("right")
+    R = np.array(cfg.sensors.upper_arm.mounting) @ np.array(
+        [[np.cos(0.05), -np.sin(0.05), 0.0], [np.sin(0.05), np.cos(0.05), 0.0], [0, 0, 1]])
+    ua = dataclasses.replace(cfg.sensors.upper_arm, mounting=tuple(map(tuple, R)))
+    cfg = cfg.replace(sensors=dataclasses.replace(cfg.sensors, upper_arm=ua),
+                      filter=dataclasses.replace(cfg.filter, gate_sigma=np.float64(2.5)))
+    text = dump_config_toml(cfg)
+    assert "np." not in text
+    again = load_config(write(tmp_path, text))
+    np.testing.assert_array_equal(again.sensors.upper_arm.R, R)
+    assert again.filter.gate_sigma == 2.5
+
+
 @pytest.mark.parametrize("name, side", [("default.toml", "right"), ("left.toml", "left")])
 def test_shipped_configs_equal_the_builtin_defaults(name, side):
     path = CONFIGS / name

@@ -147,6 +147,10 @@ def _sigterm_as_interrupt():
               help="Each recording's still period is the first one anywhere in it ('track "
                    "--still-start-s auto'; the samples before it are tracked backwards), not "
                    "necessarily at its start.")
+@click.option("--realign-at-start", "realign", is_flag=True,
+              help="With --calibration: re-align each recording's mounting tilts on its first "
+                   "0.25 s in its start pose ('track --realign-at-start'; with "
+                   "--initial-pose-from-optical, the optical pose).")
 @click.option("--no-figures", is_flag=True,
               help="Compare reports without the PNG figures (faster).")
 @click.option("--progress/--no-progress", default=None,
@@ -154,7 +158,7 @@ def _sigterm_as_interrupt():
 def command(input_dir: Path, output_dir: Path | None, config_path: Path | None,
             jobs: int | None, optical_dir: Path | None, force: bool, scheduler: str | None,
             calibration_path: Path | None, initial_pose_from_optical: bool,
-            find_still: bool, no_figures: bool, progress: bool | None) -> None:
+            find_still: bool, realign: bool, no_figures: bool, progress: bool | None) -> None:
     """Track every *.h5 recording below INPUT_DIR into OUTPUT_DIR, safe to rerun (cron).
 
     Per recording: NAME.angles.csv, NAME.angles.json and, where an optical CSV of the same
@@ -189,6 +193,9 @@ def command(input_dir: Path, output_dir: Path | None, config_path: Path | None,
         from ..io.calibfile import read_calibration
 
         read_calibration(calibration_path)  # likewise a bad session calibration
+    if realign and calibration_path is None:
+        raise UsageError("--realign-at-start needs --calibration (a session calibration): "
+                         "without it each recording's own still period aligns the tilts")
     n_jobs = jobs if jobs is not None else batch.default_jobs()
     try:
         output_dir.mkdir(parents=True, exist_ok=True)
@@ -222,7 +229,7 @@ def command(input_dir: Path, output_dir: Path | None, config_path: Path | None,
                                    figures=not no_figures, argv=sys.argv,
                                    calibration=calibration_path,
                                    pose_from_optical=initial_pose_from_optical,
-                                   find_still=find_still)
+                                   find_still=find_still, realign=realign)
         where = f"Dask scheduler {scheduler}" if scheduler else f"{n_jobs} worker process(es)"
         log(f"armtrack batch {__version__}: {len(job_list)} recording(s) in {input_dir} -> "
             f"{output_dir}, {where}")
@@ -250,7 +257,7 @@ def command(input_dir: Path, output_dir: Path | None, config_path: Path | None,
                 "optical_dir": str(optical_dir) if optical_dir else None, "force": force,
                 "calibration": str(calibration_path) if calibration_path else None,
                 "initial_pose_from_optical": initial_pose_from_optical,
-                "find_still_period": find_still,
+                "find_still_period": find_still, "realign_at_start": realign,
                 "jobs": None if scheduler else n_jobs, "scheduler": scheduler,
                 "started": started, "finished": _now(),
                 "wall_time_s": time.perf_counter() - t0, "interrupted": interrupted}

@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 
 from ..config import ACCEL_BIAS_MODES, SELF_CALIBRATION_MODES
-from ..errors import CalibrationError
+from ..errors import CalibrationError, UsageError
 from .common import (
     add_options,
     config_option,
@@ -55,12 +55,17 @@ from .common import (
               help="Estimate each arm accelerometer's bias from the recording's rests in "
                    "different orientations (a sphere fit) and use it where they determine "
                    "it: auto, or off. Default: the config's [calibration] accel_bias (auto).")
+@click.option("--realign-at-start", "realign", is_flag=True,
+              help="With --calibration: turn each arm sensor's mounting tilt so that its "
+                   "gravity reading over the first 0.25 s agrees with the start pose "
+                   "(--initial-pose-from OPTICAL.csv), as orientation pipelines align to the "
+                   "optical pose; a sensor that moves there keeps its calibrated mounting.")
 @click.option("--progress/--no-progress", default=None,
               help="Progress bar (default: only when stderr is a terminal).")
 def command(recording: Path, config_path: Path | None, calibration_path: Path | None,
             output: Path | None, initial_pose: str | None, initial_pose_from: Path | None,
             still_start: str | None, engine: str, smooth: bool, self_calibration: str | None,
-            accel_bias: str | None, progress: bool | None) -> None:
+            accel_bias: str | None, realign: bool, progress: bool | None) -> None:
     """Track shoulder and elbow angles of RECORDING with the unscented Kalman filter.
 
     Writes the contract's CSV (time_s, five angles in degrees, one-sigma columns
@@ -82,6 +87,9 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
         cfg = cfg.replace(calibration=replace(cfg.calibration, self_calibration=self_calibration))
     if accel_bias is not None:
         cfg = cfg.replace(calibration=replace(cfg.calibration, accel_bias=accel_bias))
+    if realign and calibration_path is None:
+        raise UsageError("--realign-at-start needs --calibration (a session calibration): "
+                         "without it the recording's own still period aligns the tilts")
     cal = read_calibration(calibration_path) if calibration_path else None
     out = output or default_output(recording, ".angles.csv")
     from ..pipeline import sidecar_path_for
@@ -103,7 +111,7 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
                                      calibration_source=str(calibration_path)
                                      if calibration_path else None, initial_pose_deg=pose,
                                      engine=engine, smooth=smooth, progress=cb,
-                                     started=t_start, still_start=i0)
+                                     started=t_start, still_start=i0, realign=realign)
         except CalibrationError as exc:
             if still_spec is not None or cal is not None:
                 raise
@@ -131,6 +139,8 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
                    "period (readings all zero, or missing); the heading rests on the "
                    "gyroscopes alone ([filter] use_magnetometer = false says so and "
                    "silences this)", err=True)
+    if stats.get("realign"):
+        click.echo(realign_line(stats["realign"]))
     line = accel_bias_line(stats.get("accel_bias"))
     if line:
         click.echo(line)
@@ -163,6 +173,16 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
     dur = res.duration_s
     click.echo(f"tracked {res.n_samples} samples ({dur:.1f} s) in {elapsed:.2f} s "
                f"({_speed(dur / max(elapsed, 1e-9))} real time); wrote {out}")
+
+
+def realign_line(r: dict) -> str:
+    """The line ``track --realign-at-start`` prints: each sensor's tilt turn, or why not."""
+    parts = []
+    for name, what in (("upper_arm", "upper arm"), ("forearm", "forearm")):
+        f = r[name]
+        parts.append(f"{what} turned {f['turn_deg']:.2f} deg" if f["applied"]
+                     else f"{what} kept ({f['why_not']})")
+    return f"mountings re-aligned on the first {r['window_s']:.2f} s: " + "; ".join(parts)
 
 
 def accel_bias_line(ab: dict | None) -> str | None:

@@ -16,6 +16,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..config import Config, config_from_dict, default_config
 from ..errors import ConfigError
 
@@ -93,13 +95,14 @@ def _key(name: str) -> str:
     return name if _BARE_KEY.fullmatch(name) else json.dumps(name)
 
 
-def _value(v: Any) -> str:
+def toml_value(v: Any) -> str:
     """A TOML literal for a str, bool, int, float or (nested) list of them."""
-    if isinstance(v, bool):
+    if isinstance(v, (bool, np.bool_)):
         return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):  # numpy scalars too (their repr is not TOML)
+        v = float(v)
         if math.isnan(v):
             return "nan"
         if math.isinf(v):
@@ -109,7 +112,7 @@ def _value(v: Any) -> str:
         # JSON string escapes are TOML escapes; JSON leaves DEL alone, TOML forbids it raw
         return json.dumps(v, ensure_ascii=False).replace("\x7f", "\\u007f")
     if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_value(x) for x in v) + "]"
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
     raise TypeError(f"cannot write {type(v).__name__} as TOML")
 
 
@@ -119,7 +122,7 @@ def _table(lines: list[str], name: str, d: dict[str, Any]) -> None:
     if scalars:
         if name:
             lines.append(f"\n[{name}]")
-        lines += [f"{_key(k)} = {_value(v)}" for k, v in scalars.items()]
+        lines += [f"{_key(k)} = {toml_value(v)}" for k, v in scalars.items()]
     for k, sub in tables.items():
         _table(lines, f"{name}.{_key(k)}" if name else _key(k), sub)
 

@@ -390,18 +390,6 @@ def output_paths(out_stem: str | Path) -> dict[str, Path]:
             "metadata": Path(base + ".sim.json")}
 
 
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float)):
-        return repr(v)  # shortest round-trip form
-    if isinstance(v, str):
-        return json.dumps(v, ensure_ascii=False)
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(f"cannot write {type(v).__name__} as TOML")
-
-
 def config_toml(config: Config) -> str:
     """TOML text of the nominal config as a user would write it for ``armtrack track``.
 
@@ -423,10 +411,12 @@ def config_toml(config: Config) -> str:
                 if k in always or v != base.get(section, {}).get(k)}
         if kept:
             out[section] = kept
+    from ..io.configfile import toml_value
+
     lines = []
     for table, values in out.items():
         lines.append(f"[{table}]")
-        lines += [f"{k} = {_toml_value(v)}" for k, v in values.items()]
+        lines += [f"{k} = {toml_value(v)}" for k, v in values.items()]
         lines.append("")
     return "\n".join(lines)
 
