@@ -370,11 +370,15 @@ def _process(job: Job) -> dict[str, Any]:
                                      cfg.calibration.duration_s if cal is None
                                      else FIRST_POSE_S,
                                      np.asarray(cfg.calibration.initial_pose_deg), notes)
+        realign = job.realign and pose is not None
+        if job.realign and not realign:
+            notes.append("no optical start pose (no optical CSV), so the mountings were not "
+                         "re-aligned at the start")
         try:
             res = track_to_files(stream, cfg, job.angles_csv, command="batch",
                                  started=t_start, argv=job.argv, calibration=cal,
                                  calibration_source=job.calibration, initial_pose_deg=pose,
-                                 still_start=i0, realign=job.realign)
+                                 still_start=i0, realign=realign)
         except CalibrationError as exc:
             if job.find_still or cal is not None:
                 raise
@@ -396,7 +400,8 @@ def _process(job: Job) -> dict[str, Any]:
     write_json(job.manifest, manifest)  # last: its presence marks a complete result
     return _row(job, status="ok", duration_s=res.duration_s, n_samples=res.n_samples,
                 magnetometers=mags, accel_bias=acc_bias, rmse_deg=rmse, report=report,
-                **({"warnings": [f"{job.optical}: {n}" for n in notes]} if notes else {}))
+                **({"warnings": [f"{job.optical}: {n}" if job.optical else n for n in notes]}
+                   if notes else {}))
 
 
 def magnetometer_status(stats: dict[str, Any]) -> str:

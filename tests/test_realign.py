@@ -115,6 +115,11 @@ def test_cli_realign(session, trial, tmp_path):
                                   "--realign-at-start"], env=ENV)
     assert r.exit_code == 2 and "--realign-at-start needs --calibration" in r.output
     assert not (tmp_path / "b.csv").exists()
+    for pose in ([], ["--initial-pose-from", "gravity"]):
+        r = CliRunner().invoke(main, ["track", str(files["recording"]), "--calibration",
+                                      str(cal_path), "-o", str(tmp_path / "b.csv"),
+                                      "--realign-at-start", *pose], env=ENV)
+        assert r.exit_code == 2 and "needs the start pose measured" in r.output, r.output
 
 
 def test_batch_realign(session, trial, tmp_path):
@@ -124,7 +129,7 @@ def test_batch_realign(session, trial, tmp_path):
     src = tmp_path / "in"
     src.mkdir()
     write_simulation(trial, src / "trial", magnetometer=False)
-    for suffix in (".truth.csv", ".optical.csv", ".sim.json"):
+    for suffix in (".truth.csv", ".sim.json"):
         (src / f"trial{suffix}").unlink()
     cal_path = tmp_path / "session.calib.json"
     write_calibration(cal_path, cal)
@@ -132,8 +137,9 @@ def test_batch_realign(session, trial, tmp_path):
 
     def run(*extra):
         return CliRunner().invoke(main, ["batch", str(src), "-o", str(out), "--jobs", "1",
-                                         "--no-progress", "--calibration", str(cal_path),
-                                         *extra], env=ENV)
+                                         "--no-progress", "--no-figures", "--calibration",
+                                         str(cal_path), "--initial-pose-from-optical", *extra],
+                                  env=ENV)
 
     r = run("--realign-at-start")
     assert r.exit_code == 0, r.output
@@ -149,3 +155,7 @@ def test_batch_realign(session, trial, tmp_path):
     r = CliRunner().invoke(main, ["batch", str(src), "-o", str(tmp_path / "o2"),
                                   "--realign-at-start"], env=ENV)
     assert r.exit_code == 2 and "--realign-at-start needs --calibration" in r.output
+    r = CliRunner().invoke(main, ["batch", str(src), "-o", str(tmp_path / "o2"),
+                                  "--calibration", str(cal_path), "--realign-at-start"], env=ENV)
+    assert r.exit_code == 2 and "needs --initial-pose-from-optical" in r.output
+    assert not (tmp_path / "o2").exists()

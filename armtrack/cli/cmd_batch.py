@@ -196,6 +196,9 @@ def command(input_dir: Path, output_dir: Path | None, config_path: Path | None,
     if realign and calibration_path is None:
         raise UsageError("--realign-at-start needs --calibration (a session calibration): "
                          "without it each recording's own still period aligns the tilts")
+    if realign and not initial_pose_from_optical:
+        raise UsageError("--realign-at-start needs --initial-pose-from-optical: the sensors' "
+                         "tilts are aligned to each recording's optical start pose")
     n_jobs = jobs if jobs is not None else batch.default_jobs()
     try:
         output_dir.mkdir(parents=True, exist_ok=True)

@@ -90,6 +90,11 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
     if realign and calibration_path is None:
         raise UsageError("--realign-at-start needs --calibration (a session calibration): "
                          "without it the recording's own still period aligns the tilts")
+    if realign and (initial_pose is None and initial_pose_from is None
+                    or str(initial_pose_from) == "gravity"):
+        raise UsageError("--realign-at-start needs the start pose measured: "
+                         "--initial-pose-from OPTICAL.csv (or --initial-pose-deg); the "
+                         "sensors' tilts are aligned to it")
     cal = read_calibration(calibration_path) if calibration_path else None
     out = output or default_output(recording, ".angles.csv")
     from ..pipeline import sidecar_path_for
