@@ -160,7 +160,8 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
             ang, sd, back = track_before_still(
                 config, calibration, stream.dt, read, i0,
                 calibration.n_samples if own else 0, initial_pose_deg=initial_pose_deg,
-                engine=engine, smooth=smooth, field_survey=survey, block_size=block_size)
+                engine=engine, smooth=smooth, field_survey=survey, block_size=block_size,
+                progress=None if progress is None else (lambda k: progress(k, n)))
             emit(ang, sd)
             del ang, sd
         fed = i0

@@ -889,7 +889,8 @@ def track_before_still(config: Config, calibration: Calibration, dt: float,
                                                         np.ndarray | None]],
                        start: int, n_still: int, *, initial_pose_deg: np.ndarray | None = None,
                        engine: str = "compiled", smooth: bool = False,
-                       field_survey: FieldSurvey | None = None, block_size: int = 16384
+                       field_survey: FieldSurvey | None = None, block_size: int = 16384,
+                       progress: Callable[[int], None] | None = None
                        ) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     """The samples before a still period that does not open the recording, tracked
     backwards in time from it.
@@ -900,7 +901,8 @@ def track_before_still(config: Config, calibration: Calibration, dt: float,
     tracking feeds it. read(a, b): the readings of samples a..b-1 in time order, as
     (imu (b-a, 12), mag (b-a, 6) or None, trunk (b-a, 6) or None); start: index of the still
     period's first sample (> 0); n_still: its length in samples (0 with a calibration from
-    another recording: the run then starts at sample ``start``). Returns angles_deg
+    another recording: the run then starts at sample ``start``); progress(samples) after
+    each block, the samples of the run done so far. Returns angles_deg
     (start, 5), sd_deg (start, 5) of samples 0..start-1 in time order, and the run's stats.
     Memory holds those rows (the backward run cannot write the file in its order).
     """
@@ -915,6 +917,8 @@ def track_before_still(config: Config, calibration: Calibration, dt: float,
         out = tracker.process(imu, mag, trunk)
         angles.append(out[0])
         sds.append(out[1])
+        if progress is not None:
+            progress(min(start, end - a))
     out = tracker.flush()
     angles.append(out[0])
     sds.append(out[1])

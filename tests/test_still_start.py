@@ -243,3 +243,22 @@ def test_api_still_start_and_smooth(sim):
     np.testing.assert_array_equal(df.iloc[:, 1:6].to_numpy(), ref.angles_deg)
     with pytest.raises(CalibrationError, match="moved in the still period"):
         armtrack.track(rec, cfg)
+
+
+def test_progress_covers_the_backward_part(files, sim, tmp_path):
+    """Progress counts the samples before the still period too: it never goes back and
+    ends at the recording's length (small blocks, so that there are several of each)."""
+    from armtrack.io.opal import open_recording
+    from armtrack.pipeline import track_to_files
+
+    cfg = sim.nominal_config
+    seen = []
+    with open_recording(files["recording"], cfg.sensors.upper_arm.label,
+                        cfg.sensors.forearm.label) as stream:
+        i0 = still_start_index("auto", 0.0, stream.n, stream.dt, cfg,
+                               still_blocks(stream.blocks(500)))
+        track_to_files(stream, cfg, tmp_path / "p.csv", block_size=300, still_start=i0,
+                       progress=lambda done, total: seen.append((done, total)))
+    done = [d for d, _ in seen]
+    assert done == sorted(done) and done[-1] == len(sim.time_s)
+    assert sum(d <= i0 for d in done) >= 3  # the backward part reported as it went
