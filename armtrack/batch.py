@@ -378,7 +378,11 @@ def _process(job: Job) -> dict[str, Any]:
             res = track_to_files(stream, cfg, job.angles_csv, command="batch",
                                  started=t_start, argv=job.argv, calibration=cal,
                                  calibration_source=job.calibration, initial_pose_deg=pose,
-                                 still_start=i0, realign=realign)
+                                 still_start=i0, realign=realign,
+                                 realign_pose_at=None if not realign else (
+                                     lambda t: pose_from_optical(
+                                         Path(job.optical), t, FIRST_POSE_S,
+                                         np.asarray(cfg.calibration.initial_pose_deg), [])))
         except CalibrationError as exc:
             if job.find_still or cal is not None:
                 raise

@@ -67,7 +67,8 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
                    progress: Callable[[int, int], None] | None = None,
                    command: str = "track", started: float | None = None,
                    argv: Sequence[str] | None = None, still_start: int = 0,
-                   realign: bool = False) -> TrackFiles:
+                   realign: bool = False,
+                   realign_pose_at: Callable[[float], np.ndarray] | None = None) -> TrackFiles:
     """Track ``stream`` into ``output`` (angles CSV) and its sidecar JSON, atomically.
 
     calibration: a :class:`Calibration` (e.g. from a static trial; ``calibration_source``
@@ -80,14 +81,15 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
     period starts (:func:`armtrack.tracker.still_start_index`): tracking starts there, and
     the samples before it are tracked backwards in time from it
     (:func:`armtrack.tracker.track_before_still`, which holds their rows in memory);
-    realign: with a ``calibration``, re-align the mounting tilts on the first samples in the
-    start pose (:func:`armtrack.tracker.realign_at_start`).
+    realign: with a ``calibration``, re-align the mounting tilts on the first samples at
+    rest (:func:`armtrack.tracker.realign_at_start`, which takes ``realign_pose_at``).
     Raises :class:`CalibrationError` for an unusable still period before anything is written;
     on any error no output file is left (an older complete file stays as it was).
     """
     from .io.atomic import write_json
     from .io.stream import AnglesCsvWriter
     from .tracker import (
+        REALIGN_HEAD_S,
         StreamingTracker,
         accel_bias_stats,
         realign_at_start,
@@ -135,8 +137,8 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
                              "recording (--calibration): the recording's own still period "
                              "aligns the tilts")
         calibration, realigned = realign_at_start(
-            config, calibration, stream.block(i0, min(n, i0 + int(1.0 / stream.dt) + 2)),
-            initial_pose_deg)
+            config, calibration, stream.block(i0, min(n, i0 + int(REALIGN_HEAD_S / stream.dt))),
+            initial_pose_deg, realign_pose_at)
     calibration, self_cal = calibration_for_tracking(
         config, calibration, own, n - i0, stream.dt, lambda k: stream.block(i0, i0 + k),
         initial_pose_deg, field_survey=survey)

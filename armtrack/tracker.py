@@ -780,69 +780,109 @@ def detect_rest(imu: np.ndarray, window: int, gyro_var: float, acc_var: float) -
     return ok
 
 
-REALIGN_S = 0.25  # s: the recording's first samples the start re-alignment reads
-REALIGN_GYRO = 0.2  # rad/s: largest mean |gyro| there for a sensor to count as still
+REALIGN_S = 0.25  # s: the window the re-alignment reads
+REALIGN_SEARCH_S = 5.0  # s: how far into the recording it looks for a window at rest
+REALIGN_HEAD_S = REALIGN_SEARCH_S + 1.0  # s: what the callers read for it
+REALIGN_GYRO = 0.2  # rad/s: largest mean |gyro| in the window for a sensor to count as still
 REALIGN_ACC_SD = 0.25  # m/s^2: largest accelerometer sd per axis there
 
 
+def _realign_window(calibration: Calibration, head: Recording, n: int,
+                    search: int) -> tuple[int | None, str]:
+    """The first sample of the first window of n samples, starting within the first
+    ``search``, in which both arm sensors are still (REALIGN_GYRO, REALIGN_ACC_SD, no missing
+    reading), or None and why not."""
+    from .windows import trailing_window_stats
+
+    m = min(len(head), search + n - 1)
+    if m < n:
+        return None, f"the recording is shorter than the {n * head.dt:.2f} s window"
+    ok = np.ones(m - n + 1, dtype=bool)
+    worst = np.zeros(m - n + 1)
+    for name in ("upper_arm", "forearm"):
+        sc = calibration.sensor(name)
+        s = getattr(head, name)
+        acc = s.acc[:m] - (0.0 if sc.acc_bias is None else np.asarray(sc.acc_bias, float))
+        rate = np.linalg.norm(s.gyro[:m] - sc.gyro_bias, axis=1, keepdims=True)
+        mean, _, complete = trailing_window_stats(rate, n)
+        _, sd, complete_a = trailing_window_stats(acc, n)
+        ok &= complete & complete_a & (mean[:, 0] <= REALIGN_GYRO) \
+            & (sd.max(axis=1) <= REALIGN_ACC_SD)
+        worst = np.maximum(worst, np.where(complete, mean[:, 0], np.inf))
+    hit = np.flatnonzero(ok)
+    if hit.size:
+        return int(hit[0]), ""
+    best = float(np.min(worst))
+    return None, (f"the arm does not rest for {n * head.dt:.2f} s in the first "
+                  f"{m * head.dt:.1f} s (slowest: mean |gyro| {np.rad2deg(best):.1f} deg/s; "
+                  f"still: under {np.rad2deg(REALIGN_GYRO):.1f} deg/s and accelerometer sd "
+                  f"under {REALIGN_ACC_SD:g} m/s^2)")
+
+
 def realign_at_start(config: Config, calibration: Calibration, head: Recording,
-                     initial_pose_deg: np.ndarray | None = None
+                     initial_pose_deg: np.ndarray | None = None,
+                     pose_at: Callable[[float], np.ndarray] | None = None
                      ) -> tuple[Calibration, dict[str, Any]]:
-    """Each arm sensor's mounting tilt re-aligned on the recording's first REALIGN_S s.
+    """Each arm sensor's mounting tilt re-aligned on the first REALIGN_S s at rest.
 
     For a recording tracked with another recording's calibration (a session's N-pose) from
-    a known start pose (``initial_pose_deg``, (5,) deg in the reported frames, e.g. an
-    optical reference's first 0.25 s; None: the calibration's): each sensor's mean
-    accelerometer reading there (bias-corrected where the calibration holds a bias) is
-    taken for gravity, and its mounting is turned by the smallest rotation that makes the
-    model at that pose predict it (as :func:`armtrack.calibration.calibrate` does on a still
-    period; with a trunk sensor the thorax's lean at the start, from the sternum's first
-    TRUNK_LEVEL_S, is taken into account). What a still pose cannot tell (the rotation
-    about the vertical) stays as calibrated, and so does the magnetic field's direction in
-    the thorax frame (the still period's readings are turned with the sensor frame). A
-    sensor that moves there (mean |gyro| above
-    REALIGN_GYRO or an accelerometer axis' sd above REALIGN_ACC_SD) keeps its mounting.
-    head: the recording's first samples (at least REALIGN_S). Returns the calibration and a
-    report {"window_s", sensor: {"applied", "turn_deg", "why_not"}}.
+    a measured start pose: in the first window of REALIGN_S s in which both arm sensors are
+    still (mean |gyro| at most REALIGN_GYRO, each accelerometer axis' sd at most
+    REALIGN_ACC_SD), each sensor's mean accelerometer reading (bias-corrected where the
+    calibration holds a bias) is taken for gravity, and its mounting is turned by the
+    smallest rotation that makes the model at the pose there predict it (as
+    :func:`armtrack.calibration.calibrate` does on a still period; with a trunk sensor the
+    thorax's lean there, from the sternum's readings in the same window, is taken into
+    account). What a still pose cannot tell (the rotation about the vertical) stays as
+    calibrated, and so does the magnetic field's direction in the thorax frame (the still
+    period's readings are turned with the sensor frame).
+
+    head: the recording's first samples (REALIGN_SEARCH_S + REALIGN_S are read); the pose:
+    pose_at(t) gives it, (5,) deg in the reported frames, for the window starting at t s on
+    the file's clock (an optical reference's mean over [t, t + 0.25 s)), and the window may
+    start anywhere in the first REALIGN_SEARCH_S; without pose_at, ``initial_pose_deg`` (or
+    the calibration's pose) is the pose at the first sample, and only a window there is
+    used. Returns the calibration (unchanged where no window is at rest) and a report
+    {"window_s", "start_s" (None: none found), "why_not", sensor: {"applied", "turn_deg"}}.
     """
     from .calibration import rotation_between
 
-    tracker = StreamingTracker(config, calibration, head.dt, initial_pose_deg=initial_pose_deg)
-    J = tracker.config.arm.n_joints
-    q0 = tracker.x[:J]  # the start pose in the filter's joint coordinates
     n = max(2, int(round(REALIGN_S / head.dt)))
+    search = max(1, int(round(REALIGN_SEARCH_S / head.dt))) if pose_at is not None else 1
+    k, why = _realign_window(calibration, head, n, search)
+    report: dict[str, Any] = {"window_s": n * head.dt, "start_s": None, "why_not": why}
+    if k is None:
+        for name in ("upper_arm", "forearm"):
+            report[name] = {"applied": False, "turn_deg": 0.0}
+        return calibration, report
+    t = float(head.time_s[k])
+    report["start_s"] = t
+    pose = pose_at(t) if pose_at is not None else initial_pose_deg
+    tracker = StreamingTracker(config, calibration, head.dt, initial_pose_deg=pose)
+    q = tracker.x[:tracker.config.arm.n_joints]  # the pose there, the filter's coordinates
+    window = slice(k, k + n)
     up = np.array([0.0, 1.0, 0.0])  # world up in T
     if tracker.trunk_cal is not None and head.thorax is not None:
-        a = head.thorax.acc[: max(1, int(round(TRUNK_LEVEL_S / head.dt)))]
+        a = head.thorax.acc[window]
         a = a[np.isfinite(a).all(axis=1)]
         if a.shape[0]:
             up = tracker.trunk_cal.mounting @ a.mean(axis=0)  # in T, at rest f = -g
             up = up / np.linalg.norm(up)
-    report: dict[str, Any] = {"window_s": n * head.dt}
     new = {}
     for name in ("upper_arm", "forearm"):
         sc = calibration.sensor(name)
-        s = getattr(head, name)
-        gyro, acc = s.gyro[:n] - sc.gyro_bias, s.acc[:n]
+        acc = getattr(head, name).acc[window]
         if sc.acc_bias is not None:
             acc = acc - np.asarray(sc.acc_bias, float)
-        ok = np.isfinite(gyro).all(axis=1) & np.isfinite(acc).all(axis=1)
-        why = None
-        if ok.sum() < max(2, n // 2):
-            why = "readings missing at the start"
-        else:
-            w = float(np.linalg.norm(gyro[ok], axis=1).mean())
-            a_sd = float(acc[ok].std(axis=0).max())
-            if w > REALIGN_GYRO or a_sd > REALIGN_ACC_SD:
-                why = (f"it moves there (mean |gyro| {np.rad2deg(w):.1f} deg/s, accelerometer "
-                       f"sd {a_sd:.2f} m/s^2; still: under {np.rad2deg(REALIGN_GYRO):.1f} deg/s "
-                       f"and {REALIGN_ACC_SD:g} m/s^2)")
-        if why is not None:
-            report[name] = {"applied": False, "turn_deg": 0.0, "why_not": why}
-            continue
-        R_TS = tracker.model.frame_pose(q0, name).rotation  # sensor frame -> T
+        R_TS = tracker.model.frame_pose(q, name).rotation  # sensor frame -> T
         predicted = R_TS.T @ (GRAVITY * up)  # specific force at rest, sensor frame
-        R_corr = rotation_between(acc[ok].mean(axis=0), predicted)
+        measured = acc.mean(axis=0)
+        if not (np.isfinite(predicted).all() and np.isfinite(measured).all()):
+            report[name] = {"applied": False, "turn_deg": 0.0}  # no pose or no reading
+            report["why_not"] = f"no pose or no {name} reading at {t:.2f} s"
+            continue
+        R_corr = rotation_between(measured, predicted)
+
         # the still period's field and gravity readings turn with the sensor frame, so that
         # the field's direction in T (StreamingTracker._mag_reference) and the dip stay
         def turn(v, R=R_corr):
@@ -850,8 +890,7 @@ def realign_at_start(config: Config, calibration: Calibration, head: Recording,
 
         new[name] = replace(sc, mounting=sc.mounting @ R_corr, mag_mean=turn(sc.mag_mean),
                             acc_mean=turn(sc.acc_mean))
-        report[name] = {"applied": True, "turn_deg": rotation_angle_deg(R_corr),
-                        "why_not": None}
+        report[name] = {"applied": True, "turn_deg": rotation_angle_deg(R_corr)}
     return replace(calibration, **new), report
 
 
@@ -982,7 +1021,9 @@ def track_recording(recording: Recording, config: Config,
                     initial_pose_deg: np.ndarray | None = None, engine: str = "compiled",
                     chunk_size: int = 16384, smooth: bool = False,
                     progress: Callable[[int, int], None] | None = None,
-                    still_start: int = 0, realign: bool = False) -> TrackResult:
+                    still_start: int = 0, realign: bool = False,
+                    realign_pose_at: Callable[[float], np.ndarray] | None = None
+                    ) -> TrackResult:
     """Track the joint angles of ``recording``.
 
     calibration: from :func:`armtrack.calibration.calibrate` (on another recording, e.g. a
@@ -995,7 +1036,8 @@ def track_recording(recording: Recording, config: Config,
     in the pose ``initial_pose_deg``); the samples before it are tracked backwards in time
     from there (:func:`track_before_still`). See :func:`still_start_index`.
     realign: with a ``calibration`` from another recording, re-align the mounting tilts on
-    the first samples in the start pose (:func:`realign_at_start`; stats ``realign``).
+    the first samples at rest (:func:`realign_at_start`, which takes ``realign_pose_at``;
+    stats ``realign``).
     """
     if len(recording) < 2:
         raise CalibrationError("the recording has fewer than 2 samples on the common time base",
@@ -1023,8 +1065,9 @@ def track_recording(recording: Recording, config: Config,
         if own_calibration:
             raise UsageError("re-aligning at the start needs a calibration from another "
                              "recording: the recording's own still period aligns the tilts")
-        head = recording.slice(0, min(len(recording), int(1.0 / recording.dt) + 2))
-        calibration, realigned = realign_at_start(config, calibration, head, initial_pose_deg)
+        head = recording.slice(0, min(len(recording), int(REALIGN_HEAD_S / recording.dt)))
+        calibration, realigned = realign_at_start(config, calibration, head, initial_pose_deg,
+                                                  realign_pose_at)
     calibration, self_cal = calibration_for_tracking(
         config, calibration, own_calibration, len(recording), recording.dt,
         lambda n: recording.slice(0, n), initial_pose_deg, field_survey=survey)

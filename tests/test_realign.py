@@ -56,6 +56,7 @@ def test_realign_recovers_the_slip(session, trial):
     cfg, cal = session
     _, true = slipped_config(cfg)
     new, rep = realign_at_start(cfg, cal, trial.recording().slice(0, 200), np.zeros(5))
+    assert rep["start_s"] == 0.0 and rep["window_s"] == 0.25
     for name, sc in true.items():
         assert rep[name]["applied"]
         assert rep[name]["turn_deg"] == pytest.approx(np.linalg.norm(SLIP_DEG[name]), abs=0.15)
@@ -82,14 +83,45 @@ def test_realign_undoes_the_slip_in_tracking(session, trial):
     assert res.stats["realign"]["upper_arm"]["applied"]
 
 
-def test_realign_keeps_a_moving_sensor(session, trial):
-    """From 3.5 s on the arm moves: both mountings are kept, and the report says why."""
+def test_realign_keeps_the_mountings_of_a_moving_start(session, trial):
+    """From 3.5 s on the arm moves: with the pose known only at the start, both mountings
+    are kept, and the report says why."""
     cfg, cal = session
     moving = trial.recording().slice(int(3.5 * 128), int(5 * 128))
     new, rep = realign_at_start(cfg, cal, moving, np.rad2deg(trial.q[int(3.5 * 128)]))
+    assert rep["start_s"] is None and "the arm does not rest for 0.25 s" in rep["why_not"]
     for name in ("upper_arm", "forearm"):
-        assert not rep[name]["applied"] and "it moves there" in rep[name]["why_not"]
+        assert not rep[name]["applied"]
         np.testing.assert_array_equal(new.sensor(name).mounting, cal.sensor(name).mounting)
+
+
+def test_realign_on_the_first_rest_with_a_pose_for_every_time(session, trial):
+    """With the pose known at every time (pose_at, as an optical reference gives it), a
+    recording that starts moving is re-aligned on its first rest: cut at 3.5 s, touch-nose's
+    first 0.25 s hold starts 0.6-1.0 s later (the hand at the nose). Gravity there shows
+    only the part of each slip that is not about the vertical in that pose (2.3 deg of the
+    upper arm's 3, 1.8 of the forearm's 2), so tracking gets better but not slip-free:
+    measured shoulder flexion 2.97 -> 0.88 deg, elbow 3.36 -> 1.83 deg; asserted: the worst
+    angle at most 0.65x, flexion and elbow each at least 1 deg better."""
+    cfg, cal = session
+    k0 = int(3.5 * 128)
+    moving = trial.recording().slice(k0, len(trial.time_s))
+    truth = np.rad2deg(trial.q)
+
+    def pose_at(t):  # the truth's mean over [t, t + 0.25 s), as pose_from_optical takes it
+        k = int(round(t * 128))
+        return truth[k:k + 32].mean(axis=0)
+
+    _, rep = realign_at_start(cfg, cal, moving, truth[k0], pose_at=pose_at)
+    assert 4.1 <= rep["start_s"] <= 4.5, rep
+    assert 2.0 < rep["upper_arm"]["turn_deg"] < 3.0 and 1.5 < rep["forearm"]["turn_deg"] < 2.0
+    rmse = {}
+    for realign in (False, True):
+        res = track_recording(moving, cfg, cal, initial_pose_deg=truth[k0], realign=realign,
+                              realign_pose_at=pose_at)
+        rmse[realign] = np.sqrt(((res.angles_deg - truth[k0:]) ** 2).mean(axis=0))
+    assert rmse[True].max() <= 0.65 * rmse[False].max(), rmse
+    assert (rmse[False] - rmse[True])[[0, 3]].min() >= 1.0, rmse
 
 
 def test_realign_needs_a_calibration(trial):
@@ -107,8 +139,8 @@ def test_cli_realign(session, trial, tmp_path):
                                   str(cal_path), "--initial-pose-deg", "0,0,0,0,0", "-o",
                                   str(out), "--realign-at-start", "--no-progress"], env=ENV)
     assert r.exit_code == 0, r.output
-    assert "mountings re-aligned on the first 0.25 s: upper arm turned 3.0" in r.output
-    assert "forearm turned 1.9" in r.output or "forearm turned 2.0" in r.output
+    assert "mountings re-aligned on 0.00-0.25 s (at rest): turned upper arm 3.0" in r.output
+    assert "forearm 1.9" in r.output or "forearm 2.0" in r.output
     side = json.loads(out.with_suffix(".json").read_text())
     assert side["stats"]["realign"]["forearm"]["applied"]
     r = CliRunner().invoke(main, ["track", str(files["recording"]), "-o", str(tmp_path / "b.csv"),

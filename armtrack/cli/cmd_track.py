@@ -116,7 +116,8 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
                                      calibration_source=str(calibration_path)
                                      if calibration_path else None, initial_pose_deg=pose,
                                      engine=engine, smooth=smooth, progress=cb,
-                                     started=t_start, still_start=i0, realign=realign)
+                                     started=t_start, still_start=i0, realign=realign,
+                                     realign_pose_at=_optical_pose_at(cfg, initial_pose_from))
         except CalibrationError as exc:
             if still_spec is not None or cal is not None:
                 raise
@@ -180,14 +181,28 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
                f"({_speed(dur / max(elapsed, 1e-9))} real time); wrote {out}")
 
 
+def _optical_pose_at(cfg, initial_pose_from: Path | None):
+    """pose_at(t) for the re-alignment: the optical CSV's mean pose over [t, t + 0.25 s), or
+    None when the start pose is not an optical CSV."""
+    if initial_pose_from is None or str(initial_pose_from) == "gravity":
+        return None
+    import numpy as np
+
+    from ..io.optical_pose import FIRST_POSE_S, pose_from_optical
+
+    default = np.asarray(cfg.calibration.initial_pose_deg, dtype=float)
+    return lambda t: pose_from_optical(initial_pose_from, t, FIRST_POSE_S, default, [])
+
+
 def realign_line(r: dict) -> str:
     """The line ``track --realign-at-start`` prints: each sensor's tilt turn, or why not."""
-    parts = []
-    for name, what in (("upper_arm", "upper arm"), ("forearm", "forearm")):
-        f = r[name]
-        parts.append(f"{what} turned {f['turn_deg']:.2f} deg" if f["applied"]
-                     else f"{what} kept ({f['why_not']})")
-    return f"mountings re-aligned on the first {r['window_s']:.2f} s: " + "; ".join(parts)
+    if r["start_s"] is None:
+        return f"mountings not re-aligned: {r['why_not']}"
+    turns = ", ".join(f"{what} {r[name]['turn_deg']:.2f} deg" if r[name]["applied"]
+                      else f"{what} kept ({r['why_not']})" for name, what in
+                      (("upper_arm", "upper arm"), ("forearm", "forearm")))
+    return (f"mountings re-aligned on {r['start_s']:.2f}-{r['start_s'] + r['window_s']:.2f} s "
+            f"(at rest): turned {turns}")
 
 
 def accel_bias_line(ab: dict | None) -> str | None:
