@@ -89,7 +89,7 @@ def test_still_finder_finds_the_hold_after_the_guard(sim):
 
 def test_backward_part_as_accurate_as_the_forward_part(sim):
     """Paper noise, no geometry error: the 6 s before the still period, tracked backwards,
-    within 0.4 deg RMSE per angle (measured 0.06-0.25 deg), as the 6 s after it (0.06-0.17
+    within 0.4 deg RMSE per angle (measured 0.14-0.25 deg), as the 6 s after it (0.06-0.17
     deg; the same bound). The part from the still period on is exactly the run of the
     recording cut there."""
     rec = sim.recording()
