@@ -63,13 +63,11 @@ def track_full(recording: str | os.PathLike | Recording,
                smooth: bool = False, still_start_s: float | str | None = None,
                progress: Callable[[int, int], None] | None = None) -> TrackResult:
     """Like :func:`track` but returns the full :class:`TrackResult` (calibration, stats)."""
-    from .tracker import still_blocks, still_start_index
+    from .pipeline import still_start_of
 
     cfg = _as_config(config)
     rec = _as_recording(recording, cfg)
-    i0 = still_start_index(still_start_s, float(rec.time_s[0]), len(rec), rec.dt, cfg,
-                           still_blocks([rec]) if still_start_s == "auto" else None,
-                           rec.source)
+    i0 = still_start_of(rec, cfg, still_start_s)
     return track_recording(rec, cfg, _as_calibration(calibration),
                            initial_pose_deg=initial_pose_deg, engine=engine, smooth=smooth,
                            progress=progress, still_start=i0)

@@ -329,7 +329,7 @@ def _process(job: Job) -> dict[str, Any]:
     from .io.atomic import write_json
     from .io.configfile import load_config_layers
     from .io.opal import file_identity, open_recording
-    from .pipeline import track_to_files, with_still_hint
+    from .pipeline import still_start_of, track_to_files, with_still_hint
 
     cfg = load_config_layers(job.config_files)
     identity = file_identity(job.recording)
@@ -358,11 +358,7 @@ def _process(job: Job) -> dict[str, Any]:
         notes: list[str] = []  # what the run had to fall back on (the row's "warnings")
         i0 = 0
         if job.find_still:
-            from .tracker import still_blocks, still_start_index
-
-            i0 = still_start_index("auto", float(stream.time_s_block(0, 1)[0]), stream.n,
-                                   stream.dt, cfg, still_blocks(stream.blocks(16384)),
-                                   str(stream.source))
+            i0 = still_start_of(stream, cfg, "auto")
         if job.pose_from_optical and job.optical is not None:
             from .io.optical_pose import FIRST_POSE_S, pose_from_optical
 

@@ -209,25 +209,40 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
     return TrackFiles(out, side, n, stream.duration_s, elapsed, calibration, sidecar)
 
 
-def with_still_hint(exc: Exception, stream, cfg: Config, option: str) -> Exception:
+def still_start_of(source, config: Config, spec: float | str | None) -> int:
+    """The sample index a still-period start names in ``source`` (a
+    :class:`~armtrack.io.opal.RecordingStream`, read block by block and only for "auto", or
+    a :class:`~armtrack.recording.Recording`): spec None (the first sample), seconds on the
+    file's clock or "auto" (:func:`armtrack.tracker.still_start_index`)."""
+    from .tracker import still_blocks, still_start_index
+
+    if spec is None:
+        return 0
+    if isinstance(source, RecordingStream):
+        n, t0 = source.n, float(source.time_s_block(0, 1)[0])
+        blocks = source.blocks(DEFAULT_BLOCK) if spec == "auto" else None
+    else:
+        n, t0 = len(source), float(source.time_s[0])
+        blocks = [source] if spec == "auto" else None
+    return still_start_index(spec, t0, n, source.dt, config,
+                             None if blocks is None else still_blocks(blocks), str(source.source))
+
+
+def with_still_hint(exc: Exception, source, cfg: Config, option: str) -> Exception:
     """``exc`` if it is not a moving still period; else the same error with where the
     recording's first still period is (or that it has none), and the ``option`` that uses it.
 
-    stream: the :class:`~armtrack.io.opal.RecordingStream` or
+    source: the :class:`~armtrack.io.opal.RecordingStream` or
     :class:`~armtrack.recording.Recording` the error came from (read again, block by block,
     only here, on the way out)."""
-    from .tracker import still_blocks, still_start_index
-
     if not isinstance(exc, CalibrationError) or "still period (" not in exc.message:
         return exc
-    if hasattr(stream, "blocks"):
-        n, t0, blocks = stream.n, float(stream.time_s_block(0, 1)[0]), stream.blocks(16384)
-    else:
-        n, t0, blocks = len(stream), float(stream.time_s[0]), [stream]
     try:
-        i0 = still_start_index("auto", t0, n, stream.dt, cfg, still_blocks(blocks))
+        i0 = still_start_of(source, cfg, "auto")
     except CalibrationError:
         return CalibrationError(exc.message + "; the recording holds no still period of "
                                 f"{cfg.calibration.duration_s:g} s anywhere", exc.path)
+    t0 = float(source.time_s_block(0, 1)[0]) if isinstance(source, RecordingStream) \
+        else float(source.time_s[0])
     return CalibrationError(exc.message + f"; the first still period starts at "
-                            f"{t0 + i0 * stream.dt:.2f} s ({option} uses it)", exc.path)
+                            f"{t0 + i0 * source.dt:.2f} s ({option} uses it)", exc.path)

@@ -19,7 +19,6 @@ from .common import (
     refuse_overwriting_inputs,
     resolve_pose,
     still_hint,
-    still_start_in,
     still_start_option,
 )
 
@@ -90,6 +89,7 @@ def command(recording: Path, config_path: Path | None, output: Path | None,
     from ..calibration import calibrate
     from ..io.calibfile import write_calibration
     from ..io.opal import read_recording
+    from ..pipeline import still_start_of
 
     if (landmarks_from is None) != (not elbow_centre_from):
         raise UsageError("--landmarks-from STATIC.c3d and --elbow-centre-from MOVE.c3d go "
@@ -105,7 +105,7 @@ def command(recording: Path, config_path: Path | None, output: Path | None,
     cfg = load_config_option(config_path)
     rec = read_recording(recording, cfg.sensors.upper_arm.label, cfg.sensors.forearm.label,
                          thorax_label=cfg.trunk_label)
-    i0 = still_start_in(rec, cfg, still_spec)
+    i0 = still_start_of(rec, cfg, still_spec)
     if i0:  # everything below reads the recording from its still period on
         rec = rec.slice(i0, len(rec))
         click.echo(f"still period from {rec.time_s[0]:.2f} s")

@@ -20,7 +20,6 @@ from .common import (
     refuse_overwriting_inputs,
     resolve_pose,
     still_hint,
-    still_start_in,
     still_start_option,
 )
 
@@ -76,7 +75,7 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
     """
     from ..io.calibfile import read_calibration
     from ..io.opal import open_recording
-    from ..pipeline import track_to_files
+    from ..pipeline import still_start_of, track_to_files
 
     t_start = time.perf_counter()
     still_spec = parse_still_start(still_start)
@@ -104,7 +103,7 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
                                None if str(initial_pose_from) == "gravity" else initial_pose_from])
     with open_recording(recording, cfg.sensors.upper_arm.label, cfg.sensors.forearm.label,
                         thorax_label=cfg.trunk_label) as stream:
-        i0 = still_start_in(stream, cfg, still_spec)
+        i0 = still_start_of(stream, cfg, still_spec)
         t_still = float(stream.time_s_block(i0, i0 + 1)[0])
         pose = resolve_pose(cfg, initial_pose, initial_pose_from, t_still, still=cal is None,
                             first=lambda: stream.block(i0, min(stream.n, i0 + 512)))

@@ -57,22 +57,6 @@ def parse_still_start(text: str | None) -> float | str | None:
     return v
 
 
-def still_start_in(stream, cfg, spec: float | str | None) -> int:
-    """The sample index --still-start-s names in ``stream`` (a RecordingStream or a
-    Recording), reading blocks only for 'auto'."""
-    from ..tracker import still_blocks, still_start_index
-
-    if spec is None:
-        return 0
-    if hasattr(stream, "blocks"):
-        n, t0, dt = stream.n, float(stream.time_s_block(0, 1)[0]), stream.dt
-        blocks = still_blocks(stream.blocks(16384)) if spec == "auto" else None
-    else:
-        n, t0, dt = len(stream), float(stream.time_s[0]), stream.dt
-        blocks = still_blocks([stream]) if spec == "auto" else None
-    return still_start_index(spec, t0, n, dt, cfg, blocks, str(stream.source))
-
-
 def still_hint(exc: Exception, stream, cfg) -> Exception:
     """A still period that does not hold still: the same error, with where the recording's
     first still period is (or that it has none), for --still-start-s."""
