@@ -99,8 +99,8 @@ class Job:
     (the mean over the still period, or over the first 0.25 s with a calibration);
     find_still: each recording's still period is the first one anywhere in it
     (``track --still-start-s auto``), not necessarily at its start; realign: with a
-    calibration, each recording's mounting tilts re-aligned on its first 0.25 s in its start
-    pose (``track --realign-at-start``).
+    calibration, each recording's mounting tilts re-aligned on its first 0.25 s at rest, in
+    the optical pose there (``track --realign-at-start``).
     """
 
     key: str
@@ -329,6 +329,7 @@ def _process(job: Job) -> dict[str, Any]:
     from .io.atomic import write_json
     from .io.configfile import load_config_layers
     from .io.opal import file_identity, open_recording
+    from .io.optical_pose import FIRST_POSE_S, optical_pose_at, pose_from_optical
     from .pipeline import still_start_of, track_to_files, with_still_hint
 
     cfg = load_config_layers(job.config_files)
@@ -360,8 +361,6 @@ def _process(job: Job) -> dict[str, Any]:
         if job.find_still:
             i0 = still_start_of(stream, cfg, "auto")
         if job.pose_from_optical and job.optical is not None:
-            from .io.optical_pose import FIRST_POSE_S, pose_from_optical
-
             pose = pose_from_optical(Path(job.optical), float(stream.time_s_block(i0, i0 + 1)[0]),
                                      cfg.calibration.duration_s if cal is None
                                      else FIRST_POSE_S,
@@ -375,10 +374,9 @@ def _process(job: Job) -> dict[str, Any]:
                                  started=t_start, argv=job.argv, calibration=cal,
                                  calibration_source=job.calibration, initial_pose_deg=pose,
                                  still_start=i0, realign=realign,
-                                 realign_pose_at=None if not realign else (
-                                     lambda t: pose_from_optical(
-                                         Path(job.optical), t, FIRST_POSE_S,
-                                         np.asarray(cfg.calibration.initial_pose_deg), [])))
+                                 realign_pose_at=optical_pose_at(
+                                     Path(job.optical), cfg.calibration.initial_pose_deg)
+                                 if realign else None)
         except CalibrationError as exc:
             if job.find_still or cal is not None:
                 raise

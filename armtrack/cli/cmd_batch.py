@@ -148,9 +148,9 @@ def _sigterm_as_interrupt():
                    "--still-start-s auto'; the samples before it are tracked backwards), not "
                    "necessarily at its start.")
 @click.option("--realign-at-start", "realign", is_flag=True,
-              help="With --calibration: re-align each recording's mounting tilts on its first "
-                   "0.25 s in its start pose ('track --realign-at-start'; with "
-                   "--initial-pose-from-optical, the optical pose).")
+              help="With --calibration and --initial-pose-from-optical: re-align each "
+                   "recording's mounting tilts on its first 0.25 s at rest, in the optical pose "
+                   "there ('track --realign-at-start').")
 @click.option("--no-figures", is_flag=True,
               help="Compare reports without the PNG figures (faster).")
 @click.option("--progress/--no-progress", default=None,

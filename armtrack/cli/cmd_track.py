@@ -56,9 +56,10 @@ from .common import (
                    "it: auto, or off. Default: the config's [calibration] accel_bias (auto).")
 @click.option("--realign-at-start", "realign", is_flag=True,
               help="With --calibration: turn each arm sensor's mounting tilt so that its "
-                   "gravity reading over the first 0.25 s agrees with the start pose "
-                   "(--initial-pose-from OPTICAL.csv), as orientation pipelines align to the "
-                   "optical pose; a sensor that moves there keeps its calibrated mounting.")
+                   "gravity reading agrees with the measured pose, on the first 0.25 s at rest "
+                   "(within the first 5 s with --initial-pose-from OPTICAL.csv, the optical "
+                   "pose there; at the first sample with --initial-pose-deg), as orientation "
+                   "pipelines align to the optical pose; no rest: the mountings are kept.")
 @click.option("--progress/--no-progress", default=None,
               help="Progress bar (default: only when stderr is a terminal).")
 def command(recording: Path, config_path: Path | None, calibration_path: Path | None,
@@ -181,16 +182,12 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
 
 
 def _optical_pose_at(cfg, initial_pose_from: Path | None):
-    """pose_at(t) for the re-alignment: the optical CSV's mean pose over [t, t + 0.25 s), or
-    None when the start pose is not an optical CSV."""
+    """pose_at(t) for the re-alignment, or None when the start pose is not an optical CSV."""
     if initial_pose_from is None or str(initial_pose_from) == "gravity":
         return None
-    import numpy as np
+    from ..io.optical_pose import optical_pose_at
 
-    from ..io.optical_pose import FIRST_POSE_S, pose_from_optical
-
-    default = np.asarray(cfg.calibration.initial_pose_deg, dtype=float)
-    return lambda t: pose_from_optical(initial_pose_from, t, FIRST_POSE_S, default, [])
+    return optical_pose_at(initial_pose_from, cfg.calibration.initial_pose_deg)
 
 
 def realign_line(r: dict) -> str:

@@ -72,6 +72,14 @@ def pose_from_optical(path: Path, t0: float, duration_s: float,
 CARRYING_COLUMN = "elbow_carrying_deg"  # written by 'armtrack optical' (docs/real-data.md)
 
 
+def optical_pose_at(path: Path, default_deg: np.ndarray):
+    """pose_at(t) -> (5,) deg: the optical CSV's mean pose over [t, t + FIRST_POSE_S), its
+    missing angles from ``default_deg`` (the start re-alignment's pose at its window;
+    :func:`armtrack.tracker.realign_at_start`)."""
+    default = np.asarray(default_deg, dtype=float)
+    return lambda t: pose_from_optical(path, t, FIRST_POSE_S, default, [])
+
+
 def carrying_from_optical(path: Path, t0: float, duration_s: float) -> float:
     """deg: the ``[arm] carrying_angle_deg`` a static trial's optical reference shows.
 
