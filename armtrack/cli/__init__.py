@@ -17,8 +17,8 @@ import click
 from .. import __version__
 from ..errors import ArmtrackError, OutputError
 
-_COMMANDS = ("simulate", "calibrate", "track", "compare", "summarize", "batch", "import",
-             "optical")
+_COMMANDS = ("simulate", "info", "calibrate", "track", "compare", "summarize", "batch",
+             "import", "optical")
 
 
 class _Group(click.Group):

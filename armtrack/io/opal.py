@@ -697,6 +697,56 @@ def read_raw_sensors(path: str | os.PathLike) -> list[RawSensor]:
     return out
 
 
+@dataclass(frozen=True)
+class SensorSummary:
+    """What a file says of one sensor, without reading its readings (``armtrack info``).
+
+    sensor_id, label: as in :class:`RawSensor`; n: samples; fs: the nominal ``Sample Rate``,
+    Hz; first_us / last_us: its first and last time stamp, µs since the epoch; has_mag:
+    whether it has magnetometer data; problem: the one-line error that makes it unusable
+    (then n, fs and the stamps may be None).
+    """
+
+    sensor_id: str
+    label: str
+    n: int | None
+    fs: float | None
+    first_us: int | None
+    last_us: int | None
+    has_mag: bool
+    problem: str | None = None
+
+    def matches(self, key: str) -> bool:
+        """Whether ``key`` (a config label or id) names this sensor, as :func:`find_sensor`
+        matches (label: case, space and NUL-insensitive; or the id)."""
+        return (_norm_label(self.label) == _norm_label(str(key))
+                or self.sensor_id.strip().casefold() == str(key).strip().casefold())
+
+
+def sensor_summaries(path: str | os.PathLike) -> tuple[int | None, list[SensorSummary]]:
+    """The file's format version (None when it does not say) and a summary of every sensor.
+
+    Only time stamps and layout are read. A sensor that cannot be used gets its problem in
+    ``problem``; a file that cannot be read at all (not HDF5, no sensors) raises
+    :class:`InputError` naming ``path``.
+    """
+    p = Path(path)
+    out = []
+    with _open_h5(p) as f:
+        version = _format_version(f, p)
+        for e in _parse_entries(f, p):
+            if e.lazy is None:
+                msg = e.error.message if e.error is not None else "unreadable"
+                out.append(SensorSummary(e.sensor_id, e.label, None, None, None, None, False,
+                                         msg))
+                continue
+            lz = e.lazy
+            out.append(SensorSummary(e.sensor_id, e.label, int(lz.n), float(lz.fs),
+                                     int(lz.first_us), int(lz.last_us),
+                                     lz.data.get("mag") is not None))
+    return version, out
+
+
 def find_sensor(sensors: Sequence[RawSensor], key: str, *,
                 path: str | os.PathLike | None = None) -> RawSensor:
     """The sensor whose label (case, space and NUL-insensitive) or id equals ``key``.

@@ -1,0 +1,122 @@
+"""armtrack info REC.h5... [-c CONFIG] [--json]"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+from ..errors import InputError
+from .common import config_option, load_config_option
+
+
+def _yes(v: bool) -> str:
+    return "yes" if v else "no"
+
+
+def _num(v: float | int | None, fmt: str) -> str:
+    return "-" if v is None else format(v, fmt)
+
+
+def _verdict(info) -> str:
+    """Why ``track`` would refuse the file as it is (one line), for a not-ok info."""
+    if info.problem is not None:
+        return info.problem
+    fix = ("--still-start-s auto (the first still period starts at "
+           f"{info.first_still_s:.2f} s) or with " if info.first_still_s is not None else "")
+    return (f"the start is not still: {info.still_problem}; track it with {fix}"
+            "--calibration CALIB.json from the session's still trial")
+
+
+def _text(info, duration_s: float, layers: list[str]) -> list[str]:
+    """The human-readable report of one :class:`~armtrack.info.RecordingInfo`."""
+    d = info.to_dict()
+    if not info.sensors:
+        return [f"{info.path}: cannot be read: {info.problem}"]
+    version = f"Opal format {info.format_version}" if info.format_version else "Opal file"
+    lines = [f"{info.path}: {version}, {len(info.sensors)} sensor"
+             + "s" * (len(info.sensors) != 1) + "; config: "
+             + (" + ".join(layers) if layers else "the defaults")]
+    rows = [("id", "label", "role", "samples", "rate Hz", "from-to s", "mag")]
+    for s in d["sensors"]:
+        span = (f"{s['first_s']:.2f}-{s['last_s']:.2f}" if s["first_s"] is not None else "-")
+        rows.append((s["id"], s["label"] or "(no label)",
+                     (s["role"] or "-").replace("_", " "), _num(s["samples"], "d"),
+                     _num(s["sample_rate_hz"], "g"), span,
+                     _yes(s["magnetometer"]) if s["problem"] is None else s["problem"]))
+    widths = [max(len(r[i]) for r in rows) for i in range(6)]
+    lines += ["  " + "  ".join(c.ljust(w) for c, w in zip(r, widths, strict=False)) + "  " + r[6]
+              for r in rows]
+    for role in ("upper_arm", "forearm"):
+        if info.roles.get(role) is None:
+            lines.append(f"  no sensor for the {role.replace('_', ' ')}: set [sensors.{role}] "
+                         "label in the config to one of the labels or ids above")
+    if info.n is not None:
+        gaps = info.gaps
+        missing = sum(g[3] for g in gaps)
+        lines.append(f"  arm sensors: {info.duration_s:.2f} s from {info.start_s:.2f} s, "
+                     f"{info.n} samples at {info.fs:g} Hz; "
+                     + (f"{len(gaps)} gap{'s' * (len(gaps) != 1)}, {missing} samples "
+                        f"missing ({sum(not g[4] for g in gaps)} left to the filter's "
+                        "prediction)" if gaps else "no gaps"))
+        lines.append("  magnetometers: " + ", ".join(
+            f"{r.replace('_', ' ')} {_yes(v)}" for r, v in info.magnetometer.items()))
+        lines.append("  trunk sensor: " + ("yes" if info.roles.get("thorax") is not None
+                                           else "no"))
+    if info.still is True:
+        lines.append(f"  still period (first {duration_s:g} s): still")
+    elif info.still is False:
+        where = ("no still period of that length anywhere" if info.first_still_s is None
+                 else f"the first still period starts at {info.first_still_s:.2f} s "
+                 "(track --still-start-s auto uses it)")
+        lines.append(f"  still period (first {duration_s:g} s): not still: "
+                     f"{info.still_problem}; {where}")
+    lines.append("  ready to track" if info.ok else
+                 "  not ready to track: " + (info.problem or "the start is not still (see "
+                                             "above)"))
+    return lines
+
+
+@click.command()
+@click.argument("recordings", nargs=-1, required=True,
+                type=click.Path(dir_okay=False, path_type=Path))
+@config_option
+@click.option("--json", "as_json", is_flag=True,
+              help="Print a JSON list, one object per recording, instead of the text report.")
+def command(recordings: tuple[Path, ...], config_path: Path | None, as_json: bool) -> None:
+    """What each recording holds, and whether 'armtrack track' can run on it.
+
+    Lists every sensor (id, label, the role the config's labels give it, samples, rate,
+    time span on the file's clock, magnetometer), the arm sensors' overlap and gaps, and
+    whether the still period at the start passes calibrate's tests (if not, where the first
+    still period is). The config is read as batch reads it: -c, with a NAME.toml beside
+    REC.h5 merged over it. Nothing is written. Exit 2 if any recording is not ready to track
+    as it is (unreadable, an arm sensor missing, or a start that is not still), else 0.
+    """
+    from ..info import describe_recording
+    from ..io.configfile import load_config_layers
+
+    load_config_option(config_path)  # a bad -c is an error before any file is read
+    infos, used = [], []
+    for p in recordings:
+        # as batch reads it: -c, then a NAME.toml beside the recording merged over it
+        own = p.with_name(p.name[:-3] + ".toml") if p.name.endswith(".h5") else None
+        layers = [x for x in (config_path, own if own and own.is_file() else None) if x]
+        cfg = load_config_layers(layers)
+        infos.append(describe_recording(p, cfg))
+        used.append((cfg, [str(x) for x in layers]))
+    if as_json:
+        click.echo(json.dumps([dict(i.to_dict(), config_files=u[1])
+                               for i, u in zip(infos, used, strict=True)], indent=2))
+    else:
+        for k, (info, (cfg, layers)) in enumerate(zip(infos, used, strict=True)):
+            if k:
+                click.echo("")
+            click.echo("\n".join(_text(info, cfg.calibration.duration_s, layers)))
+    bad = [i for i in infos if not i.ok]
+    if len(bad) == 1:
+        raise InputError(_verdict(bad[0]), bad[0].path)
+    if bad:
+        raise InputError(f"{len(bad)} of {len(infos)} recordings are not ready to track as "
+                         f"they are: {', '.join(Path(i.path).name for i in bad)} (see above)")

@@ -1,0 +1,157 @@
+"""`armtrack info`: what a recording holds and whether it can be tracked as it is."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+from _helpers import ENV, one_error_line
+from _recordings import make_recording, make_sensors
+from click.testing import CliRunner
+from test_still_start import mid_still_sim
+
+from armtrack.calibration import find_still_start
+from armtrack.cli import main
+from armtrack.config import default_config
+from armtrack.info import describe_recording
+from armtrack.io.opal import RawSensor, read_recording, write_opal
+from armtrack.simulate import write_simulation
+from armtrack.tracker import still_blocks
+
+
+def _info(*args: str):
+    return CliRunner(env=ENV).invoke(main, ["info", *args])
+
+
+def _json(*args: str) -> list[dict]:
+    res = CliRunner(env=ENV).invoke(main, ["info", "--json", *args])
+    return res, json.loads(res.stdout)
+
+
+def test_a_recording_ready_to_track(tmp_path):
+    """Every figure is the file's own: 20 s at 128 Hz written as 2560 samples from the
+    epoch stamp T0_US, so the span is 0 to 2559/128 s on the file's clock, duration
+    2560 samples x (1/128 s); no magnetometer, no trunk sensor in this file."""
+    rec = make_recording(tmp_path / "rec.h5", seconds=20.0)
+    res = _info(str(rec))
+    assert res.exit_code == 0, res.output
+    out = res.stdout
+    assert "Opal format 5, 2 sensors; config: the defaults" in out
+    assert f"0.00-{2559 / 128:.2f}" in out
+    assert "arm sensors: 20.00 s from 0.00 s, 2560 samples at 128 Hz; no gaps" in out
+    assert "magnetometers: upper arm no, forearm no" in out
+    assert "still period (first 3 s): still" in out
+    assert out.rstrip().endswith("ready to track")
+    res, (d,) = _json(str(rec))
+    assert res.exit_code == 0
+    assert d["ok"] is True and d["problem"] is None and d["still_period"]["still"] is True
+    assert [s["role"] for s in d["sensors"]] == ["upper_arm", "forearm"]
+    assert [s["samples"] for s in d["sensors"]] == [2560, 2560]
+    assert d["arm_sensors"]["samples"] == 2560
+    # 2560 x the sample period measured from stamps rounded to whole µs: 1e-6 s
+    assert abs(d["arm_sensors"]["duration_s"] - 20.0) < 1e-6
+
+
+def test_a_moving_start_names_the_first_still_period(tmp_path):
+    """The simulation moves for 6 s and holds still from 6 s to 10 s: info must say the
+    start is not still, give the index find_still_start finds (the same function track
+    --still-start-s auto uses, so the two agree to the sample), and exit 2 with one line."""
+    files = write_simulation(mid_still_sim(), tmp_path / "mid", magnetometer=False)
+    h5 = tmp_path / "mid.h5"
+    assert h5 in files.values()
+    cfg = default_config("right")
+    rec = read_recording(h5, cfg.sensors.upper_arm.label, cfg.sensors.forearm.label)
+    n_need = int(round(cfg.calibration.duration_s / rec.dt))
+    i0 = find_still_start(still_blocks([rec]), n_need, cfg, guard=int(round(0.25 / rec.dt)))
+    expected = float(rec.time_s[i0])
+    assert 6.0 <= expected <= 6.5  # the hold, after the 0.25 s guard
+    res = _info(str(h5))
+    line = one_error_line(res)
+    assert str(h5) in line and "the start is not still" in line
+    assert f"--still-start-s auto (the first still period starts at {expected:.2f} s)" in line
+    assert "not still: the upper_arm sensor moved" in res.stdout \
+        or "not still: the forearm sensor moved" in res.stdout
+    info = describe_recording(h5, cfg)
+    assert info.still is False and info.problem is None
+    assert abs(info.first_still_s - expected) < 1e-9
+
+
+def test_gaps_trunk_and_magnetometers_are_reported(tmp_path):
+    """A forearm sensor that misses 40 samples (more than the 5 bridged) and a trunk
+    sensor: the gap is counted as 40 samples left to the prediction, and the trunk and
+    magnetometer lines say what the file has."""
+    sensors, _, _ = make_sensors(seconds=12.0)
+    ua, fa = sensors
+    keep = np.ones(len(fa.time_us), bool)
+    keep[800:840] = False
+    rng = np.random.default_rng(3)
+    mag = rng.normal(size=(len(ua.time_us), 3)) * 0.1 + [20.0, -40.0, 5.0]
+    ua = RawSensor(ua.sensor_id, ua.label, ua.fs, ua.time_us, ua.acc, ua.gyro, mag)
+    fa = RawSensor(fa.sensor_id, fa.label, fa.fs, fa.time_us[keep], fa.acc[keep],
+                   fa.gyro[keep], mag[keep])
+    thorax = RawSensor("XI-000103", "Sternum", ua.fs, ua.time_us, ua.acc * 0 + [0, 9.81, 0],
+                       ua.gyro * 0, mag)
+    h5 = tmp_path / "gap.h5"
+    write_opal(h5, [ua, fa, thorax])
+    res = _info(str(h5))
+    assert res.exit_code == 0, res.output
+    assert "1 gap, 40 samples missing (1 left to the filter's prediction)" in res.stdout
+    assert "magnetometers: upper arm yes, forearm yes" in res.stdout
+    assert "trunk sensor: yes" in res.stdout
+    _, (d,) = _json(str(h5))
+    assert d["arm_sensors"]["gaps"][0]["sensor"] == "forearm"
+    assert d["arm_sensors"]["gaps"][0]["samples"] == 40
+    assert d["arm_sensors"]["gaps"][0]["bridged"] is False
+    assert [s["role"] for s in d["sensors"]] == ["upper_arm", "forearm", "thorax"]
+
+
+def test_bad_files_are_described_not_raised(tmp_path):
+    """Unreadable, truncated and mislabelled files each get their problem; the command
+    goes on to the next file and exits 2 naming those that are not ready."""
+    good = make_recording(tmp_path / "good.h5", seconds=8.0)
+    text = tmp_path / "text.h5"
+    text.write_text("not hdf5")
+    trunc = tmp_path / "trunc.h5"
+    trunc.write_bytes(good.read_bytes()[:5000])
+    sensors, _, _ = make_sensors(seconds=8.0)
+    other = [RawSensor(s.sensor_id, "Left " + s.label.split(" ", 1)[1], s.fs, s.time_us,
+                       s.acc, s.gyro) for s in sensors]
+    left = tmp_path / "left.h5"
+    write_opal(left, other)
+    res = _info(str(good), str(text), str(trunc), str(left))
+    line = one_error_line(res)
+    assert line == ("armtrack: error: 3 of 4 recordings are not ready to track as they are: "
+                    "text.h5, trunc.h5, left.h5 (see above)")
+    out = res.stdout
+    assert f"{text}: cannot be read: not an HDF5 file" in out
+    assert f"{trunc}: cannot be read: the HDF5 file is truncated or corrupt" in out
+    assert "no sensor for the upper arm: set [sensors.upper_arm] label" in out
+    # good.h5 is ready, left.h5 is not; the two unreadable files say "cannot be read"
+    assert out.count("ready to track") == 2 and out.count("not ready to track") == 1
+    # a NAME.toml beside the recording is merged over -c, as batch reads it
+    (tmp_path / "left.toml").write_text('[arm]\nside = "left"\n')
+    res = _info(str(left))
+    assert res.exit_code == 0, res.output
+    assert f"config: {tmp_path / 'left.toml'}" in res.stdout
+    assert list(tmp_path.iterdir()) and not list(tmp_path.glob("*.tmp*"))  # nothing written
+
+
+def test_a_bad_config_is_one_line_before_any_file(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[filter]\nprocess_noise = 2\n")
+    line = one_error_line(_info("-c", str(bad), str(tmp_path / "missing.h5")))
+    assert "filter.process_noise" in line and str(bad) in line
+
+
+def test_time_origin_is_the_earliest_stamp(tmp_path):
+    """A forearm sensor that starts 0.5 s after the upper arm: its span starts at 0.50 s
+    on the file's clock, and the arm sensors' overlap starts there too (stamps are
+    whole microseconds: 0.5 s = 64 samples at 128 Hz exactly)."""
+    ua, fa = make_sensors(seconds=10.0)[0]
+    fa = RawSensor(fa.sensor_id, fa.label, fa.fs, fa.time_us[64:], fa.acc[64:], fa.gyro[64:])
+    h5 = tmp_path / "late.h5"
+    write_opal(h5, [ua, fa])
+    _, (d,) = _json(str(h5))
+    assert d["sensors"][0]["first_s"] == 0.0
+    assert abs(d["sensors"][1]["first_s"] - 0.5) < 1e-6
+    assert abs(d["arm_sensors"]["start_s"] - 0.5) < 1e-6
