@@ -37,6 +37,7 @@ import json
 import math
 import os
 import re
+import shutil
 import socket
 import sys
 import threading
@@ -138,8 +139,64 @@ class Job:
         """The files a complete result consists of (the manifest aside)."""
         out = [self.angles_csv, self.sidecar]
         if self.optical is not None:
-            out.append(self.report_dir / "report.json")
+            out += [self.report_dir / "report.md", self.report_dir / "report.json"]
+            if self.figures:
+                out.append(self.report_dir / "overview.png")
         return out
+
+
+class _Staging:
+    """A job's new outputs, written under temporary names beside the final ones and moved
+    into place together only when the whole job succeeded (:meth:`commit`); on failure
+    (:meth:`discard`) they are removed and the previous outputs stay as they were.
+
+    The names have :mod:`armtrack.io.atomic`'s temporary form
+    (``.<NAME>.<8 chars>.tmp.csv`` / ``.json`` / ``.report``), so what a killed worker left
+    is removed by :func:`clean_stale_temporaries` at the next run.
+    """
+
+    def __init__(self, job: Job):
+        import secrets
+        import string
+
+        self.job = job
+        final = Path(job.out_stem)
+        tag = "".join(secrets.choice(string.ascii_lowercase + string.digits) for _ in range(8))
+        base = final.parent / f".{final.name}.{tag}.tmp"
+        self.angles_csv = Path(str(base) + ".csv")
+        self.sidecar = Path(str(base) + ".json")  # pipeline.sidecar_path_for(angles_csv)
+        self.report_dir = Path(str(base) + ".report")
+
+    def commit(self) -> None:
+        """Move the new outputs into place: the report first, the angles last (the manifest,
+        written after this, marks the result complete). A report left from an earlier run
+        with an optical CSV that is gone now is removed."""
+        job = self.job
+        if self.report_dir.is_dir():
+            _replace_dir(self.report_dir, job.report_dir)
+        elif (job.report_dir / "report.json").is_file():
+            shutil.rmtree(job.report_dir, ignore_errors=True)
+        os.replace(self.sidecar, job.sidecar)
+        os.replace(self.angles_csv, job.angles_csv)
+
+    def discard(self) -> None:
+        for f in (self.angles_csv, self.sidecar):
+            with contextlib.suppress(FileNotFoundError):
+                f.unlink()
+        shutil.rmtree(self.report_dir, ignore_errors=True)
+
+
+def _replace_dir(new: Path, final: Path) -> None:
+    """Put folder ``new`` at ``final``, replacing a folder there (renamed aside first, so a
+    crash leaves the old or the new one, plus at most a hidden temporary to clean)."""
+    if final.is_dir():
+        aside = final.with_name(f".{final.name}.{os.getpid() % 10**8:08d}.tmp")
+        shutil.rmtree(aside, ignore_errors=True)
+        os.replace(final, aside)
+        os.replace(new, final)
+        shutil.rmtree(aside, ignore_errors=True)
+    else:
+        os.replace(new, final)
 
 
 def discover(input_dir: str | os.PathLike, exclude: str | os.PathLike | None = None
@@ -326,11 +383,8 @@ def run_job(job: Job) -> dict[str, Any]:
 
 
 def _process(job: Job) -> dict[str, Any]:
-    from .io.atomic import write_json
     from .io.configfile import load_config_layers
-    from .io.opal import file_identity, open_recording
-    from .io.optical_pose import FIRST_POSE_S, optical_pose_at, pose_from_optical
-    from .pipeline import still_start_of, track_to_files, with_still_hint
+    from .io.opal import file_identity
 
     cfg = load_config_layers(job.config_files)
     identity = file_identity(job.recording)
@@ -353,6 +407,25 @@ def _process(job: Job) -> dict[str, Any]:
         from .io.calibfile import read_calibration
 
         cal = read_calibration(job.calibration)
+    stage = _Staging(job)
+    try:
+        row = _track_and_compare(job, cfg, cal, identity, fingerprint, stage, t_start)
+    except BaseException:
+        stage.discard()
+        raise
+    return row
+
+
+def _track_and_compare(job: Job, cfg, cal, identity: dict[str, Any],
+                       fingerprint: dict[str, Any], stage: _Staging, t_start: float
+                       ) -> dict[str, Any]:
+    """The work of :func:`_process` once the job is known not to be up to date: track into
+    ``stage``, compare, move the outputs into place, write the manifest."""
+    from .io.atomic import write_json
+    from .io.opal import open_recording
+    from .io.optical_pose import FIRST_POSE_S, optical_pose_at, pose_from_optical
+    from .pipeline import still_start_of, track_to_files, with_still_hint
+
     with open_recording(job.recording, cfg.sensors.upper_arm.label, cfg.sensors.forearm.label,
                         identity=identity, thorax_label=cfg.trunk_label) as stream:
         pose = None
@@ -370,7 +443,7 @@ def _process(job: Job) -> dict[str, Any]:
             notes.append("no optical start pose (no optical CSV), so the mountings were not "
                          "re-aligned at the start")
         try:
-            res = track_to_files(stream, cfg, job.angles_csv, command="batch",
+            res = track_to_files(stream, cfg, stage.angles_csv, command="batch",
                                  started=t_start, argv=job.argv, calibration=cal,
                                  calibration_source=job.calibration, initial_pose_deg=pose,
                                  still_start=i0, realign=realign,
@@ -385,8 +458,9 @@ def _process(job: Job) -> dict[str, Any]:
     acc_bias = accel_bias_status(res.sidecar["stats"])
     rmse = report = None
     if job.optical is not None:
-        rmse = _compare(job, cfg)
+        rmse = _compare(job, cfg, stage)
         report = str(job.report_dir / "report.json")
+    stage.commit()
     manifest = {"format": MANIFEST_FORMAT, "format_version": 1, **fingerprint,
                 "recording": job.key, "input": identity, "config_sources": list(job.config_files),
                 "optical": job.optical, "optical_valid": job.optical_valid,
@@ -424,14 +498,16 @@ def accel_bias_status(stats: dict[str, Any]) -> str:
     return ", ".join(used) if used else "none"
 
 
-def _compare(job: Job, cfg) -> dict[str, float | None]:
-    """The compare report of the angles with the optical CSV; {angle: RMSE deg or None}."""
+def _compare(job: Job, cfg, stage: _Staging) -> dict[str, float | None]:
+    """The compare report of the staged angles with the optical CSV, written to the staged
+    report folder (sources named as they will be: the final angles CSV); {angle: RMSE deg
+    or None}."""
     from .compare import compare
     from .io.csvfiles import read_angles_csv, read_flag_csv, read_optical_csv
     from .reporting.report import write_report
 
     assert job.optical is not None
-    inertial = read_angles_csv(job.angles_csv)
+    inertial = read_angles_csv(stage.angles_csv)
     optical = read_optical_csv(job.optical)
     valid = None
     if job.optical_valid is not None:
@@ -439,7 +515,7 @@ def _compare(job: Job, cfg) -> dict[str, float | None]:
                               optical["time_s"].to_numpy())
     result = compare(inertial, optical, skip_s=cfg.calibration.duration_s, optical_valid=valid,
                      sources={"angles": str(job.angles_csv), "optical": job.optical})
-    write_report(result, job.report_dir, figures=job.figures)
+    write_report(result, stage.report_dir, figures=job.figures)
     return {c: (None if not math.isfinite(m.rmse) else float(m.rmse))
             for c, m in result.angles.items()}
 
@@ -746,7 +822,11 @@ def clean_stale_temporaries(folder: str | os.PathLike) -> list[Path]:
     are in use).
     """
     removed = []
-    for here, _dirs, files in os.walk(folder):
+    for here, dirs, files in os.walk(folder):
+        for d in [d for d in dirs if _TMP_NAME.match(d)]:  # a staged report folder
+            shutil.rmtree(Path(here) / d, ignore_errors=True)
+            removed.append(Path(here) / d)
+            dirs.remove(d)
         for f in files:
             if _TMP_NAME.match(f):
                 p = Path(here) / f

@@ -45,7 +45,9 @@ class SensorCalibration:
 
     gyro_bias: (3,) rad/s in the sensor frame; mounting: (3, 3) refined R_segment_sensor;
     tilt_correction_deg: angle of the refinement; gyro_std: (3,) rad/s, acc_std: (3,) m/s^2
-    spread over the still period; acc_norm: m/s^2, |mean acc|; mag_mean: (3,) file units
+    spread over the still period; acc_norm: m/s^2, |mean acc|; mag_mean: (3,) in the file's
+    units (µT for an Opal file; stored as ``mag_mean_ut`` whatever they are: the filter
+    uses only its direction and compares magnitudes with the same file's)
     and acc_mean: (3,) m/s^2, the still period's mean field and specific force, sensor
     frame (the field survey's reference dip, :class:`armtrack.tracker.FieldSurvey`; None
     where the file had no magnetometer, or in calibration files written before

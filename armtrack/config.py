@@ -17,7 +17,7 @@ Keys beyond the contract (all optional, documented in the README):
 ``use_magnetometer``,
 ``mag_noise_var``, ``mag_gate_sigma``, ``mag_norm_tolerance``,
 ``mag_disturbed_max_fraction``, ``mag_dip_tolerance_deg``, ``carrying_process_noise_var``,
-``carrying_sd_deg``, ``carrying_limit_deg``;
+``carrying_sd_deg``, ``carrying_limit_deg``, ``trunk_sensor``;
 ``[sensors.thorax]``: ``label``, ``mounting``, ``upright``;
 ``[calibration]``: ``gyro_still_std``, ``accel_still_std``, ``gravity_tolerance``,
 ``self_calibration``, ``self_calibration_s``, ``accel_bias``.
@@ -134,7 +134,9 @@ class ArmConfig:
     upper_arm_length: float  # m, shoulder centre -> elbow centre
     forearm_length: float  # m, elbow centre -> wrist centre
     elbow_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)  # unit, in H: flexion is +
-    pronation_axis: tuple[float, float, float] = (0.0, 1.0, 0.0)  # unit, in F: pronation is +
+    # unit, in F: pronation is +; this default is the right arm's (the left's is (0, -1, 0),
+    # which config_from_dict sets from the side)
+    pronation_axis: tuple[float, float, float] = (0.0, 1.0, 0.0)
     # deg, fixed valgus of the forearm between the elbow and the pronation joint: the forearm
     # frame is turned by Rx(-sign * carrying) about H's x (an optical reference's
     # elbow_carrying_deg column reads -carrying_angle_deg)

@@ -84,7 +84,10 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
     realign: with a ``calibration``, re-align the mounting tilts on the first samples at
     rest (:func:`armtrack.tracker.realign_at_start`, which takes ``realign_pose_at``).
     Raises :class:`CalibrationError` for an unusable still period before anything is written;
-    on any error no output file is left (an older complete file stays as it was).
+    on any error no output file is left. An older complete CSV of the same name stays as it
+    was, unless the error comes after the new one took its place (the sidecar cannot be
+    written): then the new CSV is removed too, since angles without their sidecar are not
+    an output.
     """
     from .io.atomic import write_json
     from .io.stream import AnglesCsvWriter

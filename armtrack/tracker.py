@@ -521,7 +521,8 @@ class StreamingTracker:
         imu: (n, 12) raw readings (model column order: gyro rad/s and acc m/s^2 of the upper
         arm, then of the forearm; NaN = missing); mag: (n, 6) upper-arm then forearm
         magnetometer (any unit), or None; trunk_imu: (n, 6) the trunk sensor's gyro rad/s and
-        acc m/s^2 (its own frame), used when the tracker was given a ``trunk``. Returns
+        acc m/s^2 (its own frame), used when the calibration has the trunk sensor,
+        ``[filter] trunk_sensor`` is on and the engine is compiled. Returns
         angles_deg (m, 5) and sd_deg (m, 5) of the next m samples: m = n without smoothing;
         with it, whatever the smoother has finished.
         """
@@ -699,7 +700,8 @@ class StreamingTracker:
         direction but the heading (unobservable without magnetometers: widened, it would
         wander for good, see initial_state); the rates and accelerations start from zero
         with their initial one-sigma. Where Z is None or holds no finite specific force of
-        both sensors the angles are kept (only widened).
+        both sensors the angles are kept (only widened). A carrying joint ([arm]
+        carrying_joint) keeps its estimate; the five angles' joints are reset.
         """
         from .calibration import gravity_pose
 
@@ -711,8 +713,10 @@ class StreamingTracker:
         if acc is not None and np.isfinite(acc).all():
             here = self._angles(self.x[None], np.zeros((1, self.x.size)))[0][0]
             pose, _ = gravity_pose(self.config, acc, here)
-            q = joint_coordinates_for(self.model, np.deg2rad(pose))
-            self.x[0:5] = q[0:5]
+            q = joint_coordinates_for(self.model, np.deg2rad(pose))  # (J,)
+            # the five angles' joints; a carrying joint keeps its own estimate
+            idx = list(self.config.arm.angle_joints)
+            self.x[idx] = q[idx]
         nvec = heading_direction(self.config, self.x[0:J], self.model)
         A = np.eye(J) - np.outer(nvec, nvec)
         P = self.P.copy()
@@ -1028,7 +1032,8 @@ def track_recording(recording: Recording, config: Config,
 
     calibration: from :func:`armtrack.calibration.calibrate` (on another recording, e.g. a
     static trial); None calibrates on this recording's own still period.
-    initial_pose_deg: (5,) deg, the pose at the first sample (default: the calibration's).
+    initial_pose_deg: (5,) deg, the pose in the still period: at the first sample, or at
+    ``still_start`` (default: the calibration's).
     engine: "compiled" or "pinocchio" (see :func:`armtrack.ukf.run_filter`).
     smooth: Rauch-Tung-Striebel smoothing after the filter (offline, more accurate).
     progress: called as progress(samples_done, samples_total) after each chunk.

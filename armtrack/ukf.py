@@ -163,8 +163,9 @@ def make_params(dt: float, alpha: float, accel_var: float, gyro_var: float, acc_
     """All derived constants of a filter run from the physical parameters (units as above).
 
     n_bias: 0 or 6 gyro-bias states; n_mount: 0 or 6 mounting-error states (a small
-    rotation vector per sensor, rad, sensor frame: R_true = R_model Exp(m)); mag_var: uT^2
-    and mag_gate: sigma, of the magnetometer rows 12:18 (used when Z has 18 columns);
+    rotation vector per sensor, rad, sensor frame: R_true = R_model Exp(m)); mag_var: unitless
+    (the rows are the field over the still period's magnitude) and mag_gate: sigma, of the
+    magnetometer rows 12:18 (used when Z has 18 columns);
     n_joints: 5, or 6 with the carrying joint (its u variance carrying_accel_var per sample).
     """
     if n_bias not in (0, 6) or n_mount not in (0, 6):
@@ -272,9 +273,10 @@ NLL_HUBER = 3.0  # sigma: innovations beyond it count linearly in the NLL (model
 
 @njit(cache=True)
 def unscented_update(x, P, X, Zs, z, R, Wm, Wc, gate):
-    """Measurement update from sigma points X (2n+1, n) and their predictions Zs (2n+1, 12).
+    """Measurement update from sigma points X (2n+1, n) and their predictions Zs (2n+1, m),
+    m = 12 (IMU) or 18 (with the magnetometer rows).
 
-    Rows of z that are NaN are left out; gate: (12,) per-row robust threshold in sigma
+    Rows of z that are NaN are left out; gate: (m,) per-row robust threshold in sigma
     (0 = off). Returns (x, P, n_used, n_gated, nll, nis) with nll the innovation's
     negative log-likelihood 0.5 (nu^T S^-1 nu + log det S), robust (Huber beyond NLL_HUBER
     sigma), 0 without measurements, and nis the normalised innovation squared nu^T S^-1 nu
@@ -595,8 +597,8 @@ def _rom_update(x, P, lo, hi, var):
 
 @njit(cache=True)
 def _zero_rate_update(x, P, var, nj):
-    """Linear pseudo-measurement dq = 0, ddq = 0 (the arm is at rest), variance ``var``;
-    nj joints (rates x[nj:2nj], accelerations x[2nj:3nj])."""
+    """Linear pseudo-measurement dq = 0, ddq = 0 (the arm is at rest): variance ``var`` on
+    the rates x[nj:2nj], 100 ``var`` on the accelerations x[2nj:3nj]; nj joints."""
     n = x.shape[0]
     m = 2 * nj
     H = np.zeros((m, n))
@@ -635,7 +637,9 @@ class FilterResult:
     n_skipped: int
     last_used: int = 1
     P: np.ndarray | None = None  # (N, n, n) filtered covariances, with store_covariance
-    hold: np.ndarray | None = None  # (N,) bool: prediction into sample k used F_hold
+    # (N,) bool: prediction into sample k used F_hold (the tracker turns it into the int8
+    # codes of rts_backward: 0 F, 1 F_hold, 2 a restart after a gap)
+    hold: np.ndarray | None = None
     nll: float = 0.0  # summed robust innovation negative log-likelihood (model fit; lower = better)
     nis: float = 0.0  # summed normalised innovation squared (consistency: ~n_rows)
     n_rows: int = 0  # measurement rows used

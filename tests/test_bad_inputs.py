@@ -326,3 +326,47 @@ def test_random_corruptions_raise_only_project_errors(tmp_path, valid_bytes, ops
     else:  # readable despite the damage: the blocks still make up the whole recording
         got = np.concatenate([b.upper_arm.gyro for b in blocks])
         assert np.array_equal(got, whole.upper_arm.gyro, equal_nan=True)
+
+
+# a calibration JSON edited by hand or damaged: each edit must be refused with one line
+# naming the key, before anything is tracked (before, the first crashed with a traceback
+# and the others were tracked into silently wrong angles: a NaN bias gave 44 deg peaks)
+CALIBRATION_EDITS = {
+    "three pose angles": (lambda d: d.update(initial_pose_deg=[0, 0, 0]),
+                          r"'initial_pose_deg' is \[0, 0, 0\]; expected five finite angles"),
+    "NaN gyro bias": (lambda d: d["sensors"]["upper_arm"].update(
+        gyro_bias_rad_s=[float("nan"), 0.0, 0.0]),
+        r"'sensors\.upper_arm\.gyro_bias_rad_s' is \[nan, 0\.0, 0\.0\]; expected three"),
+    "not a rotation": (lambda d: d["sensors"]["forearm"]["mounting"][0].__setitem__(0, 5.0),
+                       r"'sensors\.forearm\.mounting' is not a rotation matrix"),
+    "a mirror": (lambda d: d["sensors"]["forearm"].update(
+        mounting=[[-1, 0, 0], [0, 1, 0], [0, 0, 1]]),
+        r"'sensors\.forearm\.mounting' is not a rotation matrix"),
+    "future format": (lambda d: d.update(format_version=99),
+                      r"'format_version' is 99; this armtrack reads calibration format 1\.\.1"),
+    "negative duration": (lambda d: d["still_period"].update(duration_s=-1),
+                          r"'still_period\.duration_s' is -1; expected a finite number"),
+    "a string for the mean field": (lambda d: d["sensors"]["upper_arm"].update(
+        mag_mean_ut="north"), r"'sensors\.upper_arm\.mag_mean_ut' is 'north'"),
+}
+
+
+@pytest.mark.parametrize("edit_name", list(CALIBRATION_EDITS))
+def test_a_damaged_calibration_is_refused(tmp_path, edit_name):
+    rec = good(tmp_path)
+    cal = tmp_path / "cal.json"
+    r = CliRunner().invoke(main, ["calibrate", str(rec), "-o", str(cal)], env=ENV)
+    assert r.exit_code == 0, r.output
+    d = json.loads(cal.read_text())
+    fn, pattern = CALIBRATION_EDITS[edit_name]
+    fn(d)
+    cal.write_text(json.dumps(d))
+    out = tmp_path / "out" / "rec.angles.csv"
+    result = CliRunner().invoke(main, ["track", str(rec), "--calibration", str(cal), "-o",
+                                       str(out)], env=ENV)
+    assert result.exit_code == 2, (result.output, result.stderr)
+    lines = result.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"armtrack: error: {cal}: "), lines
+    assert re.search(pattern, lines[0]), lines[0]
+    assert lines[0].endswith("recreate it with 'armtrack calibrate'")
+    assert not out.parent.exists()

@@ -424,3 +424,47 @@ def test_bad_session_calibration_is_bad_usage(tmp_path):
     r = run(tmp_path, "-o", tmp_path / "out", "--calibration", bad)
     assert r.exit_code == 2
     assert "calibration" in r.stderr and str(bad) in r.stderr
+
+
+def test_a_failed_recording_leaves_its_previous_outputs_as_they_were(tmp_path):
+    """docs/batch.md: a failed recording's previous outputs stay as they were until a run
+    succeeds. The failure here comes after tracking (the optical CSV has no angle column):
+    before, the new angles CSV and sidecar had already replaced the old ones while the old
+    report stayed, so the set no longer matched. Nothing staged may be left either."""
+    src = tmp_path / "study"
+    src.mkdir()
+    make_recording(src / "a.h5", 10.0, seed=1, optical=True)
+    out = tmp_path / "out"
+    assert run(src, "-o", out, "--no-figures").exit_code == 0
+    before = {p.relative_to(out).as_posix(): p.read_bytes()
+              for p in out.rglob("*") if p.is_file() and p.name.startswith("a.")
+              and "manifest" not in p.name or p.parent.name == "a.report"}
+    assert {"a.angles.csv", "a.angles.json", "a.report/report.json"} <= set(before)
+    (src / "a.optical.csv").write_text("time_s,foo\n0.0,1.0\n1.0,2.0\n")
+    r = run(src, "-o", out, "--no-figures")
+    assert r.exit_code == 1 and statuses(out) == {"a.h5": "failed"}
+    after = {k: (out / k).read_bytes() for k in before}
+    assert after == before  # byte for byte: the angles, the sidecar, the report
+    assert not (out / "a.manifest.json").exists()  # so the next run redoes it
+    assert not [p for p in out.rglob(".*") if p.name != ".armtrack-batch.lock"]
+
+
+def test_a_missing_report_file_or_a_gone_optical_csv_redoes_the_recording(tmp_path):
+    """Up to date means every output still exists, the report's markdown included; and a
+    recording whose optical CSV is gone is redone without a report, its old report removed
+    (it would describe angles that are no longer there)."""
+    src = tmp_path / "study"
+    src.mkdir()
+    make_recording(src / "a.h5", 10.0, seed=1, optical=True)
+    out = tmp_path / "out"
+    assert run(src, "-o", out, "--no-figures").exit_code == 0
+    (out / "a.report" / "report.md").unlink()
+    assert run(src, "-o", out, "--no-figures").exit_code == 0
+    assert statuses(out) == {"a.h5": "ok"} and (out / "a.report" / "report.md").is_file()
+    assert run(src, "-o", out, "--no-figures").exit_code == 0
+    assert statuses(out) == {"a.h5": "skipped"}
+    (src / "a.optical.csv").unlink()
+    assert run(src, "-o", out, "--no-figures").exit_code == 0
+    assert statuses(out) == {"a.h5": "ok"}
+    assert not (out / "a.report").exists()
+    assert summary(out)["recordings"][0]["report"] in (None, "")

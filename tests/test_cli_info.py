@@ -155,3 +155,17 @@ def test_time_origin_is_the_earliest_stamp(tmp_path):
     assert d["sensors"][0]["first_s"] == 0.0
     assert abs(d["sensors"][1]["first_s"] - 0.5) < 1e-6
     assert abs(d["arm_sensors"]["start_s"] - 0.5) < 1e-6
+
+
+def test_ctrl_c_exits_130(monkeypatch, tmp_path):
+    """Ctrl-C in any command (here: info, while it reads a file) is exit 130, the shell's
+    code for SIGINT, as batch's; not 1, which the contract keeps for a batch with failures."""
+    import armtrack.info
+
+    def interrupted(*_a, **_k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(armtrack.info, "describe_recording", interrupted)
+    res = _info(str(make_recording(tmp_path / "rec.h5", seconds=5.0)))
+    assert res.exit_code == 130
+    assert res.stderr.strip() == "armtrack: interrupted"

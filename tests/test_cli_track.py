@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
+from _recordings import make_recording
 from click.testing import CliRunner
 
 from armtrack.cli import main
@@ -356,3 +358,31 @@ def test_an_initial_pose_outside_the_range_of_motion_is_warned_about(tmp_path):
     assert warn == ["armtrack: warning: --initial-pose-deg: elbow_flexion_deg 200 is outside "
                     "the range of motion [-10, 160] deg ([filter] rom_min_deg / rom_max_deg); "
                     "the filter holds it at the limit"]
+
+
+def test_sigterm_mid_run_leaves_no_partial_output(tmp_path):
+    """kill (or a cron job's timeout) while the angles are being written: exit 143, one
+    line ("armtrack: terminated"), and neither the CSV nor its temporary file left (the
+    signal ends the run as an exception, so the atomic writer removes its temporary; the
+    run is stopped once that temporary exists, i.e. mid-write, however fast the host)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    rec = make_recording(tmp_path / "rec.h5", seconds=900.0, seed=5)
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "armtrack", "track", str(rec), "-o",
+                             str(out / "rec.angles.csv"), "--smooth", "--no-progress"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "NO_COLOR": "1"})
+    deadline = time.monotonic() + 120.0
+    while not list(out.glob(".rec.angles.csv.*.tmp")) and time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.05)
+    assert list(out.glob(".rec.angles.csv.*.tmp")), "the run never started writing"
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    assert err.strip() == "armtrack: terminated"
+    assert list(out.iterdir()) == []

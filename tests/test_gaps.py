@@ -126,3 +126,30 @@ def test_a_gap_that_ends_at_a_block_edge_restarts_once(doorknob):
     edge = track_recording(gap, cfg, chunk_size=int(GAP_S[1] * sim.fs))
     assert edge.stats["gap_restarts"] == 1
     np.testing.assert_array_equal(edge.angles_deg, whole.angles_deg)
+
+
+def test_a_restart_resets_pronation_with_the_carrying_joint():
+    """With [arm] carrying_joint the joints are six (pronation is the sixth): the restart
+    must reset all five angles' joints from gravity and leave the carrying joint's
+    estimate. At rest with the elbow flexed 90 deg the forearm lies horizontal, so gravity
+    shows pronation; a state held at 40 deg of pronation must come back to the true 0
+    (0.5 deg: noise-free readings, what is left is the pose solver's tolerance), and the
+    carrying joint keep its 3 deg."""
+    cfg = default_config("right")
+    cfg = cfg.replace(arm=dataclasses.replace(cfg.arm, carrying_joint=True))
+    model = tracker.ArmModel(cfg)
+    pose = np.deg2rad([10.0, 20.0, 0.0, 90.0, 0.0])
+    q = tracker.joint_coordinates_for(model, pose)  # (6,), the carrying joint at 0
+    z = model.measure(q[None], np.zeros((1, 6)), np.zeros((1, 6)))  # (1, 12) at rest
+    still = simulate("still", default_config("right"), seed=0, errors=SensorErrors())
+    cal = tracker.calibrate(still.recording(), still.nominal_config)
+    trk = tracker.StreamingTracker(cfg, cal, still.recording().dt,
+                                   initial_pose_deg=np.rad2deg(pose))
+    idx = list(cfg.arm.angle_joints)
+    trk.x[5] = np.deg2rad(40.0)  # pronation held off by a gap
+    trk.x[4] = np.deg2rad(3.0)  # the carrying joint's estimate
+    trk._restart(np.repeat(z, 10, axis=0))
+    assert idx == [0, 1, 2, 3, 5]
+    assert abs(np.rad2deg(trk.x[5])) < 0.5
+    assert abs(np.rad2deg(trk.x[4]) - 3.0) < 1e-12
+    np.testing.assert_allclose(np.rad2deg(trk.x[idx]), np.rad2deg(q[idx]), atol=0.5)

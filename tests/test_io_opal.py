@@ -137,6 +137,10 @@ def test_label_normalisation_nul_case_space(tmp_path):
     rec = read_recording(path, "Right Upper Arm", FA)
     assert rec.upper_arm.label == "right upper ARM"  # NULs and runs of space collapsed
     assert rec.upper_arm.sensor_id == "XI-010284"
+    # the contract: labels match case-, space- and NUL-insensitively, so a config's
+    # "RightUpperArm" (or " RIGHT upper arm ") names the same sensor
+    for key in ("RightUpperArm", " RIGHT upper arm ", "right\x00upper arm"):
+        assert read_recording(path, key, FA).upper_arm.sensor_id == "XI-010284"
 
 
 # --------------------------------------------------------------------------- units

@@ -7,8 +7,10 @@ lists only commands that work.
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import importlib.util
+import signal
 import sys
 import traceback
 
@@ -31,6 +33,22 @@ class _Group(click.Group):
     def main(self, *args, standalone_mode: bool = True, **kwargs):
         if not standalone_mode:
             return super().main(*args, standalone_mode=False, **kwargs)
+        with _sigterm_exits():
+            try:
+                return self._main(*args, **kwargs)
+            except SystemError as exc:
+                # a signal's exception raised while a compiled (numba) function ran comes
+                # out wrapped (SystemError upon SystemError): end as the signal would have,
+                # without a traceback
+                cause = _signal_cause(exc)
+                if isinstance(cause, SystemExit):  # the handler said "terminated"
+                    sys.exit(cause.code)
+                if isinstance(cause, KeyboardInterrupt):
+                    click.echo("armtrack: interrupted", err=True)
+                    sys.exit(130)
+                raise
+
+    def _main(self, *args, **kwargs):
         try:
             rv = super().main(*args, standalone_mode=False, **kwargs)
         except click.UsageError as exc:
@@ -38,9 +56,9 @@ class _Group(click.Group):
             click.echo(f"armtrack: error: {exc.format_message()} (see '{where} --help')",
                        err=True)
             sys.exit(2)
-        except click.exceptions.Abort:
-            click.echo("armtrack: aborted", err=True)
-            sys.exit(1)
+        except click.exceptions.Abort:  # Ctrl-C: the shell's code for SIGINT, as batch's
+            click.echo("armtrack: interrupted", err=True)
+            sys.exit(130)
         except click.ClickException as exc:
             click.echo(f"armtrack: error: {exc.format_message()}", err=True)
             sys.exit(exc.exit_code)
@@ -59,6 +77,38 @@ class _Group(click.Group):
                               # a rename names the target second
                               exc.filename2 if exc.filename2 is not None else exc.filename),
                   debug=bool(ctx.obj and ctx.obj.get("debug")))
+
+
+def _signal_cause(exc: BaseException) -> BaseException | None:
+    """The SystemExit or KeyboardInterrupt at the root of a chain of wrapped exceptions."""
+    seen = 0
+    e: BaseException | None = exc
+    while e is not None and seen < 50:
+        if isinstance(e, (SystemExit, KeyboardInterrupt)):
+            return e
+        e = e.__cause__ or e.__context__
+        seen += 1
+    return None
+
+
+@contextlib.contextmanager
+def _sigterm_exits():
+    """SIGTERM (kill, a cron job's timeout) ends any command as an exception, exit 143, so
+    that the temporary files of :mod:`armtrack.io.atomic` are removed on the way out: no
+    partial output. (``batch`` installs its own handler: it writes its summary first.)"""
+    def handler(signum, frame):
+        click.echo("armtrack: terminated", err=True)
+        raise SystemExit(128 + signum)
+
+    try:
+        old = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread (an embedding application): leave it
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
 
 
 def abort(exc: BaseException, debug: bool = False) -> None:

@@ -183,8 +183,10 @@ def _clean(text: str) -> str:
 
 
 def _norm_label(text: str) -> str:
-    """The form labels are compared in: cleaned and case-insensitive."""
-    return _clean(text).casefold()
+    """The form labels are compared in: case-, space- and NUL-insensitive (the contract's
+    rule: "Right Upper Arm", "right upper arm", "RightUpperArm" and "Right  Upper\\0Arm"
+    are one label)."""
+    return "".join(text.replace("\x00", " ").split()).casefold()
 
 
 def _text_list(value: Any) -> list[str]:
