@@ -441,12 +441,27 @@ def estimate_pose_from_gravity(recording: Recording, config: Config,
     return gravity_pose(config, np.array(meas), default_deg)
 
 
+# A direction of the five angles is taken as determined by gravity when a 10 deg turn along
+# it moves the two gravity directions by at least 2 deg (0.035 rad, what the mounting
+# tolerance and the accelerometers' bias leave); the others stay at the default pose.
+GRAVITY_SV_MIN = 0.035 / np.deg2rad(10.0)
+_ANGLE_NAMES = ("flexion", "abduction", "rotation", "elbow", "pronation")
+
+
 def gravity_pose(config: Config, acc: np.ndarray,
                  default_deg: np.ndarray | None = None) -> tuple[np.ndarray, str]:
     """The pose whose gravity directions match ``acc`` (2, 3) (upper-arm and forearm mean
     specific force, m/s^2, sensor frames), nearest ``default_deg`` (5,) (default: the
-    config's initial pose) along the heading that gravity does not see. Returns (pose_deg
-    (5,), note), as :func:`estimate_pose_from_gravity`."""
+    config's initial pose) in what gravity does not see. Returns (pose_deg (5,), note), as
+    :func:`estimate_pose_from_gravity`.
+
+    Gravity never sees the heading of the whole arm about the vertical; it sees less where
+    two joint axes are near vertical: with the arm hanging and the elbow straight, shoulder
+    rotation and pronation are both turns about the vertical. Directions of the angles that
+    gravity determines too weakly (:data:`GRAVITY_SV_MIN`, from the Jacobian's singular
+    values at the first solution) are held at the default and the pose is solved again, so
+    noise or a mounting error of a degree cannot turn them by tens of degrees.
+    """
     from scipy.optimize import least_squares
 
     from .angles import contract_angles, joint_coordinates_for
@@ -459,37 +474,54 @@ def gravity_pose(config: Config, acc: np.ndarray,
     model = ArmModel(config)
     zero = np.zeros((1, model.n_joints))
     prior_w = 0.05  # weak: it only fixes what gravity leaves free
+    q_default = joint_coordinates_for(model, np.deg2rad(default))
 
-    def resid(q: np.ndarray) -> np.ndarray:
-        z = model.measure(q[None], zero, zero)[0]
-        r = []
-        for k in range(2):
-            f = z[6 * k + 3: 6 * k + 6]
-            r.append(f / np.linalg.norm(f) - meas[k])
-        r.append(prior_w * (q - np.deg2rad(default)))
-        return np.concatenate(r)
+    def solve(held: np.ndarray):
+        """Least squares with the directions ``held`` (k, 5) tied to the default."""
+        def resid(q: np.ndarray) -> np.ndarray:
+            z = model.measure(q[None], zero, zero)[0]
+            r = []
+            for k in range(2):
+                f = z[6 * k + 3: 6 * k + 6]
+                r.append(f / np.linalg.norm(f) - meas[k])
+            r.append(prior_w * (q - q_default))
+            r.append(10.0 * (held @ (q - q_default)))
+            return np.concatenate(r)
 
-    q0 = joint_coordinates_for(model, np.deg2rad(default))
-    f = config.filter
-    lo = np.deg2rad(np.asarray(f.rom_min_deg, dtype=float)) - 1e-6
-    hi = np.deg2rad(np.asarray(f.rom_max_deg, dtype=float)) + 1e-6
-    q0 = np.clip(q0, lo + 1e-6, hi - 1e-6)
-    best = None
-    for start in (q0, np.clip(q0 + np.deg2rad([0, 0, 0, 60, 0]), lo + 1e-6, hi - 1e-6)):
-        sol = least_squares(resid, start, bounds=(lo, hi), xtol=1e-12, ftol=1e-12)
-        if best is None or sol.cost < best.cost:
-            best = sol
-    sol = best
+        f = config.filter
+        lo = np.deg2rad(np.asarray(f.rom_min_deg, dtype=float)) - 1e-6
+        hi = np.deg2rad(np.asarray(f.rom_max_deg, dtype=float)) + 1e-6
+        q0 = np.clip(q_default, lo + 1e-6, hi - 1e-6)
+        best = None
+        for start in (q0, np.clip(q0 + np.deg2rad([0, 0, 0, 60, 0]), lo + 1e-6, hi - 1e-6)):
+            sol = least_squares(resid, start, bounds=(lo, hi), xtol=1e-12, ftol=1e-12)
+            if best is None or sol.cost < best.cost:
+                best = sol
+        return best
+
+    sol = solve(np.zeros((0, 5)))
+    _, sv, vt = np.linalg.svd(sol.jac[:6])  # (6, 5): the two gravity directions
+    held = vt[sv < GRAVITY_SV_MIN]  # orthonormal rows: what gravity leaves undetermined
+    if held.shape[0] > 1:  # more than the heading: solve again with those held
+        sol = solve(held)
+        _, sv, vt = np.linalg.svd(sol.jac[:6])
+        held = vt[sv < GRAVITY_SV_MIN]
     ang, _ = contract_angles(*model.segment_rotations_batch(sol.x[None]), model.side,
                              near=sol.x[None, 0:3])
-    J = sol.jac[:6]
-    _, sv, vt = np.linalg.svd(J)
-    free = vt[-1]  # the direction gravity does not see
-    names = ("flexion", "abduction", "rotation", "elbow", "pronation")
-    parts = ", ".join(f"{names[i]} {free[i]:+.2f}" for i in np.argsort(-np.abs(free))[:3]
-                      if abs(free[i]) > 0.1)
-    note = (f"gravity fixes 4 of the 5 angles; the heading of the arm about the vertical "
-            f"({parts}) is left at the default pose")
+    # an angle is left to the default when most of it lies in the held directions
+    share = np.linalg.norm(held, axis=0) if held.size else np.zeros(5)
+    left = [_ANGLE_NAMES[i] for i in range(5) if share[i] > 0.5]
+    k = 5 - held.shape[0]
+    if held.shape[0] <= 1:
+        what = "the heading of the arm about the vertical"
+        if left:
+            what += f" (mostly {' and '.join(left)})"
+        note = f"gravity fixes {k} of the 5 angles; {what} is left at the default pose"
+    else:
+        names = (", ".join(left[:-1]) + " and " + left[-1]) if len(left) > 1 else \
+            (left[0] if left else "a mix of the angles")
+        note = (f"gravity fixes {k} of the 5 angles at this pose; {names} (turns about the "
+                f"vertical here) {'are' if len(left) > 1 else 'is'} left at the default pose")
     return np.degrees(ang[0]), note
 
 

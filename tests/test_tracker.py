@@ -292,3 +292,20 @@ def test_a_moving_shoulder_centre_does_not_break_the_accelerometer_model():
                    speed_dps=180.0, amplitude_deg=150.0)
     res = track_recording(sim.recording(), sim.nominal_config)
     assert rmse_after_still(sim, res).max() <= 1.5
+
+
+def test_pose_from_gravity_holds_what_a_hanging_arm_hides():
+    """Arm hanging, elbow straight (the zero pose): shoulder rotation and pronation are both
+    turns about the vertical, which gravity cannot see. With realistic sensors (+-3 deg
+    mountings, accelerometer bias) the solver used to turn pronation by -27 deg to explain
+    a degree of mounting error; now those two stay at the default (0) within 0.5 deg and
+    the note says gravity fixed 3 angles. Flexion, abduction and elbow: within 3 deg
+    (the mounting errors, tilted into the pose)."""
+    from armtrack.calibration import estimate_pose_from_gravity
+
+    sim = simulate("still", default_config(), seed=2, errors=SensorErrors.realistic())
+    est, note = estimate_pose_from_gravity(sim.recording(), default_config())
+    assert abs(est[2]) < 0.5 and abs(est[4]) < 0.5, est
+    assert np.abs(est[[0, 1, 3]]).max() < 3.0, est
+    assert note.startswith("gravity fixes 3 of the 5 angles at this pose; rotation and "
+                           "pronation (turns about the vertical here) are left at the default")
