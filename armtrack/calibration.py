@@ -369,8 +369,11 @@ def _still_readings(name: str, s, win: slice, n_need: int, recording: Recording,
     t_start = float(recording.time_s[win.start])
     where = f"in the still period ({t_start:.2f}-{t_start + cal.duration_s:.2f} s)"
     if g_std.max() > cal.gyro_still_std:
-        units = (" (a spread that large suggests a gyroscope in deg/s, not rad/s: convert "
-                 "it, x pi/180)" if g_std.max() > 1.0 else "")
+        # deg/s read as rad/s: a large gyro spread while the accelerometers say the sensor
+        # was still (a real movement that fast shakes the accelerometers too)
+        units = (" (a spread that large while the accelerometer was still suggests a "
+                 "gyroscope in deg/s, not rad/s: convert it, x pi/180)"
+                 if g_std.max() > 1.0 and a_std.max() <= cal.accel_still_std else "")
         raise CalibrationError(
             f"the {name} sensor moved {where}: gyro spread {np.rad2deg(g_std.max()):.1f} "
             f"deg/s (limit {np.rad2deg(cal.gyro_still_std):.1f} deg/s, "

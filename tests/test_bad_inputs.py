@@ -18,7 +18,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from _helpers import corrupt, corruption
+from _helpers import corrupt, corruption, one_error_line
 from _recordings import make_recording, make_sensors
 from click.testing import CliRunner
 from hypothesis import HealthCheck, given, settings
@@ -370,3 +370,21 @@ def test_a_damaged_calibration_is_refused(tmp_path, edit_name):
     assert re.search(pattern, lines[0]), lines[0]
     assert lines[0].endswith("recreate it with 'armtrack calibrate'")
     assert not out.parent.exists()
+
+
+def test_the_deg_per_s_hint_only_where_the_accelerometer_was_still(tmp_path):
+    """A moving still period: the deg/s hint is for a gyroscope whose readings are 57x too
+    large while the sensor sat still (the accelerometers say so), not for a real movement
+    (following it would corrupt correct data)."""
+    rec = good(tmp_path, "degs.h5")
+    with h5py.File(rec, "r+") as f:  # the upper-arm gyro written in deg/s
+        replace(f, f"{UA_G}/Gyroscope", np.rad2deg(f[f"{UA_G}/Gyroscope"][()]))
+    line = one_error_line(CliRunner().invoke(main, ["calibrate", str(rec), "-o",
+                                                    str(tmp_path / "c.json")], env=ENV))
+    assert "suggests a gyroscope in deg/s" in line
+    sensors, _, _ = make_sensors(seconds=SECONDS, still_s=0.0)  # moves from the first sample
+    moving = tmp_path / "moving.h5"
+    write_opal(moving, sensors)
+    line = one_error_line(CliRunner().invoke(main, ["calibrate", str(moving), "-o",
+                                                    str(tmp_path / "m.json")], env=ENV))
+    assert "moved in the still period" in line and "deg/s, not rad/s" not in line

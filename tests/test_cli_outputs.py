@@ -12,6 +12,7 @@ from _helpers import one_error_line
 from click.testing import CliRunner
 
 from armtrack.cli import main
+from armtrack.config import ANGLE_COLUMNS
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "data-samples" / "elbow_flexion_right"
@@ -68,8 +69,23 @@ def test_an_output_whose_folder_is_a_file_is_refused(work, cmd):
     before = _digests(work)
     r = run(*[work / a if a.endswith(".h5") else a for a in cmd], "-o", work / "afile" / "x")
     line = one_error_line(r)
-    assert line.startswith(f"armtrack: error: {work / 'afile'}") and "cannot write it" in line
+    # the message says what is wrong: not "File exists", which mkdir says
+    assert line.startswith(f"armtrack: error: {work / 'afile'}")
+    assert line.endswith(f"{work / 'afile'} is a file, not a folder; choose another -o")
     assert _digests(work) == before
+
+
+def test_compare_refuses_an_output_below_a_file_before_printing(work, tmp_path):
+    """compare -o afile/sub: refused up front (before, the whole table was printed and the
+    command then failed on the first figure)."""
+    (work / "afile").write_text("x")
+    ang = tmp_path / "a.csv"
+    ang.write_text("time_s," + ",".join(ANGLE_COLUMNS) + "\n0,0,0,0,0,0\n1,1,1,1,1,1\n")
+    r = run("compare", ang, ang, "-o", work / "afile" / "sub")
+    line = one_error_line(r)
+    assert line == (f"armtrack: error: {work / 'afile' / 'sub'}: {work / 'afile'} is a file, "
+                    "not a folder; choose another -o")
+    assert r.stdout == ""
 
 
 def test_import_into_a_folder_is_refused_and_leaves_no_temporary(tmp_path):

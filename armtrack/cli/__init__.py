@@ -72,11 +72,16 @@ class _Group(click.Group):
         except OSError as exc:
             # the inputs are checked where they are read; what reaches here is a path that
             # cannot be written (a folder where a file should go, no permission, a full disk)
-            abort(OutputError(f"cannot write it: {exc.strerror or exc} (check the -o path: "
-                              "its folder must exist or be creatable, and be writable)",
-                              # a rename names the target second
-                              exc.filename2 if exc.filename2 is not None else exc.filename),
-                  debug=bool(ctx.obj and ctx.obj.get("debug")))
+            from .common import file_in_the_way
+
+            # a rename names the target second
+            target = exc.filename2 if exc.filename2 is not None else exc.filename
+            blocker = file_in_the_way(target) if target is not None else None
+            what = (f"{blocker} is a file, not a folder; choose another -o"
+                    if blocker is not None else
+                    f"cannot write it: {exc.strerror or exc} (check the -o path: its folder "
+                    "must exist or be creatable, and be writable)")
+            abort(OutputError(what, target), debug=bool(ctx.obj and ctx.obj.get("debug")))
 
 
 def _signal_cause(exc: BaseException) -> BaseException | None:

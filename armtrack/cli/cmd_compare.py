@@ -17,6 +17,7 @@ from ..compare import (
     segments_from_annotations,
 )
 from ..errors import InputError, UsageError
+from .common import check_output_folder
 
 _FILE = click.Path(dir_okay=True, path_type=Path)  # existence is checked by the readers
 
@@ -76,6 +77,8 @@ def command(angles_csv: Path, optical_csv: Path, out_dir: Path | None, skip_s: f
     """
     from ..io.csvfiles import read_angles_csv, read_flag_csv, read_optical_csv, read_segments_csv
 
+    if out_dir is not None:
+        check_output_folder(out_dir)  # before the table is printed: refused up front
     inertial = read_angles_csv(angles_csv)
     optical = read_optical_csv(optical_csv)
     valid = None

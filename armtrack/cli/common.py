@@ -178,6 +178,32 @@ def refuse_overwriting_inputs(outputs, inputs) -> None:
                 raise UsageError(f"the output {o} is also an input ({i}); choose another -o")
 
 
+def file_in_the_way(path: str | os.PathLike) -> Path | None:
+    """The nearest folder on ``path``'s way (``path``'s parents, nearest first) that
+    exists as a file, so that nothing can be written below it; None if there is none."""
+    for p in Path(path).parents:
+        if p.exists():
+            return p if not p.is_dir() else None
+    return None
+
+
+def check_output_folder(folder: Path) -> None:
+    """OutputError, before any work, when the output folder ``folder`` cannot be made or
+    written: it is a file, a folder on its way is a file, or the nearest existing folder is
+    not writable. Nothing is created here."""
+    from ..errors import OutputError
+
+    if folder.exists() and not folder.is_dir():
+        raise OutputError("is a file, not a folder; choose another -o", str(folder))
+    blocker = file_in_the_way(folder)
+    if blocker is not None:
+        raise OutputError(f"{blocker} is a file, not a folder; choose another -o", str(folder))
+    here = next((p for p in (folder, *folder.parents) if p.exists()), None)
+    if here is not None and not os.access(here, os.W_OK | os.X_OK):
+        raise OutputError(f"cannot write in {here} (no permission); choose another -o",
+                          str(folder))
+
+
 def default_output(rec: Path, suffix: str) -> Path:
     """REC.h5 -> ./REC<suffix> (in the current directory)."""
     return Path.cwd() / (rec.stem + suffix)
