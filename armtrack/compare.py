@@ -635,7 +635,11 @@ def compare(
             m = scored[:, k] & inside
             tm[c] = angle_metrics(E[m, k], Xc[m, k], Yf[m, k], min_samples)
         few = [f"{c} {mt.n}" for c, mt in tm.items() if mt.n < min_samples]
-        if few:
+        if not inside.any() and tau.size:
+            warnings.append(f"task {name!r} ({start:g}-{end:g} s) lies outside the compared "
+                            f"time ({tau[0]:.2f}-{tau[-1]:.2f} s): check its times (s on the "
+                            "inertial clock); no metrics")
+        elif few:
             warnings.append(f"task {name!r} ({start:g}-{end:g} s): fewer than {min_samples} "
                             f"scored samples ({', '.join(few)}), metrics not computed")
         tasks.append(TaskMetrics(name=str(name), start_s=float(start), end_s=float(end),

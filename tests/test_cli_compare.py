@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import sys
 import types
 
@@ -150,8 +151,37 @@ def test_a_task_with_too_few_samples_is_named_in_a_warning(tmp_path):
     assert len(warn) == 2
     assert warn[0].startswith("armtrack: warning: task 'blink' (4-4.05 s): fewer than 10 "
                               "scored samples (shoulder_flexion_deg 3,")
-    assert warn[1].startswith("armtrack: warning: task 'later' (50-60 s): fewer than 10 "
-                              "scored samples (shoulder_flexion_deg 0,")
+    # the compared time: the optical samples inside the inertial record, 0 to 12.98 s
+    assert re.fullmatch(r"armtrack: warning: task 'later' \(50-60 s\) lies outside the "
+                        r"compared time \(0\.00-12\.9\d s\): check its times \(s on the "
+                        r"inertial clock\); no metrics", warn[1]), warn[1]
+
+
+def test_a_task_outside_the_recording_leaves_the_figures_whole(tmp_path):
+    """With figures: a task past the data used to leak matplotlib's "constrained_layout not
+    applied" warning to stderr and break the overview's layout; now it is left out of the
+    plots, and compare's own warning is the only line."""
+    a, o = write_pair(tmp_path)
+    seg = tmp_path / "segments.csv"
+    seg.write_text("start_s,end_s,name\n3,8,reach\n100,200,later\n")
+    res = run("compare", a, o, "--segments", seg, "-o", tmp_path / "r")
+    assert res.exit_code == 0, res.output
+    lines = res.stderr.splitlines()
+    assert len(lines) == 1 and "task 'later' (100-200 s) lies outside" in lines[0], lines
+    assert (tmp_path / "r" / "overview.png").stat().st_size > 10_000
+
+
+def test_a_recording_without_annotations_is_said(tmp_path, monkeypatch):
+    fake = types.ModuleType("armtrack.io.opal")
+    fake.read_annotations = lambda path: []
+    monkeypatch.setitem(sys.modules, "armtrack.io.opal", fake)
+    a, o = write_pair(tmp_path)
+    res = run("compare", a, o, "--recording", tmp_path / "rec.h5", "--no-figures", "-o",
+              tmp_path / "r")
+    assert res.exit_code == 0, res.output
+    assert res.stderr.strip() == (f"armtrack: warning: {tmp_path / 'rec.h5'}: the recording has "
+                                  "no annotations (/Annotations), so there are no task "
+                                  "segments; give them with --segments SEG.csv")
 
 
 def test_recording_annotations_are_tasks(tmp_path, monkeypatch):

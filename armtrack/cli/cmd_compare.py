@@ -90,7 +90,12 @@ def command(angles_csv: Path, optical_csv: Path, out_dir: Path | None, skip_s: f
     if recording is not None:
         t = inertial["time_s"].to_numpy()
         end_s = float(t[-1] + (t[-1] - t[0]) / max(len(t) - 1, 1))  # end of the last sample
-        segments += segments_from_annotations(_read_annotations(recording), end_s)
+        notes = _read_annotations(recording)
+        if not notes:
+            click.echo(f"armtrack: warning: {recording}: the recording has no annotations "
+                       "(/Annotations), so there are no task segments; give them with "
+                       "--segments SEG.csv", err=True)
+        segments += segments_from_annotations(notes, end_s)
 
     try:
         result = compare(

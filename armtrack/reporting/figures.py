@@ -56,6 +56,8 @@ def _draw(ax: Any, result: CompareResult, column: str) -> None:
     ax.plot(t, result.inertial_deg[column], zorder=2, **INERTIAL_STYLE)
     ax.plot(t, result.error_deg[column], zorder=4, **ERROR_STYLE)
     for task in result.tasks:
+        if t.size and not float(t[0]) <= task.start_s <= float(t[-1]):
+            continue  # outside the plot (compare warned): its label would break the layout
         ax.axvline(task.start_s, color="tab:orange", linestyle=":", linewidth=1.0, zorder=1)
         ax.annotate(task.name, (task.start_s, 1.0), xycoords=("data", "axes fraction"),
                     xytext=(2, -2), textcoords="offset points", va="top", fontsize=7,
