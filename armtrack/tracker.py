@@ -578,7 +578,8 @@ class StreamingTracker:
             else:
                 break
             xs, sds = rts_backward(X[:horizon], P[:horizon], H[:horizon], p.F, p.F_hold, p.Q,
-                                   X[horizon - 1], P[horizon - 1], self.model.n_joints)
+                                   X[horizon - 1], P[horizon - 1], self.model.n_joints,
+                                   p.Qh)
             a, s = self._angles(xs[:emit], sds[:emit])
             out_a.append(a)
             out_s.append(s)

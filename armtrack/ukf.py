@@ -82,6 +82,13 @@ class UKFParams:
     rom_lo: np.ndarray = field(default_factory=lambda: np.full(5, -np.inf))  # (J,) rad
     rom_hi: np.ndarray = field(default_factory=lambda: np.full(5, np.inf))  # (J,) rad
     rom_var: float = ROM_SD_RAD ** 2  # unused by the projection (kept for a soft variant)
+    # (n, n) the process noise of a prediction with F_hold (None: Q): Q plus the rates'
+    # uncertainty while no sensor says where the arm went (see hold_noise)
+    Q_hold: np.ndarray | None = None
+
+    @property
+    def Qh(self) -> np.ndarray:
+        return self.Q if self.Q_hold is None else self.Q_hold
 
     @property
     def n(self) -> int:
@@ -120,6 +127,26 @@ def process_matrices(dt: float, alpha: float, accel_var: float, n_bias: int = 0,
 
 
 HOLD_TIME_CONSTANT_S = 0.25
+# deg/s: one sigma of a joint rate in a data gap, about which nothing is measured (arm
+# movement in daily life: tens of deg/s); see hold_noise
+HOLD_RATE_SD_DEG_S = 30.0
+
+
+def hold_noise(dt: float, Q: np.ndarray, n_joints: int = 5) -> np.ndarray:
+    """(n, n) process noise of a prediction through a data gap (with :func:`hold_matrix`).
+
+    The rates decay to rest with HOLD_TIME_CONSTANT_S, but the arm may just as well have
+    kept moving: each rate is an Ornstein-Uhlenbeck process of stationary one-sigma
+    HOLD_RATE_SD_DEG_S (variance added per sample: sd^2 (1 - decay^2)), so the angles'
+    one-sigma grows through the gap as far as the arm could have gone (about 9 deg after
+    0.3 s), instead of staying at its value before it.
+    """
+    J = n_joints
+    decay = np.exp(-dt / HOLD_TIME_CONSTANT_S)
+    Qh = Q.copy()
+    Qh[J:2 * J, J:2 * J] += (np.deg2rad(HOLD_RATE_SD_DEG_S) ** 2 * (1.0 - decay * decay)
+                             * np.eye(J))
+    return Qh
 
 
 def hold_matrix(dt: float, n_extra: int = 0, n_joints: int = 5) -> np.ndarray:
@@ -181,6 +208,7 @@ def make_params(dt: float, alpha: float, accel_var: float, gyro_var: float, acc_
     Wm, Wc, c = sigma_weights(n)
     gates = np.array(([0.0] * 3 + [float(gate)] * 3) * 2 + [float(mag_gate)] * 6)
     return UKFParams(F=F, Q=Q, F_hold=hold_matrix(dt, n_bias + n_mount, n_joints), R=R,
+                     Q_hold=hold_noise(dt, Q, n_joints),
                      Wm=Wm, Wc=Wc, c=c, gate=gates, bias_off=b0 if n_bias else -1,
                      mount_off=b0 + n_bias if n_mount else -1,
                      rom_lo=np.full(n_joints, -np.inf), rom_hi=np.full(n_joints, np.inf))
@@ -463,7 +491,7 @@ def _measure_sigma(X, joint_R, joint_p, axis, sensor_R, sensor_p, sensor_joint, 
 
 
 @njit(cache=True)
-def _run_compiled(Z, x0, P0, F, Q, F_hold, R, Wm, Wc, c, gate, still, still_var, used0,
+def _run_compiled(Z, x0, P0, F, Q, F_hold, Q_hold, R, Wm, Wc, c, gate, still, still_var, used0,
                   B, bias_off, mount_off, Pf_out, hold_out, rom_lo, rom_hi, rom_var,
                   joint_R, joint_p, axis, sensor_R, sensor_p, sensor_joint, gravity):
     N = Z.shape[0]
@@ -496,7 +524,10 @@ def _run_compiled(Z, x0, P0, F, Q, F_hold, R, Wm, Wc, c, gate, still, still_var,
         if k > 0:
             if store:
                 hold_out[k] = used == 0
-            x, P = _predict(x, P, F if used > 0 else F_hold, Q)
+            if used > 0:
+                x, P = _predict(x, P, F, Q)
+            else:
+                x, P = _predict(x, P, F_hold, Q_hold)
         X = sigma_points(x, P, c)
         _measure_sigma(X, joint_R, joint_p, axis, sensor_R, sensor_p, sensor_joint, B[k],
                        bias_off, mount_off, Zs, Zk0, Rj, rj, ej, Rj0, rj0, ej0, kin, qv)
@@ -520,7 +551,7 @@ def _run_compiled(Z, x0, P0, F, Q, F_hold, R, Wm, Wc, c, gate, still, still_var,
 
 
 @njit(cache=True)
-def rts_backward(xf, Pf, hold, F, F_hold, Q, xs_end, Ps_end, nj=5):
+def rts_backward(xf, Pf, hold, F, F_hold, Q, xs_end, Ps_end, nj=5, Q_hold=None):
     """Rauch-Tung-Striebel backward pass over filtered states.
 
     xf: (M, n) filtered means, Pf: (M, n, n) filtered covariances, hold: (M,) bool, True
@@ -528,12 +559,13 @@ def rts_backward(xf, Pf, hold, F, F_hold, Q, xs_end, Ps_end, nj=5):
     filter was restarted at sample k after a sensor's gap, so no information flows back
     across it and sample k - 1 keeps its filtered state); xs_end (n,), Ps_end (n, n): the smoothed
     state at sample M-1 (the filtered one at the end of the data); nj: joints (angles are
-    x[0:nj]). The process model is
+    x[0:nj]); Q_hold: the process noise of the hold steps (None: Q). The process model is
     linear, so the unscented RTS smoother is exactly this one:
     C = Pf F^T Pp^-1, xs = xf + C (xs+ - F xf), Ps = Pf + C (Ps+ - Pp) C^T.
     Returns xs (M, n) and their one-sigma sds (M, n).
     """
     M, n = xf.shape
+    Qh = Q if Q_hold is None else Q_hold  # the process noise of a hold step
     xs = np.empty((M, n))
     sds = np.empty((M, n))
     xs[M - 1] = xs_end
@@ -549,7 +581,7 @@ def rts_backward(xf, Pf, hold, F, F_hold, Q, xs_end, Ps_end, nj=5):
             continue
         Fk = F_hold if hold[k + 1] else F
         FP = Fk @ Pf[k]
-        Pp = FP @ Fk.T + Q
+        Pp = FP @ Fk.T + (Qh if hold[k + 1] else Q)
         Pp = 0.5 * (Pp + Pp.T)
         xp = Fk @ xf[k]
         Ct = np.linalg.solve(Pp, FP)  # C^T = Pp^-1 F Pf (Pp, Pf symmetric)
@@ -684,7 +716,8 @@ def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams,
     if not first_is_prior:
         if store_covariance:
             hold[0] = last_used == 0
-        x0, P0 = _predict(x0, P0, params.F if last_used > 0 else params.F_hold, params.Q)
+        x0, P0 = (_predict(x0, P0, params.F, params.Q) if last_used > 0
+                  else _predict(x0, P0, params.F_hold, params.Qh))
     kc = model.constants.as_tuple()
     width = Z.shape[1]
     if width not in (12, 18):
@@ -700,7 +733,7 @@ def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams,
             raise ValueError(f"base must be ({N}, 18), got {base.shape}")
         base = np.ascontiguousarray(base, dtype=float)
         xs, sds, x, P, ng, nsk, used, nll, nis, rows = _run_compiled(
-            Z, x0, P0, params.F, params.Q, params.F_hold, R_all, params.Wm, params.Wc,
+            Z, x0, P0, params.F, params.Q, params.F_hold, params.Qh, R_all, params.Wm, params.Wc,
             params.c, params.gate[:width], still, still_var, 1, base, params.bias_off,
             params.mount_off, Pf, hold, params.rom_lo, params.rom_hi, params.rom_var, *kc)
         return FilterResult(xs, sds, x, P, int(ng), int(nsk), int(used),
@@ -721,7 +754,8 @@ def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams,
         if k > 0:
             if store_covariance:
                 hold[k] = used == 0
-            x, P = _predict(x, P, params.F if used > 0 else params.F_hold, params.Q)
+            x, P = (_predict(x, P, params.F, params.Q) if used > 0
+                    else _predict(x, P, params.F_hold, params.Qh))
         X = sigma_points(x, P, params.c)
         Zs = np.empty((X.shape[0], width))
         for s in range(X.shape[0]):

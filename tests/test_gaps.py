@@ -50,8 +50,12 @@ def test_after_a_gap_the_filter_tracks_as_without_it(doorknob, name, monkeypatch
     """2 s of one sensor missing mid-reach: from 2 s after the gap on, every angle within
     0.5 deg of the run without the gap (measured: 0.29 deg at most, shoulder rotation; the
     restart's state is not the uninterrupted run's, so the two settle a little apart), and
-    the restart counted. Without the restart (its threshold set beyond the gap) the elbow
-    ends up tens of degrees off: that is what the restart is for."""
+    the restart counted. Without the restart (its threshold set beyond the gap) the hold's
+    rate noise (ukf.hold_noise) alone brings the filter back: within 1.5 deg of the run
+    without the gap (measured 0.8 deg). With neither, the elbow ends up tens of degrees
+    off: that is what the two are for."""
+    import armtrack.ukf as ukf
+
     sim, cfg = doorknob
     gap = _with_gap(sim.recording(), name, sim.fs)
     ref = _rmse_after(sim, track_recording(sim.recording(), cfg).angles_deg)
@@ -59,7 +63,32 @@ def test_after_a_gap_the_filter_tracks_as_without_it(doorknob, name, monkeypatch
     assert res.stats["gap_restarts"] == 1
     assert np.abs(_rmse_after(sim, res.angles_deg) - ref).max() < 0.5
     monkeypatch.setattr(tracker, "GAP_RESET_S", 1e9)
+    assert np.abs(_rmse_after(sim, track_recording(gap, cfg).angles_deg) - ref).max() < 1.5
+    monkeypatch.setattr(ukf, "HOLD_RATE_SD_DEG_S", 0.0)
     assert _rmse_after(sim, track_recording(gap, cfg).angles_deg)[3] > 20.0
+
+
+def test_the_one_sigma_grows_through_a_gap(doorknob):
+    """0.3 s of the forearm missing mid-turn (doorknob, 8.0-8.3 s): the angles are
+    predicted, not measured, so their one-sigma must grow with what the arm could have done
+    (a rate one-sigma of ukf.HOLD_RATE_SD_DEG_S = 30 deg/s, relaxing over 0.25 s: about
+    5 deg after 0.3 s), and the error at the gap's end stay within 3 sigma. Before, the
+    one-sigma stayed at its value before the gap (0.2 deg) while the elbow was 12 deg off."""
+    sim, cfg = doorknob
+    rec = sim.recording()
+    a, b = int(8.0 * sim.fs), int(8.3 * sim.fs)
+    s = rec.forearm
+    cut = [None if x is None else x.copy() for x in (s.acc, s.gyro, s.mag)]
+    for x in cut:
+        if x is not None:
+            x[a:b] = np.nan
+    res = track_recording(dataclasses.replace(rec, forearm=SensorData(s.label, s.sensor_id,
+                                                                      *cut)), cfg)
+    sd_end = res.sd_deg[b - 1]
+    err_end = np.abs(res.angles_deg[b - 1] - np.rad2deg(sim.q[b - 1]))
+    assert (res.sd_deg[a - 1] < 1.0).all()  # measured before the gap
+    assert ((sd_end > 3.0) & (sd_end < 8.0)).all(), sd_end
+    assert (err_end < 3.0 * sd_end).all(), (err_end, sd_end)
 
 
 def test_a_gap_across_block_edges_gives_the_whole_run_result(doorknob):
@@ -113,8 +142,8 @@ def test_track_warns_with_the_gap_times(tmp_path):
     warn = [ln for ln in r.stderr.splitlines() if "gap(s)" in ln]
     assert warn == [f"armtrack: warning: {h5}: 1 gap(s) in the readings (upper_arm "
                     f"{g['start_s']:.2f}-{g['end_s']:.2f} s; all in the sidecar's gaps): the "
-                    "angles there are held, not measured, and the filter restarted after 1 "
-                    "of them"]
+                    "angles there are predicted, not measured (their _sd_deg columns grow "
+                    "through a gap), and the filter restarted after 1 of them"]
 
 
 def test_a_gap_that_ends_at_a_block_edge_restarts_once(doorknob):

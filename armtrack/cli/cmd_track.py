@@ -155,9 +155,9 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
         shown = "; ".join(f"{g['sensor']} {g['start_s']:.2f}-{g['end_s']:.2f} s"
                           for g in long_gaps[:3]) + ("; ..." if len(long_gaps) > 3 else "")
         click.echo(f"armtrack: warning: {recording}: {len(long_gaps)} gap(s) in the readings "
-                   f"({shown}; all in the sidecar's gaps): the angles there are held, not "
-                   f"measured, and the filter restarted after {stats.get('gap_restarts', 0)} "
-                   "of them", err=True)
+                   f"({shown}; all in the sidecar's gaps): the angles there are predicted, "
+                   "not measured (their _sd_deg columns grow through a gap), and the filter "
+                   f"restarted after {stats.get('gap_restarts', 0)} of them", err=True)
     if stats.get("magnetometer_field_inhomogeneous"):
         f = cfg.filter
         if stats.get("magnetometer_field_verdict") == "dip":
