@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .calibration import Calibration
 from .config import Config
 from .errors import ArmtrackError, CalibrationError
 from .io.opal import SensorSummary, open_recording, sensor_summaries
@@ -32,8 +33,10 @@ class RecordingInfo:
     magnetometer: per arm sensor, whether it has one; still: True when the still period at
     the start ([calibration] duration_s) passes calibrate's tests, False when not (then
     still_problem says why and first_still_s where the first still period starts, None if
-    nowhere), None when the file cannot be tracked at all; problem: the one-line error that
-    keeps ``track`` from running on the file (None: it can be tracked).
+    nowhere), None when the file cannot be tracked at all or when it is tracked with a
+    session calibration (``calibrated``: then no still period of its own is needed, and the
+    units and the calibration's fit to the sensors are checked instead); problem: the
+    one-line error that keeps ``track`` from running on the file (None: it can be tracked).
     """
 
     path: str
@@ -50,11 +53,13 @@ class RecordingInfo:
     still_problem: str | None = None
     first_still_s: float | None = None
     problem: str | None = None
+    calibrated: bool = False
 
     @property
     def ok(self) -> bool:
-        """Whether ``track`` can run on the file as it is (readable, still at the start)."""
-        return self.problem is None and self.still is True
+        """Whether ``track`` can run on the file as it is: readable, and still at the start
+        unless it is tracked with a session calibration."""
+        return self.problem is None and (self.still is True or self.calibrated)
 
     def to_dict(self) -> dict[str, Any]:
         origin = min((s.first_us for s in self.sensors if s.first_us is not None),
@@ -77,19 +82,25 @@ class RecordingInfo:
                             "gaps": [{"sensor": g[0], "start_s": g[1], "end_s": g[2],
                                       "samples": g[3], "bridged": g[4]} for g in self.gaps]},
             "still_period": {"still": self.still, "problem": self.still_problem,
-                             "first_still_s": self.first_still_s},
+                             "first_still_s": self.first_still_s,
+                             "needed": not self.calibrated},
             "problem": self.problem, "ok": self.ok,
         }
 
 
-def describe_recording(path: str | Path, config: Config) -> RecordingInfo:
+def describe_recording(path: str | Path, config: Config,
+                       calibration: Calibration | None = None) -> RecordingInfo:
     """What ``path`` holds, read with ``config``'s sensor labels and still-period tests.
+
+    calibration: a session calibration the file is to be tracked with (``track
+    --calibration``): its still period is then not tested; the units (g, deg/s) and whether
+    the calibration fits the file's sensors are.
 
     Never raises for a problem of the file: a file that cannot be read at all comes back with
     only ``problem`` set; one whose arm sensors cannot be matched or read, with its sensors
     and ``problem``.
     """
-    from .calibration import calibrate
+    from .calibration import calibrate, check_units
     from .pipeline import still_start_of
 
     p = str(path)
@@ -118,6 +129,16 @@ def describe_recording(path: str | Path, config: Config) -> RecordingInfo:
                                for g in stream.gaps),
                     magnetometer={r: getattr(head, r).mag is not None
                                   for r in ("upper_arm", "forearm")})
+        if calibration is not None:
+            first = stream.block(0, min(stream.n, 4096))
+            try:
+                check_units(first)
+                calibration.check_fits(config, {k: getattr(first, k).sensor_id
+                                                for k in ("upper_arm", "forearm")},
+                                       stream.source)
+            except ArmtrackError as exc:
+                return RecordingInfo(**info, calibrated=True, problem=exc.message)
+            return RecordingInfo(**info, calibrated=True)
         n_need = int(round(config.calibration.duration_s / stream.dt))
         try:
             calibrate(stream.block(0, min(stream.n, n_need + 1)), config)

@@ -169,3 +169,28 @@ def test_ctrl_c_exits_130(monkeypatch, tmp_path):
     res = _info(str(make_recording(tmp_path / "rec.h5", seconds=5.0)))
     assert res.exit_code == 130
     assert res.stderr.strip() == "armtrack: interrupted"
+
+
+def test_with_a_session_calibration_the_start_need_not_be_still(tmp_path):
+    """info --calibration, as track --calibration: the mid-still simulation (it moves from
+    the first sample) is ready to track with a calibration made on a still trial of the
+    same sensors; a calibration of other sensors is named as the problem (the message
+    track itself would give)."""
+    files = write_simulation(mid_still_sim(), tmp_path / "mid", magnetometer=False)
+    h5 = tmp_path / "mid.h5"
+    assert h5 in files.values()
+    still = make_recording(tmp_path / "still.h5", seconds=6.0)  # same ids XI-000101/102
+    cal = tmp_path / "cal.json"
+    r = CliRunner(env=ENV).invoke(main, ["calibrate", str(still), "-o", str(cal)])
+    assert r.exit_code == 0, r.output
+    res = _info(str(h5), "--calibration", str(cal))
+    assert res.exit_code == 0, res.output
+    assert "still period: not needed (tracked with --calibration)" in res.stdout
+    _, (d,) = _json(str(h5), "--calibration", str(cal))
+    assert d["ok"] is True and d["still_period"]["needed"] is False
+    d2 = json.loads(cal.read_text())
+    d2["sensor_ids"] = {"upper_arm": "OTHER-1", "forearm": "OTHER-2"}
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps(d2))
+    line = one_error_line(_info(str(h5), "--calibration", str(other)))
+    assert f"{h5}: the upper_arm sensor is XI-000101" in line and "OTHER-1" in line

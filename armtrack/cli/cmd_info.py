@@ -64,7 +64,10 @@ def _text(info, duration_s: float, layers: list[str]) -> list[str]:
             f"{r.replace('_', ' ')} {_yes(v)}" for r, v in info.magnetometer.items()))
         lines.append("  trunk sensor: " + ("yes" if info.roles.get("thorax") is not None
                                            else "no"))
-    if info.still is True:
+    if info.calibrated and info.problem is None:
+        lines.append("  still period: not needed (tracked with --calibration); units and "
+                     "sensors fit the calibration")
+    elif info.still is True:
         lines.append(f"  still period (first {duration_s:g} s): still")
     elif info.still is False:
         where = ("no still period of that length anywhere" if info.first_still_s is None
@@ -82,9 +85,15 @@ def _text(info, duration_s: float, layers: list[str]) -> list[str]:
 @click.argument("recordings", nargs=-1, required=True,
                 type=click.Path(dir_okay=False, path_type=Path))
 @config_option
+@click.option("--calibration", "calibration_path", default=None,
+              type=click.Path(dir_okay=False, path_type=Path), metavar="CALIB.json",
+              help="The session calibration the recordings are to be tracked with (track "
+                   "--calibration): no still period of their own is needed; the units and "
+                   "the calibration's fit to their sensors are checked instead.")
 @click.option("--json", "as_json", is_flag=True,
               help="Print a JSON list, one object per recording, instead of the text report.")
-def command(recordings: tuple[Path, ...], config_path: Path | None, as_json: bool) -> None:
+def command(recordings: tuple[Path, ...], config_path: Path | None,
+            calibration_path: Path | None, as_json: bool) -> None:
     """What each recording holds, and whether 'armtrack track' can run on it.
 
     Lists every sensor (id, label, the role the config's labels give it, samples, rate,
@@ -98,13 +107,18 @@ def command(recordings: tuple[Path, ...], config_path: Path | None, as_json: boo
     from ..io.configfile import load_config_layers
 
     load_config_option(config_path)  # a bad -c is an error before any file is read
+    cal = None
+    if calibration_path is not None:
+        from ..io.calibfile import read_calibration
+
+        cal = read_calibration(calibration_path)
     infos, used = [], []
     for p in recordings:
         # as batch reads it: -c, then a NAME.toml beside the recording merged over it
         own = p.with_name(p.name[:-3] + ".toml") if p.name.endswith(".h5") else None
         layers = [x for x in (config_path, own if own and own.is_file() else None) if x]
         cfg = load_config_layers(layers)
-        infos.append(describe_recording(p, cfg))
+        infos.append(describe_recording(p, cfg, cal))
         used.append((cfg, [str(x) for x in layers]))
     if as_json:
         click.echo(json.dumps([dict(i.to_dict(), config_files=u[1])
