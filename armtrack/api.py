@@ -17,13 +17,54 @@ import numpy as np
 from .calibration import Calibration
 from .calibration import calibrate as _calibrate
 from .config import Config, default_config
+from .errors import UsageError
 from .recording import Recording
 from .tracker import TrackResult, track_recording
+
+
+ENGINES = ("compiled", "pinocchio")
+
+
+def _path_like(value, what: str) -> None:
+    """UsageError unless ``value`` is a path (str or os.PathLike): an int would be taken
+    for a file descriptor by open()."""
+    if not isinstance(value, (str, os.PathLike)):
+        raise UsageError(f"{what} must be a path (str or pathlib.Path), got "
+                         f"{type(value).__name__} {value!r}")
+
+
+def _as_pose(pose) -> np.ndarray | None:
+    """``initial_pose_deg``: None, or five finite angles in degrees (contract order)."""
+    if pose is None:
+        return None
+    if isinstance(pose, (str, bytes)):
+        raise UsageError(f"initial_pose_deg must be five numbers (deg, contract order), got "
+                         f"the string {pose!r}")
+    try:
+        a = np.asarray(pose, dtype=float)
+    except (TypeError, ValueError):
+        a = np.array([])
+    if a.shape != (5,) or not np.isfinite(a).all():
+        raise UsageError(f"initial_pose_deg must be five finite numbers (deg, contract order: "
+                         f"flexion, abduction, rotation, elbow, pronation), got {pose!r}")
+    return a
+
+
+def _as_still_start(value) -> float | str | None:
+    """``still_start_s``: None, "auto" or finite seconds on the file's clock."""
+    if value is None or (isinstance(value, str) and value.strip().lower() == "auto"):
+        return None if value is None else "auto"
+    if isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool) \
+            and np.isfinite(value):
+        return float(value)
+    raise UsageError(f"still_start_s must be seconds on the file's clock (a number) or "
+                     f"'auto', got {value!r}")
 
 
 def _as_recording(rec: str | os.PathLike | Recording, config: Config) -> Recording:
     if isinstance(rec, Recording):
         return rec
+    _path_like(rec, "recording")
     from .io.opal import read_recording
 
     return read_recording(rec, config.sensors.upper_arm.label, config.sensors.forearm.label,
@@ -35,6 +76,7 @@ def _as_config(config: Config | str | os.PathLike | None) -> Config:
         return default_config()
     if isinstance(config, Config):
         return config
+    _path_like(config, "config (a Config, a TOML path or None)")
     from .io.configfile import load_config
 
     return load_config(config)
@@ -43,6 +85,7 @@ def _as_config(config: Config | str | os.PathLike | None) -> Config:
 def _as_calibration(cal: Calibration | str | os.PathLike | None) -> Calibration | None:
     if cal is None or isinstance(cal, Calibration):
         return cal
+    _path_like(cal, "calibration (a Calibration, a calibration JSON path or None)")
     from .io.calibfile import read_calibration
 
     return read_calibration(cal)
@@ -50,10 +93,20 @@ def _as_calibration(cal: Calibration | str | os.PathLike | None) -> Calibration 
 
 def calibrate(recording: str | os.PathLike | Recording,
               config: Config | str | os.PathLike | None = None,
-              initial_pose_deg: np.ndarray | None = None) -> Calibration:
-    """Gyro biases and mounting tilt from the recording's still period."""
+              initial_pose_deg: np.ndarray | None = None, *,
+              still_start_s: float | str | None = None) -> Calibration:
+    """Gyro biases and mounting tilt from the recording's still period (``[calibration]
+    duration_s`` seconds from its first sample, or from ``still_start_s``: seconds on the
+    file's clock or "auto", as ``calibrate --still-start-s``), held in ``initial_pose_deg``
+    (five angles, deg, contract order; default: the config's). Raises armtrack's own errors
+    (:class:`~armtrack.errors.ArmtrackError`) for bad input."""
+    from .pipeline import still_start_of
+
     cfg = _as_config(config)
-    return _calibrate(_as_recording(recording, cfg), cfg, initial_pose_deg)
+    pose = _as_pose(initial_pose_deg)
+    rec = _as_recording(recording, cfg)
+    i0 = still_start_of(rec, cfg, _as_still_start(still_start_s))
+    return _calibrate(rec.slice(i0, len(rec)) if i0 else rec, cfg, pose)
 
 
 def track_full(recording: str | os.PathLike | Recording,
@@ -65,6 +118,10 @@ def track_full(recording: str | os.PathLike | Recording,
     """Like :func:`track` but returns the full :class:`TrackResult` (calibration, stats)."""
     from .pipeline import still_start_of
 
+    if engine not in ENGINES:
+        raise UsageError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
+    initial_pose_deg = _as_pose(initial_pose_deg)
+    still_start_s = _as_still_start(still_start_s)
     cfg = _as_config(config)
     rec = _as_recording(recording, cfg)
     i0 = still_start_of(rec, cfg, still_start_s)

@@ -6,9 +6,11 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pytest
 
 import armtrack
 from armtrack.config import ANGLE_COLUMNS
+from armtrack.errors import UsageError
 from armtrack.tracker import track_recording
 
 SAMPLE = Path(__file__).resolve().parents[1] / "data-samples" / "elbow_flexion_right"
@@ -41,3 +43,35 @@ def test_calibrate_then_track_with_objects_and_a_config_path():
     rec = read_recording(f"{SAMPLE}.h5", cfg.sensors.upper_arm.label, cfg.sensors.forearm.label)
     b = track_recording(rec, cfg, cal)
     assert np.array_equal(a[list(ANGLE_COLUMNS)].to_numpy(), b.angles_deg)
+
+
+# a notebook user's mistakes: armtrack's own UsageError with one clear message, before any
+# work (before: numpy's "cannot reshape", LAPACK's "SVD did not converge", a calibration
+# read from stdin for calibration=0, a NaN pose calibrated into NaN mountings)
+BAD_CALLS = {
+    "three pose angles": (dict(initial_pose_deg=[1, 2, 3]), "initial_pose_deg must be five"),
+    "a pose string": (dict(initial_pose_deg="0,0,0,0,0"), "got the string '0,0,0,0,0'"),
+    "a NaN pose": (dict(initial_pose_deg=[np.nan, 0, 0, 0, 0]), "five finite numbers"),
+    "an unknown engine": (dict(engine="fast"), "engine must be one of compiled, pinocchio"),
+    "a still start in words": (dict(still_start_s="soon"), "still_start_s must be seconds"),
+    "a still start as text": (dict(still_start_s="0.5"), "still_start_s must be seconds"),
+    "a file descriptor": (dict(calibration=0), "calibration .* must be a path .* got int 0"),
+}
+
+
+@pytest.mark.parametrize("name", list(BAD_CALLS))
+def test_api_mistakes_are_usage_errors(name):
+    kw, pattern = BAD_CALLS[name]
+    with pytest.raises(UsageError, match=pattern):
+        armtrack.track(f"{SAMPLE}.h5", f"{SAMPLE}.toml", **kw)
+
+
+def test_api_calibrate_refuses_a_nan_pose_and_takes_a_still_start():
+    with pytest.raises(UsageError, match="five finite numbers"):
+        armtrack.calibrate(f"{SAMPLE}.h5", f"{SAMPLE}.toml", [np.nan, 0, 0, 0, 0])
+    with pytest.raises(UsageError, match="recording must be a path"):
+        armtrack.calibrate(123, f"{SAMPLE}.toml")
+    # still_start_s 0.0 is the file's first sample: the same calibration as without it
+    a = armtrack.calibrate(f"{SAMPLE}.h5", f"{SAMPLE}.toml")
+    b = armtrack.calibrate(f"{SAMPLE}.h5", f"{SAMPLE}.toml", still_start_s=0.0)
+    assert a.to_dict()["sensors"] == b.to_dict()["sensors"]
