@@ -21,7 +21,6 @@ from .errors import UsageError
 from .recording import Recording
 from .tracker import TrackResult, track_recording
 
-
 ENGINES = ("compiled", "pinocchio")
 
 

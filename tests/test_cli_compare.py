@@ -341,3 +341,50 @@ def test_a_reference_in_radians_is_suspected(tmp_path):
     assert warn == [f"armtrack: warning: every optical angle in {rad} lies within +-3.14 while "
                     f"the inertial ones span up to {2 * A:.0f} deg: is the reference in "
                     "radians? compare expects degrees"]
+
+
+@pytest.mark.parametrize("edit,key", [
+    (lambda r: r["angles"].update({ANGLE_COLUMNS[3]: "x"}), f"'angles.{ANGLE_COLUMNS[3]}' is 'x'"),
+    (lambda r: r["angles"][ANGLE_COLUMNS[0]].update(rmse="big"),
+     f"'angles.{ANGLE_COLUMNS[0]}.rmse' is 'big', expected a number or null"),
+    (lambda r: r.update(tasks=5), "'tasks' is 5, expected a list"),
+    (lambda r: r.update(tasks=[{"foo": 1}]), "'tasks\\[0\\]' is \\{'foo': 1\\}"),
+    (lambda r: r.update(angles="none"), "'angles' is str, expected a table of angles"),
+])
+def test_summarize_refuses_a_report_that_is_wrong_inside(tmp_path, edit, key):
+    """Valid JSON, wrong inside (hand-edited, another tool's): one line naming the key
+    (before: AttributeError, ValueError, TypeError or KeyError tracebacks, exit 1)."""
+    a, o = write_pair(tmp_path)
+    d = tmp_path / "report"
+    assert run("compare", a, o, "-o", d, "--no-figures").exit_code == 0
+    rep = json.loads((d / "report.json").read_text())
+    edit(rep)
+    (d / "report.json").write_text(json.dumps(rep))
+    line = one_error_line(run("summarize", d, "-o", tmp_path / "s"))
+    assert line.startswith(f"armtrack: error: {d / 'report.json'}: not an armtrack compare "
+                           "report: ")
+    assert re.search(key, line), line
+    assert not (tmp_path / "s").exists()
+
+
+def test_summarize_counts_a_repeated_task_once_per_recording(tmp_path):
+    """One report whose task "rest" occurs twice (a repeated annotation): one recording
+    for "rest", its metrics the mean of the two occurrences; angles in contract order even
+    when the report lists them otherwise."""
+    a, o = write_pair(tmp_path)
+    seg = tmp_path / "seg.csv"
+    seg.write_text("start_s,end_s,name\n3,6,rest\n6,9,reach\n9,12,rest\n")
+    d = tmp_path / "report"
+    assert run("compare", a, o, "-o", d, "--no-figures", "--segments", seg).exit_code == 0
+    rep = json.loads((d / "report.json").read_text())
+    rep["angles"] = dict(reversed(list(rep["angles"].items())))
+    (d / "report.json").write_text(json.dumps(rep))
+    out = tmp_path / "s"
+    assert run("summarize", d, "-o", out).exit_code == 0
+    csv = pd.read_csv(out / "summary.csv")
+    rest = csv[(csv["task"] == "rest") & (csv["angle"] == ANGLE_COLUMNS[0])].iloc[0]
+    assert rest["n_recordings"] == 1
+    occ = [t["angles"][ANGLE_COLUMNS[0]]["rmse"] for t in rep["tasks"] if t["name"] == "rest"]
+    assert len(occ) == 2
+    assert rest["rmse_mean"] == pytest.approx(np.mean(occ), abs=1e-6)  # %.6f in the CSV
+    assert list(csv[csv["task"] == "(all)"]["angle"]) == list(ANGLE_COLUMNS)

@@ -68,8 +68,40 @@ def read_report(path: Path) -> dict[str, Any]:
     except json.JSONDecodeError as exc:
         raise InputError(f"not valid JSON: {exc}", file) from None
     missing = [k for k in _REQUIRED if not isinstance(report, dict) or k not in report]
-    if missing or not isinstance(report["angles"], dict):
-        raise InputError(
-            f"not an armtrack compare report: missing {', '.join(missing) or 'angles'}", file
-        )
+    if missing:
+        raise InputError(f"not an armtrack compare report: missing {', '.join(missing)}", file)
+    problem = _malformed(report)
+    if problem is not None:
+        raise InputError(f"not an armtrack compare report: {problem}; make it again with "
+                         "`armtrack compare -o`", file)
     return report
+
+
+def _malformed(report: dict[str, Any]) -> str | None:
+    """The first thing in a report dict that summarize cannot use (naming its key), or None."""
+    def angles_problem(angles: Any, where: str) -> str | None:
+        if not isinstance(angles, dict):
+            return f"'{where}' is {type(angles).__name__}, expected a table of angles"
+        for col, m in angles.items():
+            if not isinstance(m, dict):
+                return f"'{where}.{col}' is {m!r}, expected the angle's metrics"
+            for k, v in m.items():
+                if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
+                    return f"'{where}.{col}.{k}' is {v!r}, expected a number or null"
+        return None
+
+    p = angles_problem(report["angles"], "angles")
+    if p is not None:
+        return p
+    tasks = report.get("tasks")
+    if tasks is None:
+        return None
+    if not isinstance(tasks, list):
+        return f"'tasks' is {tasks!r}, expected a list"
+    for i, t in enumerate(tasks):
+        if not isinstance(t, dict) or "name" not in t or "angles" not in t:
+            return f"'tasks[{i}]' is {t!r}, expected a task with a name and angles"
+        p = angles_problem(t["angles"], f"tasks[{i}].angles")
+        if p is not None:
+            return p
+    return None

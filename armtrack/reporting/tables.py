@@ -14,6 +14,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ..config import ANGLE_COLUMNS
+
 ALL_TASKS = "(all)"  # the ``task`` value of whole-recording rows in summary tables
 SUMMARY_METRICS = ("rmse", "r", "peak", "bias", "mae")
 _DIGITS = {"rmse": 2, "r": 3, "peak": 2, "bias": 2, "mae": 2}
@@ -128,28 +130,39 @@ def summarize_reports(reports: Sequence[Mapping[str, Any]]) -> pd.DataFrame:
     ``task`` (:data:`ALL_TASKS` for whole recordings, else the task name), ``angle``,
     ``n_recordings`` (reports with an RMSE for it) and ``<metric>_mean``, ``<metric>_sd``
     for rmse, r, peak, bias, mae (sample SD, ddof = 1; NaN with one recording). Missing
-    (null) metrics are left out of the means.
+    (null) metrics are left out of the means. A task that occurs several times in one
+    report (a repeated annotation) counts once for that recording, with the mean of its
+    occurrences. Angles come in the contract's order, the tasks in order of appearance.
     """
     values: dict[tuple[str, str], dict[str, list[float]]] = {}
     order: list[tuple[str, str]] = []
 
-    def add(task: str, angles: Mapping[str, Mapping[str, Any]]) -> None:
-        for col, m in angles.items():
+    def add(task: str, angle_tables: Sequence[Mapping[str, Mapping[str, Any]]]) -> None:
+        """One recording's metrics of ``task``: the mean over its occurrences."""
+        cols = dict.fromkeys(c for angles in angle_tables for c in angles)
+        for col in cols:
             key = (task, col)
             if key not in values:
                 values[key] = {k: [] for k in SUMMARY_METRICS}
                 order.append(key)
             for k in SUMMARY_METRICS:
-                v = m.get(k)
-                if v is not None and math.isfinite(float(v)):
-                    values[key][k].append(float(v))
+                vs = [float(a[col][k]) for a in angle_tables
+                      if col in a and a[col].get(k) is not None and math.isfinite(float(a[col][k]))]
+                if vs:
+                    values[key][k].append(float(np.mean(vs)))
 
     for rep in reports:
-        add(ALL_TASKS, rep["angles"])
+        add(ALL_TASKS, [rep["angles"]])
     for rep in reports:
+        by_name: dict[str, list[Mapping[str, Mapping[str, Any]]]] = {}
         for t in rep.get("tasks") or []:
-            add(str(t["name"]), t["angles"])
+            by_name.setdefault(str(t["name"]), []).append(t["angles"])
+        for name, tables in by_name.items():
+            add(name, tables)
 
+    rank = {c: i for i, c in enumerate(ANGLE_COLUMNS)}
+    tasks = list(dict.fromkeys(t for t, _ in order))
+    order.sort(key=lambda key: (tasks.index(key[0]), rank.get(key[1], len(rank)), key[1]))
     rows = []
     for task, col in order:
         v = values[(task, col)]
@@ -194,7 +207,9 @@ def summary_markdown(summary: pd.DataFrame, labels: Sequence[str] = (),
         lines.append(_markdown(["Task", "Angle", "Recordings", *metric_head], rows,
                                align=["l", "l"] + ["r"] * (1 + len(metric_head))))
     if labels and reports:
-        cols = list(dict.fromkeys(c for rep in reports for c in rep["angles"]))
+        rank = {c: i for i, c in enumerate(ANGLE_COLUMNS)}
+        cols = sorted(dict.fromkeys(c for rep in reports for c in rep["angles"]),
+                      key=lambda c: (rank.get(c, len(rank)), c))
         lines += ["", "## RMSE (°) per recording", ""]
         rows = [[f"`{lab}`"] + [fmt((rep["angles"].get(c) or {}).get("rmse")) for c in cols]
                 for lab, rep in zip(labels, reports, strict=True)]
