@@ -319,3 +319,43 @@ def test_sensors_of_two_recordings_are_refused(tmp_path):
     assert len(lines) == 1 and "do not overlap in time" in lines[0]
     assert f"{files[0].name} 0.0-12.7 s, {files[1].name} 165.6-183.0 s" in lines[0]
     assert not out.exists()
+
+
+@needs_data
+def test_sensors_at_different_rates_and_label_clashes_are_refused(tmp_path):
+    """Before, each was written and only `info`/`track` found out: a 60 Hz upper arm with a
+    120 Hz forearm both got Sample Rate 120 (the reader then took every other sample for a
+    gap); two sensors with one label; one file named by two --label keys (the first won)."""
+    files = raw_files(11)  # 1TRK, 3RUA, 4RLA at 120 Hz
+    rua = next(f for f in files if f.name.startswith("3RUA"))
+    rla = next(f for f in files if f.name.startswith("4RLA"))
+    lines = gzip.decompress(rua.read_bytes()).decode().splitlines()
+    data = [ln for ln in lines if ln[:1].isdigit()]
+    head = [ln for ln in lines[: lines.index(data[0])]]
+    half = tmp_path / rua.name.replace(".gz", "")
+    half.write_text("\n".join(head + data[::2]) + "\n")  # every other sample: 60 Hz
+    out = tmp_path / "rec.h5"
+    line = one_error_line(run("import", "xsens-dot", half, rla, "-o", out))
+    assert line == (f"armtrack: error: {half}: its samples come at 60 Hz, those of {rla.name} "
+                    "at 120 Hz; armtrack tracks sensors sampled together: record (or export) "
+                    "every sensor at one rate")
+    line = one_error_line(run("import", "xsens-dot", rua, rla, "-o", out, "--label",
+                              "RUA=Same", "--label", "RLA=Same"))
+    assert f"{rua.name} and {rla.name} would both be labelled 'Same'" in line
+    line = one_error_line(run("import", "xsens-dot", rua, rla, "-o", out, "--label", "RUA=A",
+                              "--label", "3RUA=B"))
+    assert f"--label RUA=A, --label 3RUA=B all name {rua.name}, with different labels" in line
+    for rate in ("nan", "inf", "1e300"):
+        line = one_error_line(run("import", "xsens-dot", rua, rla, "-o", out, "--rate", rate))
+        assert "--rate must be a sample rate in Hz, above 0 and at most 10000" in line
+    assert not out.exists()
+
+
+def test_generic_csv_refuses_a_rate_that_is_not_a_number(tmp_path):
+    p = tmp_path / "s.csv"
+    p.write_text("t,ax,ay,az,gx,gy,gz\n0,0,0,9.81,0,0,0\n0.01,0,0,9.81,0,0,0\n")
+    for rate in ("nan", "inf"):
+        line = one_error_line(run("import", "csv", p, "-o", tmp_path / "x.h5", "--time", "t",
+                                  "--acc", "ax,ay,az", "--gyro", "gx,gy,gz", "--rate", rate))
+        assert "--rate must be a sample rate in Hz" in line
+    assert not (tmp_path / "x.h5").exists()

@@ -24,7 +24,7 @@ import numpy as np
 
 from ..errors import InputError, UsageError
 from .opal import STANDARD_GRAVITY, RawSensor, write_opal
-from .xsens import epoch_us, numeric_columns, read_text, split_csv
+from .xsens import check_import, epoch_us, numeric_columns, read_text, split_csv
 
 TIME_UNITS_US = {"us": 1.0, "ms": 1e3, "s": 1e6}
 ACC_UNITS = {"m/s^2": 1.0, "g": STANDARD_GRAVITY}
@@ -119,8 +119,11 @@ def import_sensor_csv(paths: Sequence[str | os.PathLike], out: str | os.PathLike
     Sensor ids are the file names without ``.csv[.gz]``; labels: {file path, name or id:
     label} (default: the id). Returns the sensors written.
     """
+    if isinstance(paths, (str, os.PathLike)):  # one file given as a path, not a list
+        paths = [paths]
     if not paths:
         raise UsageError("no input files; give one CSV file per sensor")
+    check_import([], [], fs)  # the rate given, before any file is read
     labels = dict(labels or {})
     ps = [Path(p) for p in paths]
     ids = [_stem(p) for p in ps]
@@ -143,5 +146,6 @@ def import_sensor_csv(paths: Sequence[str | os.PathLike], out: str | os.PathLike
         label = next((labels[k] for k in (str(p), p.name, sid) if k in labels), sid)
         sensors.append(read_sensor_csv(p, columns, sensor_id=sid, label=label,
                                        start_us=start_us, fs=fs))
+    check_import(sensors, ps, None)
     write_opal(out_p, sensors, version=5)
     return sensors

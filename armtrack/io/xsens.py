@@ -353,11 +353,53 @@ def _snap_rate(step_us: float) -> float:
     return round(rate, 3)
 
 
+MAX_RATE_HZ = 10000.0  # Hz: above any IMU's rate (and simulate's limit)
+
+
+def check_import(sensors: Sequence[RawSensor], paths: Sequence[Path], given_fs: float | None
+                 ) -> None:
+    """What an import must not write (shared by ``import xsens-dot`` and ``import csv``):
+
+    a Sample Rate that is not a finite number in (0, MAX_RATE_HZ] Hz; two sensors with one
+    label (track would refuse the file); sensors sampled at different rates (their median
+    time step more than 1 % apart: the reader puts every sensor on one grid and would take
+    the slower one's missing samples for gaps). UsageError / InputError naming the file.
+    """
+    if given_fs is not None and not (math.isfinite(given_fs) and 0 < given_fs <= MAX_RATE_HZ):
+        raise UsageError(f"--rate must be a sample rate in Hz, above 0 and at most "
+                         f"{MAX_RATE_HZ:g}, got {given_fs!r}")
+    seen: dict[str, Path] = {}
+    for s, p in zip(sensors, paths, strict=True):
+        key = " ".join(s.label.split()).casefold()
+        if key in seen:
+            raise UsageError(f"{seen[key].name} and {p.name} would both be labelled "
+                             f"{s.label!r}; each sensor needs its own label (--label "
+                             "FILE=LABEL)")
+        seen[key] = p
+    rates = []
+    for s, p in zip(sensors, paths, strict=True):
+        steps = np.diff(s.time_us.astype(np.int64))
+        if steps.size:
+            rates.append((1e6 / float(np.median(steps)), p))
+    if len(rates) > 1:
+        lo = min(rates, key=lambda r: r[0])
+        hi = max(rates, key=lambda r: r[0])
+        if hi[0] > 1.01 * lo[0]:
+            raise InputError(f"its samples come at {lo[0]:.4g} Hz, those of {hi[1].name} at "
+                             f"{hi[0]:.4g} Hz; armtrack tracks sensors sampled together: "
+                             "record (or export) every sensor at one rate", lo[1])
+
+
 def _label_for(f: DotFile, labels: Mapping[str, str]) -> str:
     keys = [str(f.path), f.path.name, _stem(f.path.name), f.sensor_id]
     if f.segment:
         m = _NAME_CODE.match(_stem(f.path.name))
         keys += [f.segment] + ([m.group(0)] if m else [])
+    hits = {given: label for given, label in labels.items()
+            if any(given == k or given.casefold() == k.casefold() for k in keys)}
+    if len(set(hits.values())) > 1:
+        given = ", ".join(f"--label {g}={lab}" for g, lab in hits.items())
+        raise UsageError(f"{given} all name {f.path.name}, with different labels; give it one")
     for k in keys:
         for given, label in labels.items():
             if given == k or given.casefold() == k.casefold():
@@ -446,13 +488,14 @@ def dot_to_raw_sensors(files: Sequence[DotFile], labels: Mapping[str, str] | Non
             raise UsageError("every file holds a single sample; give the sample rate with "
                              "--rate")
         fs = _snap_rate(float(np.median(steps)))
-    elif not (math.isfinite(fs) and fs > 0):
-        raise UsageError(f"the sample rate must be a positive number of Hz, got {fs!r}")
+    else:
+        check_import([], [], fs)  # the rate given
     sensors = []
     for f, s in zip(files, shifted, strict=True):
         t = (start_us + (s - origin)).astype(np.uint64)
         sensors.append(RawSensor(f.sensor_id, _label_for(f, labels), float(fs), t,
                                  f.acc, f.gyro, f.mag))
+    check_import(sensors, [f.path for f in files], None)
     return DotImport(sensors, origin, files[j].sensor_id, int(start_us), float(fs))
 
 
@@ -464,6 +507,8 @@ def import_xsens_dot(paths: Sequence[str | os.PathLike], out: str | os.PathLike,
     See :func:`dot_to_raw_sensors` for the time base and the labels. The output may not be
     one of the inputs. Returns the :class:`DotImport` written.
     """
+    if isinstance(paths, (str, os.PathLike)):  # one file given as a path, not a list
+        paths = [paths]
     out_p = Path(out)
     for p in paths:
         if Path(p).exists() and out_p.exists() and os.path.samefile(p, out_p):
