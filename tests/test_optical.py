@@ -9,6 +9,7 @@ decomposition, the mirroring of the left arm and the branch continuity. The real
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -474,3 +475,34 @@ def test_cli_on_a_real_trial(tmp_path):
     # time_s: 1 us CSV resolution on both sides
     assert np.abs(rows["time_s"].to_numpy() - ref["time_s"].to_numpy()).max() < 1.5e-6
     assert read_c3d_markers(DATA / "raw" / "OPTO" / C3D[13]).n_frames == len(mine)
+
+
+def test_a_trial_without_any_complete_frame_is_refused(tmp_path):
+    """GHJC missing in every frame: before, exit 0 and a CSV whose every angle cell was
+    empty ("30 gap frame(s) (100.0 %)"); now exit 2 naming the landmark, nothing written."""
+    _, mk = synthetic_trial()
+    mk["GHJC"][:] = np.nan
+    src = write_c3d(tmp_path / "trial.c3d", mk)
+    out = tmp_path / "out" / "optical.csv"
+    line = one_error_line(run("optical", src, "-o", out))
+    assert line == (f"armtrack: error: {src}: no frame has all the landmarks, so no angle can "
+                    "be computed: GHJC (GHJC) missing in every frame; check the marker labels "
+                    "(--markers) or the C3D's gaps")
+    assert not out.parent.exists()
+
+
+def test_two_landmarks_on_one_marker_is_a_config_error(tmp_path):
+    _, mk = synthetic_trial()
+    src = write_c3d(tmp_path / "trial.c3d", mk)
+    cfg = tmp_path / "markers.toml"
+    cfg.write_text('[markers]\nIJ = "C7"\n')
+    line = one_error_line(run("optical", src, "-o", tmp_path / "o.csv", "--markers", cfg))
+    assert f"{cfg}: 'markers.IJ' and 'markers.C7' both name the point 'C7'" in line \
+        or f"{cfg}: 'markers.C7' and 'markers.IJ' both name the point 'C7'" in line
+
+
+def test_the_shipped_marker_config_is_the_default():
+    from armtrack.io.c3d import default_marker_config, load_marker_config
+
+    cfg = load_marker_config(Path(__file__).resolve().parents[1] / "configs" / "markers.toml")
+    assert cfg == default_marker_config()

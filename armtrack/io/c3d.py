@@ -245,6 +245,12 @@ def marker_config_from_dict(table: Mapping[str, Any], source: str | None = None)
             raise ConfigError(f"'markers.{role}' must be a non-empty string (a C3D point "
                               f"label), got {label!r}", source)
         cfg.names[role] = label.strip()
+    by_label: dict[str, str] = {}
+    for role, label in cfg.names.items():
+        if label in by_label:
+            raise ConfigError(f"'markers.{by_label[label]}' and 'markers.{role}' both name the "
+                              f"point {label!r}; each landmark needs its own marker", source)
+        by_label[label] = role
     clusters = table.get("clusters", {})
     if not isinstance(clusters, Mapping):
         raise ConfigError("'clusters' must be a table of segment = [\"label\", ...]", source)
@@ -267,7 +273,8 @@ def load_marker_config(path: str | os.PathLike | None) -> MarkerConfig:
         return default_marker_config()
     from .configfile import read_config_table
 
-    return marker_config_from_dict(read_config_table(path), source=str(Path(path)))
+    return marker_config_from_dict(read_config_table(path, "configs/markers.toml"),
+                                   source=str(Path(path)))
 
 
 # --------------------------------------------------------------------------- C3D -> angles
@@ -321,6 +328,13 @@ def optical_from_c3d(path: str | os.PathLike, *, side: str = "right",
             REPAIR_THRESHOLD_MM if threshold_mm is None else threshold_mm)
         markers = {role: fixed[role] for role in cfg.names}
     angles = optical_angles(markers, side, continuous=continuous, repaired=repaired)
+    if c3d.n_frames and not angles.valid.any():
+        gone = [f"{role} ({cfg.names[role]})" for role, xyz in markers.items()
+                if not np.isfinite(xyz).all(axis=1).any()]
+        raise InputError("no frame has all the landmarks, so no angle can be computed"
+                         + (f": {', '.join(gone)} missing in every frame" if gone else "")
+                         + "; check the marker labels (--markers) or the C3D's gaps",
+                         c3d.path)
     frames = np.arange(c3d.n_frames, dtype=np.int64)
     return OpticalResult(frames / c3d.rate + float(start_s), frames, angles, c3d.rate)
 

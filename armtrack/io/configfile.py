@@ -33,9 +33,11 @@ def load_config(path: str | os.PathLike | None = None) -> Config:
     return config_from_dict(read_config_table(path), source=str(Path(path)))
 
 
-def read_config_table(path: str | os.PathLike) -> dict[str, Any]:
+def read_config_table(path: str | os.PathLike,
+                      example: str = "configs/default.toml") -> dict[str, Any]:
     """The TOML file ``path`` as a nested dict, not validated; file problems (missing,
-    unreadable, not UTF-8, TOML syntax) raise :class:`ConfigError` naming the file."""
+    unreadable, not UTF-8, TOML syntax) raise :class:`ConfigError` naming the file (and
+    ``example``, where the format is shown, for a syntax error)."""
     p = Path(path)
     if not p.exists():
         raise ConfigError("config file not found; expected a TOML file: check the path", p)
@@ -56,8 +58,8 @@ def read_config_table(path: str | os.PathLike) -> dict[str, Any]:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         reason = " ".join(str(exc).split())
-        raise ConfigError(f"TOML syntax error: {reason}; fix the file (see "
-                          "configs/default.toml for the format)", p) from exc
+        raise ConfigError(f"TOML syntax error: {reason}; fix the file (see {example} for "
+                          "the format)", p) from exc
 
 
 def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
