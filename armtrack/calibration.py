@@ -269,6 +269,9 @@ def rotation_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * (K @ K)
 
 
+MIN_STILL_SAMPLES = 10  # the fewest samples a still period's mean and spread are taken over
+
+
 def still_window(recording: Recording, duration_s: float) -> slice:
     """Sample indices of the still period: the first ``duration_s`` seconds of the overlap."""
     n = int(round(duration_s / recording.dt))
@@ -293,6 +296,11 @@ def calibrate(recording: Recording, config: Config,
 
         pose = model_pose_deg(config.arm, pose)
     n_need = int(round(cal.duration_s / recording.dt))
+    if n_need < MIN_STILL_SAMPLES:
+        raise CalibrationError(
+            f"[calibration] duration_s = {cal.duration_s:g} s is {n_need} sample(s) at "
+            f"{1.0 / recording.dt:.4g} Hz; the still period needs at least "
+            f"{MIN_STILL_SAMPLES} (the paper's is 3 s): raise duration_s", config.source)
     i0 = 0 if start_s is None else int(np.searchsorted(recording.time_s, start_s - 1e-9))
     if len(recording) - i0 < n_need:
         raise CalibrationError(

@@ -66,7 +66,10 @@ class RecordingInfo:
                      default=None)
 
         def clock(us: int | None) -> float | None:
-            return None if us is None or origin is None else (us - origin) / 1e6
+            return None if us is None or origin is None else round((us - origin) / 1e6, 6)
+
+        def s6(v: float | None) -> float | None:  # seconds, to the µs of the time stamps
+            return None if v is None else round(float(v), 6)
 
         return {
             "path": self.path, "format_version": self.format_version,
@@ -76,13 +79,13 @@ class RecordingInfo:
                          "first_s": clock(s.first_us), "last_s": clock(s.last_us),
                          "magnetometer": s.has_mag, "problem": s.problem}
                         for k, s in enumerate(self.sensors)],
-            "arm_sensors": {"start_s": self.start_s, "duration_s": self.duration_s,
+            "arm_sensors": {"start_s": s6(self.start_s), "duration_s": s6(self.duration_s),
                             "samples": self.n, "sample_rate_hz": self.fs,
                             "magnetometer": self.magnetometer,
-                            "gaps": [{"sensor": g[0], "start_s": g[1], "end_s": g[2],
+                            "gaps": [{"sensor": g[0], "start_s": s6(g[1]), "end_s": s6(g[2]),
                                       "samples": g[3], "bridged": g[4]} for g in self.gaps]},
             "still_period": {"still": self.still, "problem": self.still_problem,
-                             "first_still_s": self.first_still_s,
+                             "first_still_s": s6(self.first_still_s),
                              "needed": not self.calibrated},
             "problem": self.problem, "ok": self.ok,
         }

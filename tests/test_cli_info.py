@@ -48,8 +48,8 @@ def test_a_recording_ready_to_track(tmp_path):
     assert [s["role"] for s in d["sensors"]] == ["upper_arm", "forearm"]
     assert [s["samples"] for s in d["sensors"]] == [2560, 2560]
     assert d["arm_sensors"]["samples"] == 2560
-    # 2560 x the sample period measured from stamps rounded to whole µs: 1e-6 s
-    assert abs(d["arm_sensors"]["duration_s"] - 20.0) < 1e-6
+    # 2560 x the sample period measured from stamps rounded to whole µs, printed to the µs
+    assert d["arm_sensors"]["duration_s"] == 20.0
 
 
 def test_a_moving_start_names_the_first_still_period(tmp_path):
@@ -95,7 +95,8 @@ def test_gaps_trunk_and_magnetometers_are_reported(tmp_path):
     write_opal(h5, [ua, fa, thorax])
     res = _info(str(h5))
     assert res.exit_code == 0, res.output
-    assert "1 gap, 40 samples missing (1 left to the filter's prediction)" in res.stdout
+    assert ("1 gap, 40 samples missing (40 of them left to the filter's prediction, the rest "
+            "bridged)") in res.stdout
     assert "magnetometers: upper arm yes, forearm yes" in res.stdout
     assert "trunk sensor: yes" in res.stdout
     _, (d,) = _json(str(h5))

@@ -58,8 +58,8 @@ def _text(info, duration_s: float, layers: list[str]) -> list[str]:
         lines.append(f"  arm sensors: {info.duration_s:.2f} s from {info.start_s:.2f} s, "
                      f"{info.n} samples at {info.fs:g} Hz; "
                      + (f"{len(gaps)} gap{'s' * (len(gaps) != 1)}, {missing} samples "
-                        f"missing ({sum(not g[4] for g in gaps)} left to the filter's "
-                        "prediction)" if gaps else "no gaps"))
+                        f"missing ({sum(g[3] for g in gaps if not g[4])} of them left to the "
+                        "filter's prediction, the rest bridged)" if gaps else "no gaps"))
         lines.append("  magnetometers: " + ", ".join(
             f"{r.replace('_', ' ')} {_yes(v)}" for r, v in info.magnetometer.items()))
         lines.append("  trunk sensor: " + ("yes" if info.roles.get("thorax") is not None
