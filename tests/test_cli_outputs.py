@@ -96,6 +96,7 @@ def test_import_into_a_folder_is_refused_and_leaves_no_temporary(tmp_path):
     files = sorted((real_arm_dot() / "raw" / "IMU").glob("*_155835.csv.gz"))
     r = run("import", "xsens-dot", *files, "-o", tmp_path / "odir")
     line = one_error_line(r)
-    assert line.startswith(f"armtrack: error: {tmp_path / 'odir'}: cannot write it")
+    # what is wrong, not the OS's "Is a directory" / "Device or resource busy" (for -o .)
+    assert line == f"armtrack: error: {tmp_path / 'odir'}: is a folder; give -o a file name"
     assert list((tmp_path / "odir").iterdir()) == []
     assert [p.name for p in tmp_path.iterdir()] == ["odir"]

@@ -550,3 +550,22 @@ def test_shoulder_shift_adds_the_centre_acceleration_only_to_the_accelerometers(
     R_TH, _ = m.segment_rotations_batch(a.q[600:610])
     expected = np.einsum("nji,nj->ni", R_TH @ dc().sensors.upper_arm.R, dd)
     np.testing.assert_allclose(b.imu[600:610, 3:6] - a.imu[600:610, 3:6], expected, atol=1e-3)
+
+
+def test_an_out_of_range_config_pose_names_the_config_and_the_optical_rate_is_bounded(tmp_path):
+    """A config whose still pose the simulator cannot hold: the one line names the config
+    file and the key (before: the message named neither). An optical rate of 100 kHz used to
+    write a million-row CSV; now at most 2000 Hz."""
+    cfg = tmp_path / "pose.toml"
+    cfg.write_text("[calibration]\ninitial_pose_deg = [0, 0, 0, 150, 0]\n")
+    r = CliRunner(env={"NO_COLOR": "1"}).invoke(main, ["simulate", "still", "-c", str(cfg),
+                                                       "-o", str(tmp_path / "s")])
+    assert r.exit_code == 2
+    assert r.stderr.strip() == (
+        f"armtrack: error: {cfg}: [calibration] initial_pose_deg: the initial pose's "
+        "elbow_flexion is 150 deg, outside the simulator's range 0..140 deg; give a pose "
+        "inside the range, or --initial-pose-deg")
+    r = CliRunner(env={"NO_COLOR": "1"}).invoke(main, ["simulate", "still", "--optical-fs",
+                                                       "100000", "-o", str(tmp_path / "s")])
+    assert r.exit_code == 2 and "at most 2000" in r.stderr
+    assert not list(tmp_path.glob("s*"))

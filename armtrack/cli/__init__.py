@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import importlib
 import importlib.util
+import os
 import signal
 import sys
 import traceback
@@ -77,8 +78,10 @@ class _Group(click.Group):
             # a rename names the target second
             target = exc.filename2 if exc.filename2 is not None else exc.filename
             blocker = file_in_the_way(target) if target is not None else None
+            is_dir = target is not None and os.path.isdir(target)
             what = (f"{blocker} is a file, not a folder; choose another -o"
                     if blocker is not None else
+                    "is a folder; give -o a file name" if is_dir else
                     f"cannot write it: {exc.strerror or exc} (check the -o path: its folder "
                     "must exist or be creatable, and be writable)")
             abort(OutputError(what, target), debug=bool(ctx.obj and ctx.obj.get("debug")))

@@ -156,6 +156,16 @@ def command(motion: str, out_stem: str, config_path: Path | None, side: str | No
     errors = errors.replace(**changes)  # validates (UsageError naming the value)
 
     pose = parse_pose(initial_pose) if initial_pose is not None else None
+    if pose is None and config_path is not None:  # the config's pose: name the file
+        from ..errors import ConfigError
+        from ..errors import UsageError as _Usage
+        from ..simulate.motions import check_pose_deg
+
+        try:
+            check_pose_deg(cfg.calibration.initial_pose_deg)
+        except _Usage as exc:
+            raise ConfigError(f"[calibration] initial_pose_deg: {exc.message}; give a pose "
+                              "inside the range, or --initial-pose-deg", config_path) from None
     sim = simulate(motion, cfg, fs=fs, seed=seed, errors=errors, still_s=still_s,
                    initial_pose_deg=pose, **params)
     paths = write_simulation(sim, out_stem, optical_fs=optical_fs,

@@ -90,8 +90,10 @@ def read_sensor_csv(path: str | os.PathLike, columns: ColumnMap, *, sensor_id: s
     if np.any(steps <= 0):
         k = int(np.argmax(steps <= 0)) + 1
         raise InputError(f"{columns.time} is not increasing at the µs resolution: line "
-                         f"{numbers[k]} has {data[k, 0]!r} after {data[k - 1, 0]!r}; expected "
-                         "rows in recording order with strictly increasing time", p)
+                         f"{numbers[k]} has {float(data[k, 0]):g} after "
+                         f"{float(data[k - 1, 0]):g} (in {columns.time_unit}); expected rows in "
+                         "recording order with strictly increasing time, and a --time-unit "
+                         "that fits the column", p)
     if fs is None:
         if steps.size == 0:
             raise UsageError(f"{p}: a single sample; give the sample rate with --rate")

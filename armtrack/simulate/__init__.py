@@ -40,6 +40,7 @@ START_TIME_US = 1_600_000_000_000_000
 SENSOR_IDS = ("XI-000101", "XI-000102", "XI-000103")  # upper arm, forearm, sternum
 STERNUM_LABEL = "Sternum"
 OPTICAL_FS = 60.0  # Hz
+MAX_OPTICAL_FS = 2000.0  # Hz: beyond any optical system (and a CSV of millions of rows)
 OPTICAL_NOISE_DEG = 0.3  # deg, white noise sd of each optical angle
 
 NOISE_ONLY = SensorErrors()
@@ -135,8 +136,10 @@ class Simulation:
         """
         import pandas as pd
 
-        if not (isinstance(fs, (int, float)) and math.isfinite(fs) and fs > 0):
-            raise UsageError(f"optical fs must be a positive number, got {fs!r}")
+        if not (isinstance(fs, (int, float)) and math.isfinite(fs) and 0 < fs <= MAX_OPTICAL_FS):
+            raise UsageError(f"optical fs must be a rate in Hz above 0 and at most "
+                             f"{MAX_OPTICAL_FS:g} (optical systems record up to a few hundred "
+                             f"Hz), got {fs!r}")
         if not (isinstance(noise_deg, (int, float)) and math.isfinite(noise_deg)
                 and noise_deg >= 0):
             raise UsageError(f"optical noise_deg must be a number >= 0, got {noise_deg!r}")
