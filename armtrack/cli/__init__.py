@@ -7,11 +7,9 @@ lists only commands that work.
 
 from __future__ import annotations
 
-import contextlib
 import importlib
 import importlib.util
 import os
-import signal
 import sys
 import traceback
 
@@ -99,24 +97,17 @@ def _signal_cause(exc: BaseException) -> BaseException | None:
     return None
 
 
-@contextlib.contextmanager
 def _sigterm_exits():
     """SIGTERM (kill, a cron job's timeout) ends any command as an exception, exit 143, so
     that the temporary files of :mod:`armtrack.io.atomic` are removed on the way out: no
     partial output. (``batch`` installs its own handler: it writes its summary first.)"""
+    from .common import on_sigterm
+
     def handler(signum, frame):
         click.echo("armtrack: terminated", err=True)
         raise SystemExit(128 + signum)
 
-    try:
-        old = signal.signal(signal.SIGTERM, handler)
-    except ValueError:  # not the main thread (an embedding application): leave it
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, old)
+    return on_sigterm(handler)
 
 
 def abort(exc: BaseException, debug: bool = False) -> None:

@@ -5,8 +5,6 @@ See ``docs/batch.md``; the machinery is :mod:`armtrack.batch`.
 
 from __future__ import annotations
 
-import contextlib
-import signal
 import sys
 import time
 from datetime import datetime
@@ -17,7 +15,7 @@ import click
 
 from .. import __version__
 from ..errors import UsageError
-from .common import config_option
+from .common import config_option, on_sigterm
 
 _SHORT = {"shoulder_flexion_deg": "flex", "shoulder_abduction_deg": "abd",
           "shoulder_rotation_deg": "rot", "elbow_flexion_deg": "elbow",
@@ -102,20 +100,12 @@ class _Reporter:
             self._progress = None
 
 
-@contextlib.contextmanager
 def _sigterm_as_interrupt():
     """SIGTERM (a cron timeout, kill) ends the run like Ctrl-C: summary written, lock freed."""
     def handler(signum, frame):
         raise KeyboardInterrupt
-    try:
-        old = signal.signal(signal.SIGTERM, handler)
-    except ValueError:  # not the main thread
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, old)
+
+    return on_sigterm(handler)
 
 
 @click.command()

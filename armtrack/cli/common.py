@@ -178,6 +178,25 @@ def refuse_overwriting_inputs(outputs, inputs) -> None:
                 raise UsageError(f"the output {o} is also an input ({i}); choose another -o")
 
 
+@contextmanager
+def on_sigterm(handler):
+    """Run the block with ``handler(signum, frame)`` as the SIGTERM handler, the previous
+    one restored after; outside the main thread (an embedding application) nothing is
+    changed. ``armtrack`` turns SIGTERM into an exit that cleans up; ``batch`` into an
+    interrupt that writes its summary first."""
+    import signal
+
+    try:
+        old = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
 def file_in_the_way(path: str | os.PathLike) -> Path | None:
     """The nearest folder on ``path``'s way (``path``'s parents, nearest first) that
     exists as a file, so that nothing can be written below it; None if there is none."""
