@@ -18,6 +18,9 @@ import click
 from .. import __version__
 from ..errors import ArmtrackError, OutputError
 
+# click >= 8.2 raises this for a group given no command (8.1 prints the help, exit 0)
+_NO_ARGS_IS_HELP = getattr(click.exceptions, "NoArgsIsHelpError", ())
+
 _COMMANDS = ("simulate", "info", "calibrate", "track", "compare", "summarize", "batch",
              "import", "optical")
 
@@ -50,6 +53,17 @@ class _Group(click.Group):
     def _main(self, *args, **kwargs):
         try:
             rv = super().main(*args, standalone_mode=False, **kwargs)
+        except _NO_ARGS_IS_HELP as exc:
+            # 'armtrack' or 'armtrack import' alone: click's message is the whole help page;
+            # say what is missing in the one line instead
+            group, where = exc.ctx.command, exc.ctx.command_path
+            what = ("format" if (group.subcommand_metavar or "").startswith("FORMAT")
+                    else "command")
+            names = ", ".join(group.list_commands(exc.ctx))
+            sub = "" if exc.ctx.parent is None else f"{exc.ctx.info_name}: "
+            click.echo(f"armtrack: error: {sub}no {what} given; expected one of {names} "
+                       f"(see '{where} --help')", err=True)
+            sys.exit(2)
         except click.UsageError as exc:
             where = exc.ctx.command_path if exc.ctx is not None else "armtrack"
             click.echo(f"armtrack: error: {exc.format_message()} (see '{where} --help')",
