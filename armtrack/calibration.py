@@ -270,6 +270,27 @@ def rotation_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 MIN_STILL_SAMPLES = 10  # the fewest samples a still period's mean and spread are taken over
+# deg: a still period whose gravity is this far from what the pose predicts for a sensor is
+# more likely held in another pose than strapped that far off the configured mounting
+# (strap errors are a few degrees: 4-8 deg on the real DOT session, +-3 in the simulations)
+LARGE_TILT_DEG = 30.0
+
+
+def large_tilt_note(cal: Calibration) -> str | None:
+    """A warning (one line) when the still period's tilt correction of an arm sensor exceeds
+    LARGE_TILT_DEG, or None. The calibration takes any difference between the measured
+    and the predicted gravity for mounting tilt; that is right for a sensor strapped off its
+    configured mounting, wrong when the arm was not in the pose the calibration assumed."""
+    big = [(n.replace("_", " "), cal.sensor(n).tilt_correction_deg) for n in SENSOR_NAMES
+           if cal.sensor(n).tilt_correction_deg > LARGE_TILT_DEG]
+    if not big:
+        return None
+    what = " and ".join(f"the {n} sensor's by {t:.0f} deg" for n, t in big)
+    pose = ", ".join(f"{v:g}" for v in np.round(cal.initial_pose_deg, 1))
+    return (f"the still period's gravity differs from what the pose [{pose}] deg predicts: "
+            f"{what}; the calibration takes this for mounting tilt, right only if the sensor "
+            "is strapped that far off its configured mounting. If the arm was held in another "
+            "pose, give it (--initial-pose-deg, --initial-pose-from gravity or OPTICAL.csv)")
 
 
 def still_window(recording: Recording, duration_s: float) -> slice:

@@ -390,3 +390,27 @@ def test_sigterm_mid_run_leaves_no_partial_output(tmp_path):
     assert proc.returncode == 143, err
     assert err.strip() == "armtrack: terminated"
     assert list(out.iterdir()) == []
+
+
+def test_a_still_period_far_from_the_given_pose_is_warned_about(tmp_path):
+    # the sample's still period has the arm hanging with the elbow straight; told that the
+    # elbow was at 90 deg, the calibration must turn the forearm sensor's mounting by about
+    # 90 deg to explain its gravity (the upper arm's is unchanged, within the sample's
+    # few-degree mounting error), far beyond LARGE_TILT_DEG (30): a warning names it
+    cal = tmp_path / "c.json"
+    r = run("calibrate", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", cal,
+            "--initial-pose-deg", "0,0,0,90,0")
+    assert r.exit_code == 0, r.output
+    lines = [ln for ln in r.stderr.splitlines() if "still period's gravity" in ln]
+    assert len(lines) == 1, r.stderr
+    tilt = json.loads(cal.read_text())["sensors"]["forearm"]["tilt_correction_deg"]
+    assert 80.0 < tilt < 100.0
+    assert f"the forearm sensor's by {tilt:.0f} deg" in lines[0]
+    assert "upper arm" not in lines[0]
+    assert "--initial-pose-deg" in lines[0] and "[0, 0, 0, 90, 0]" in lines[0]
+    # track calibrating on its own still period says the same; with the right pose, nothing
+    r = run("track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", tmp_path / "a.csv",
+            "--initial-pose-deg", "0,0,0,90,0")
+    assert r.exit_code == 0 and "still period's gravity" in r.stderr
+    r = run("calibrate", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", cal)
+    assert r.exit_code == 0 and "still period's gravity" not in r.stderr

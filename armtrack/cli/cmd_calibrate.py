@@ -184,6 +184,11 @@ def command(recording: Path, config_path: Path | None, output: Path | None,
                    f"(reference pose {', '.join(f'{v:.1f}' for v in ref)} deg)")
     if landmarks_from is not None:
         cal = _with_landmarks(cal, cfg, landmarks_from, elbow_centre_from, markers_path)
+    from ..calibration import large_tilt_note
+
+    note = large_tilt_note(cal)
+    if note:
+        click.echo(f"armtrack: warning: {recording}: {note}", err=True)
     out = output or default_output(recording, ".calib.json")
     write_calibration(out, cal, extra={"armtrack_version": __version__,
                                        "config_source": cfg.source})
