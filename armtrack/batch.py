@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import errno
 import hashlib
 import io
 import json
@@ -375,11 +376,28 @@ def run_job(job: Job) -> dict[str, Any]:
     except ArmtrackError as exc:
         row = _row(job, error=" ".join(str(exc).split()), angles_csv=None)
     except Exception as exc:  # a bug: report it in the row, go on with the others
-        row = _row(job, angles_csv=None, error=f"internal error ({type(exc).__name__}: "
-                              f"{' '.join(str(exc).split())[:300]}); please report it",
-                   traceback=traceback.format_exc())
+        problem = _output_problem(job, exc) if isinstance(exc, OSError) else None
+        if problem is not None:  # a full or read-only output disk is not a bug
+            row = _row(job, error=problem, angles_csv=None)
+        else:
+            row = _row(job, angles_csv=None, error=f"internal error ({type(exc).__name__}: "
+                                  f"{' '.join(str(exc).split())[:300]}); please report it",
+                       traceback=traceback.format_exc())
     row["run_time_s"] = time.perf_counter() - t0
     return row
+
+
+def _output_problem(job: Job, exc: OSError) -> str | None:
+    """The row's one-line error when ``exc`` is the output folder's (a full disk, a
+    read-only or forbidden folder), or None (then it is not the user's: an internal error)."""
+    folder = Path(job.out_stem).parent
+    name = exc.filename
+    inside = name is not None and (Path(name) == folder or folder in Path(name).parents)
+    if not (exc.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS)
+            or (inside and exc.errno in (errno.EACCES, errno.EPERM))):
+        return None
+    return (f"{folder}: cannot write the outputs there ({exc.strerror or exc}); free space on "
+            "its disk or make it writable, and run again")
 
 
 def _process(job: Job) -> dict[str, Any]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import errno
 import json
 import os
 import re
@@ -468,3 +469,26 @@ def test_a_missing_report_file_or_a_gone_optical_csv_redoes_the_recording(tmp_pa
     assert statuses(out) == {"a.h5": "ok"}
     assert not (out / "a.report").exists()
     assert summary(out)["recordings"][0]["report"] in (None, "")
+
+
+def _disk_full(fd):
+    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))  # as a full disk's fsync does
+
+
+def test_a_full_output_disk_is_a_one_line_error_not_an_internal_one(tmp_path, monkeypatch):
+    """A full (or read-only) output disk fails the recording with a message that names the
+    output folder and says what to do; before: 'internal error (OSError: [Errno 28] No space
+    left on device); please report it', with no path. Nothing staged is left behind."""
+    src = tmp_path / "study"
+    (src / "s1").mkdir(parents=True)
+    make_recording(src / "s1" / "a.h5", 5.0, seed=1)
+    (src / "s1" / "a.toml").write_text('[calibration]\nself_calibration = "off"\n')
+    out = tmp_path / "out"
+    [job] = batch.plan_jobs(src, out)
+    monkeypatch.setattr(os, "fsync", _disk_full)
+    row = batch.run_job(job)
+    assert row["status"] == "failed" and "traceback" not in row
+    assert row["error"] == (f"{out / 's1'}: cannot write the outputs there (No space left on "
+                            "device); free space on its disk or make it writable, and run "
+                            "again")
+    assert [p.name for p in (out / "s1").iterdir()] == []

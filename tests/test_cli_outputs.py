@@ -3,7 +3,9 @@ untouched and no output left behind (CliRunner, fixed NO_COLOR / COLUMNS)."""
 
 from __future__ import annotations
 
+import errno
 import hashlib
+import os
 import shutil
 from pathlib import Path
 
@@ -100,3 +102,20 @@ def test_import_into_a_folder_is_refused_and_leaves_no_temporary(tmp_path):
     assert line == f"armtrack: error: {tmp_path / 'odir'}: is a folder; give -o a file name"
     assert list((tmp_path / "odir").iterdir()) == []
     assert [p.name for p in tmp_path.iterdir()] == ["odir"]
+
+
+def test_a_full_disk_names_the_output_and_leaves_nothing(work, monkeypatch):
+    """The disk fills while the angles are written: the line names the -o file (before:
+    'cannot write it: No space left on device (check the -o path...)', no file named)."""
+    def disk_full(fd):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    before = _digests(work)
+    monkeypatch.setattr(os, "fsync", disk_full)
+    out = work / "o" / "a.csv"
+    r = run("track", work / "rec.h5", "-c", work / "rec.toml", "--self-calibration", "off",
+            "-o", out)
+    line = one_error_line(r)
+    assert line == (f"armtrack: error: {out}: cannot write it: No space left on device (free "
+                    "space on its disk, or choose another -o)")
+    assert _digests(work) == before and list((work / "o").iterdir()) == []

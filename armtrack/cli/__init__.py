@@ -7,6 +7,7 @@ lists only commands that work.
 
 from __future__ import annotations
 
+import errno
 import importlib
 import importlib.util
 import os
@@ -94,6 +95,8 @@ class _Group(click.Group):
             what = (f"{blocker} is a file, not a folder; choose another -o"
                     if blocker is not None else
                     "is a folder; give -o a file name" if is_dir else
+                    f"cannot write it: {exc.strerror or exc} (free space on its disk, or "
+                    "choose another -o)" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else
                     f"cannot write it: {exc.strerror or exc} (check the -o path: its folder "
                     "must exist or be creatable, and be writable)")
             abort(OutputError(what, target), debug=bool(ctx.obj and ctx.obj.get("debug")))

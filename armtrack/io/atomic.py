@@ -6,6 +6,7 @@ A run killed at any moment leaves either the old complete file or none.
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import tempfile
@@ -31,6 +32,19 @@ def _make_temp(path: Path, suffix: str) -> tuple[int, str]:
         raise OSError(exc.errno, exc.strerror, str(path)) from exc
 
 
+# errors that only writing causes: a write or fsync that fails with one of these names no
+# file (the OS reports it on the descriptor), so it is re-raised naming the output
+_FULL = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
+
+
+def _naming(exc: OSError, path: Path) -> OSError:
+    """``exc`` itself, or, for a full disk reported without a file name, the same error
+    naming ``path`` (the output the user gave, not its temporary name)."""
+    if exc.errno in _FULL and exc.filename is None:
+        return OSError(exc.errno, exc.strerror, str(path))
+    return exc
+
+
 @contextlib.contextmanager
 def atomic_write(path: str | os.PathLike, mode: str = "w", **kwargs: Any) -> Iterator[IO]:
     """Open a temporary file in ``path``'s folder; on success fsync and rename it to ``path``.
@@ -46,9 +60,11 @@ def atomic_write(path: str | os.PathLike, mode: str = "w", **kwargs: Any) -> Ite
             os.fsync(fh.fileno())
         os.chmod(tmp, _umask_mode())  # mkstemp makes 0600; outputs are ordinary files
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and _naming(exc, path) is not exc:
+            raise _naming(exc, path) from exc
         raise
 
 
