@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import errno
 import hashlib
+import json
 import os
 import shutil
 from pathlib import Path
@@ -119,3 +120,23 @@ def test_a_full_disk_names_the_output_and_leaves_nothing(work, monkeypatch):
     assert line == (f"armtrack: error: {out}: cannot write it: No space left on device (free "
                     "space on its disk, or choose another -o)")
     assert _digests(work) == before and list((work / "o").iterdir()) == []
+
+
+@pytest.mark.parametrize("cmd,out", [
+    (["track", "rec.h5", "--self-calibration", "off"], "link/a.csv"),
+    (["batch", "."], "link/out"),
+    (["summarize", "rep"], "link"),
+])
+def test_an_output_below_a_dangling_symlink_says_so(work, cmd, out):
+    """-o through a symbolic link whose target is gone (an unmounted share): before,
+    'cannot write it: File exists (check the -o path ...)', mkdir's words."""
+    (work / "link").symlink_to(work / "gone")
+    (work / "rep").mkdir()
+    (work / "rep" / "report.json").write_text(json.dumps({
+        "angles": {}, "clock_offset_s": 0.0, "offsets_deg": {}, "excluded_fraction": 0.0}))
+    r = run(*[work / a if a.endswith(".h5") or a in (".", "rep") else a for a in cmd],
+            "-o", work / out)
+    line = one_error_line(r)
+    assert line.endswith(f"{work / 'link'} is a symbolic link to {work / 'gone'}, which does "
+                         "not exist; create that folder or choose another -o")
+    assert not (work / "gone").exists()

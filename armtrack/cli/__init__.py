@@ -86,13 +86,16 @@ class _Group(click.Group):
         except OSError as exc:
             # the inputs are checked where they are read; what reaches here is a path that
             # cannot be written (a folder where a file should go, no permission, a full disk)
-            from .common import file_in_the_way
+            from .common import dangling_link_message, dangling_link_on_the_way, file_in_the_way
 
             # a rename names the target second
             target = exc.filename2 if exc.filename2 is not None else exc.filename
             blocker = file_in_the_way(target) if target is not None else None
+            link = (dangling_link_on_the_way(target)
+                    if target is not None and exc.errno == errno.EEXIST else None)
             is_dir = target is not None and os.path.isdir(target)
-            what = (f"{blocker} is a file, not a folder; choose another -o"
+            what = (dangling_link_message(link) if link is not None else
+                    f"{blocker} is a file, not a folder; choose another -o"
                     if blocker is not None else
                     "is a folder; give -o a file name" if is_dir else
                     f"cannot write it: {exc.strerror or exc} (free space on its disk, or "

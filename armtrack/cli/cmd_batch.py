@@ -15,7 +15,12 @@ import click
 
 from .. import __version__
 from ..errors import UsageError
-from .common import config_option, on_sigterm
+from .common import (
+    config_option,
+    dangling_link_message,
+    dangling_link_on_the_way,
+    on_sigterm,
+)
 
 _SHORT = {"shoulder_flexion_deg": "flex", "shoulder_abduction_deg": "abd",
           "shoulder_rotation_deg": "rot", "elbow_flexion_deg": "elbow",
@@ -190,6 +195,10 @@ def command(input_dir: Path, output_dir: Path | None, config_path: Path | None,
         raise UsageError("--realign-at-start needs --initial-pose-from-optical: the sensors' "
                          "tilts are aligned to each recording's optical start pose")
     n_jobs = jobs if jobs is not None else batch.default_jobs()
+    link = dangling_link_on_the_way(output_dir)
+    if link is not None:
+        raise UsageError(f"cannot create the output folder {output_dir}: "
+                         f"{dangling_link_message(link)}")
     try:
         output_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -206,6 +206,20 @@ def file_in_the_way(path: str | os.PathLike) -> Path | None:
     return None
 
 
+def dangling_link_on_the_way(path: str | os.PathLike) -> Path | None:
+    """``path`` itself or the nearest of its parents that is a symbolic link to nothing
+    (mkdir there fails with 'File exists'); None if there is none."""
+    for p in (Path(path), *Path(path).parents):
+        if p.is_symlink() and not p.exists():
+            return p
+    return None
+
+
+def dangling_link_message(link: Path) -> str:
+    return (f"{link} is a symbolic link to {os.readlink(link)}, which does not exist; "
+            "create that folder or choose another -o")
+
+
 def check_output_folder(folder: Path) -> None:
     """OutputError, before any work, when the output folder ``folder`` cannot be made or
     written: it is a file, a folder on its way is a file, or the nearest existing folder is
@@ -214,6 +228,9 @@ def check_output_folder(folder: Path) -> None:
 
     if folder.exists() and not folder.is_dir():
         raise OutputError("is a file, not a folder; choose another -o", str(folder))
+    link = dangling_link_on_the_way(folder)
+    if link is not None:
+        raise OutputError(dangling_link_message(link), str(folder))
     blocker = file_in_the_way(folder)
     if blocker is not None:
         raise OutputError(f"{blocker} is a file, not a folder; choose another -o", str(folder))
