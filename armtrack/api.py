@@ -9,19 +9,37 @@ The CLI is a thin layer over these functions.
 
 from __future__ import annotations
 
+import contextlib
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import numpy as np
 
 from .calibration import Calibration
 from .calibration import calibrate as _calibrate
 from .config import Config, default_config
-from .errors import UsageError
+from .errors import UsageError, signal_cause
 from .recording import Recording
 from .tracker import TrackResult, track_recording
 
 ENGINES = ("compiled", "pinocchio")
+
+
+@contextlib.contextmanager
+def _plain_interrupts() -> Iterator[None]:
+    """Ctrl-C (or a SIGTERM handler's SystemExit) while the compiled filter runs comes out
+    of numba as nested SystemErrors; re-raise the KeyboardInterrupt itself, so that a
+    notebook shows an interrupt and a script's ``except KeyboardInterrupt`` catches it."""
+    try:
+        yield
+    except SystemError as exc:
+        cause = signal_cause(exc)
+        if cause is None:
+            raise
+        # a new exception: re-raising ``cause`` would chain it to the SystemErrors around it
+        if isinstance(cause, SystemExit):
+            raise SystemExit(cause.code) from None
+        raise KeyboardInterrupt from None
 
 
 def _path_like(value, what: str) -> None:
@@ -104,8 +122,9 @@ def calibrate(recording: str | os.PathLike | Recording,
     cfg = _as_config(config)
     pose = _as_pose(initial_pose_deg)
     rec = _as_recording(recording, cfg)
-    i0 = still_start_of(rec, cfg, _as_still_start(still_start_s))
-    return _calibrate(rec.slice(i0, len(rec)) if i0 else rec, cfg, pose)
+    with _plain_interrupts():
+        i0 = still_start_of(rec, cfg, _as_still_start(still_start_s))
+        return _calibrate(rec.slice(i0, len(rec)) if i0 else rec, cfg, pose)
 
 
 def track_full(recording: str | os.PathLike | Recording,
@@ -123,10 +142,11 @@ def track_full(recording: str | os.PathLike | Recording,
     still_start_s = _as_still_start(still_start_s)
     cfg = _as_config(config)
     rec = _as_recording(recording, cfg)
-    i0 = still_start_of(rec, cfg, still_start_s)
-    return track_recording(rec, cfg, _as_calibration(calibration),
-                           initial_pose_deg=initial_pose_deg, engine=engine, smooth=smooth,
-                           progress=progress, still_start=i0)
+    with _plain_interrupts():
+        i0 = still_start_of(rec, cfg, still_start_s)
+        return track_recording(rec, cfg, _as_calibration(calibration),
+                               initial_pose_deg=initial_pose_deg, engine=engine,
+                               smooth=smooth, progress=progress, still_start=i0)
 
 
 def track(recording: str | os.PathLike | Recording,

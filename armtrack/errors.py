@@ -38,3 +38,17 @@ class UsageError(ArmtrackError):
 
 class OutputError(ArmtrackError):
     """An output cannot be written (its folder is a file, no permission, disk full)."""
+
+
+def signal_cause(exc: BaseException) -> BaseException | None:
+    """The KeyboardInterrupt or SystemExit at the root of a chain of wrapped exceptions, or
+    None. A signal's exception raised while a compiled (numba) function ran comes out as
+    ``SystemError(... returned a result with an exception set)``, several deep."""
+    seen = 0
+    e: BaseException | None = exc
+    while e is not None and seen < 50:
+        if isinstance(e, (SystemExit, KeyboardInterrupt)):
+            return e
+        e = e.__cause__ or e.__context__
+        seen += 1
+    return None

@@ -75,3 +75,36 @@ def test_api_calibrate_refuses_a_nan_pose_and_takes_a_still_start():
     a = armtrack.calibrate(f"{SAMPLE}.h5", f"{SAMPLE}.toml")
     b = armtrack.calibrate(f"{SAMPLE}.h5", f"{SAMPLE}.toml", still_start_s=0.0)
     assert a.to_dict()["sensors"] == b.to_dict()["sensors"]
+
+
+def _interrupted_in_numba(*args, **kwargs):
+    """What Ctrl-C inside the compiled filter raises: the KeyboardInterrupt wrapped in
+    SystemErrors ('... returned a result with an exception set'), several deep."""
+    try:
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as ki:
+            raise SystemError("CPUDispatcher(<function _run_compiled>) returned a result "
+                              "with an exception set") from ki
+    except SystemError as inner:
+        raise SystemError("returned a result with an exception set") from inner
+
+
+def test_ctrl_c_during_track_is_a_keyboard_interrupt(monkeypatch):
+    """Before: a notebook's Ctrl-C during armtrack.track came out as a SystemError (so a
+    script's `except KeyboardInterrupt` did not catch it). A real bug stays a SystemError."""
+    from armtrack import ukf
+
+    monkeypatch.setattr(ukf, "_run_compiled", _interrupted_in_numba)
+    with pytest.raises(KeyboardInterrupt) as info:
+        armtrack.track(Path(f"{SAMPLE}.h5"), f"{SAMPLE}.toml")
+    assert info.value.__cause__ is None and info.value.__suppress_context__
+    with pytest.raises(KeyboardInterrupt):
+        armtrack.track(f"{SAMPLE}.h5", f"{SAMPLE}.toml", smooth=True)
+
+    def bug(*args, **kwargs):
+        raise SystemError("a real one")
+
+    monkeypatch.setattr(ukf, "_run_compiled", bug)
+    with pytest.raises(SystemError, match="a real one"):
+        armtrack.track(f"{SAMPLE}.h5", f"{SAMPLE}.toml")

@@ -17,7 +17,7 @@ import traceback
 import click
 
 from .. import __version__
-from ..errors import ArmtrackError, OutputError
+from ..errors import ArmtrackError, OutputError, signal_cause
 
 # click >= 8.2 raises this for a group given no command (8.1 prints the help, exit 0)
 _NO_ARGS_IS_HELP = getattr(click.exceptions, "NoArgsIsHelpError", ())
@@ -43,7 +43,7 @@ class _Group(click.Group):
                 # a signal's exception raised while a compiled (numba) function ran comes
                 # out wrapped (SystemError upon SystemError): end as the signal would have,
                 # without a traceback
-                cause = _signal_cause(exc)
+                cause = signal_cause(exc)
                 if isinstance(cause, SystemExit):  # the handler said "terminated"
                     sys.exit(cause.code)
                 if isinstance(cause, KeyboardInterrupt):
@@ -103,18 +103,6 @@ class _Group(click.Group):
                     f"cannot write it: {exc.strerror or exc} (check the -o path: its folder "
                     "must exist or be creatable, and be writable)")
             abort(OutputError(what, target), debug=bool(ctx.obj and ctx.obj.get("debug")))
-
-
-def _signal_cause(exc: BaseException) -> BaseException | None:
-    """The SystemExit or KeyboardInterrupt at the root of a chain of wrapped exceptions."""
-    seen = 0
-    e: BaseException | None = exc
-    while e is not None and seen < 50:
-        if isinstance(e, (SystemExit, KeyboardInterrupt)):
-            return e
-        e = e.__cause__ or e.__context__
-        seen += 1
-    return None
 
 
 def _sigterm_exits():
