@@ -13,6 +13,7 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
+from armtrack import __version__
 from armtrack.cli import main
 from armtrack.config import ANGLE_COLUMNS
 from armtrack.io.csvfiles import write_angles_csv
@@ -388,3 +389,28 @@ def test_summarize_counts_a_repeated_task_once_per_recording(tmp_path):
     assert len(occ) == 2
     assert rest["rmse_mean"] == pytest.approx(np.mean(occ), abs=1e-6)  # %.6f in the CSV
     assert list(csv[csv["task"] == "(all)"]["angle"]) == list(ANGLE_COLUMNS)
+
+
+def test_summarize_warns_when_the_reports_were_made_differently(tmp_path):
+    """Reports of one study made with different compare settings (one --remove-offset, one
+    with an older armtrack that did not record its version): before, averaged silently.
+    The table is the same, with one warning per setting that differs."""
+    dirs = []
+    for i, extra in enumerate(([], [], ["--remove-offset"])):
+        a, o = write_pair(tmp_path, phi=0.2 * (i + 1), name=f"rec{i}")
+        d = tmp_path / f"report{i}"
+        assert run("compare", a, o, "-o", d, "--no-figures", *extra).exit_code == 0
+        dirs.append(d)
+    old = json.loads((dirs[1] / "report.json").read_text())
+    del old["armtrack_version"]
+    (dirs[1] / "report.json").write_text(json.dumps(old))
+    res = run("summarize", *dirs)
+    assert res.exit_code == 0 and "| Angle | Recordings |" in res.stdout
+    tail = "their metrics are averaged as they are; make them with the same settings for a " \
+           "fair summary"
+    assert res.stderr.splitlines() == [
+        f"armtrack: warning: the reports differ in remove_offset (false in {dirs[0]}, "
+        f"{dirs[1]}; true in {dirs[2]}): {tail}",
+        f"armtrack: warning: the reports differ in armtrack_version (\"{__version__}\" in "
+        f"{dirs[0]}, {dirs[2]}; not recorded in {dirs[1]}): {tail}"]
+    assert run("summarize", *dirs[:1]).stderr == ""  # alike: no warning

@@ -41,6 +41,8 @@ def command(report_dirs: tuple[Path, ...], out_dir: Path | None) -> None:
     report_dirs = tuple(seen.values())
     labels = [str(d) for d in report_dirs]
     reports = [read_report(d) for d in report_dirs]
+    for line in mixed_settings(reports, labels):
+        click.echo(f"armtrack: warning: {line}", err=True)
     summary = summarize_reports(reports)
     md = summary_markdown(summary, labels, reports)
     click.echo(md, nl=False)
@@ -50,6 +52,33 @@ def command(report_dirs: tuple[Path, ...], out_dir: Path | None) -> None:
         with atomic_write(out_dir / "summary.md", "w", encoding="utf-8") as fh:
             fh.write(md)
         click.echo(f"wrote summary.md and summary.csv to {out_dir}")
+
+
+# what a report's metrics depend on: reports that differ in one are not alike
+_SETTINGS = ("skip_s", "align", "remove_offset", "max_gap_frames", "valid_mask")
+
+
+def mixed_settings(reports: list[dict[str, Any]], labels: list[str]) -> list[str]:
+    """One line per compare setting (and the armtrack version) in which the reports differ,
+    naming which reports have which value (a report without the key: 'not recorded')."""
+    def value(rep: dict[str, Any], key: str) -> str:
+        where = rep if key == "armtrack_version" else rep.get("settings")
+        v = where.get(key) if isinstance(where, dict) else None
+        return "not recorded" if v is None else json.dumps(v)
+
+    lines = []
+    for key in (*_SETTINGS, "armtrack_version"):
+        groups: dict[str, list[str]] = {}
+        for rep, label in zip(reports, labels, strict=True):
+            groups.setdefault(value(rep, key), []).append(label)
+        if len(groups) > 1:
+            parts = [f"{v} in {', '.join(names[:3])}"
+                     + (f" and {len(names) - 3} more" if len(names) > 3 else "")
+                     for v, names in groups.items()]
+            lines.append(f"the reports differ in {key} ({'; '.join(parts)}): their metrics "
+                         "are averaged as they are; make them with the same settings for a "
+                         "fair summary")
+    return lines
 
 
 def read_report(path: Path) -> dict[str, Any]:
