@@ -144,6 +144,31 @@ def test_a_bad_config_is_one_line_before_any_file(tmp_path):
     assert "filter.process_noise" in line and str(bad) in line
 
 
+def test_a_bad_toml_beside_one_recording_does_not_stop_the_others(tmp_path):
+    """`armtrack info study/*.h5` with one broken NAME.toml: before, exit 2 with that
+    TOML's error and no report of any recording. Now that recording's entry names it (as
+    batch's failed row does) and the others are described; one file alone: its error."""
+    a = make_recording(tmp_path / "a.h5", seconds=8.0)
+    b = make_recording(tmp_path / "b.h5", seconds=8.0, seed=1)
+    (tmp_path / "b.toml").write_text("[arm\n")
+    res = _info(str(a), str(b))
+    line = one_error_line(res)
+    assert line == (f"armtrack: error: {b}: its config: {tmp_path / 'b.toml'}: TOML syntax "
+                    "error: Expected ']' at the end of a table declaration (at line 1, column "
+                    "5); fix the file (see configs/default.toml for the format)")
+    assert f"{a}: Opal format 5, 2 sensors; config: the defaults" in res.stdout
+    assert res.stdout.rstrip().endswith(
+        f"{b}: not read, its config: {tmp_path / 'b.toml'}: TOML syntax error: Expected ']' at "
+        "the end of a table declaration (at line 1, column 5); fix the file (see "
+        "configs/default.toml for the format)")
+    res, doc = _json(str(a), str(b))
+    assert [d["ok"] for d in doc] == [True, False]
+    assert doc[1]["problem"].startswith(f"its config: {tmp_path / 'b.toml'}: TOML syntax")
+    assert doc[1]["config_files"] == [str(tmp_path / "b.toml")]
+    line = one_error_line(_info(str(b)))  # one file: the config's own error, as before
+    assert line.startswith(f"armtrack: error: {tmp_path / 'b.toml'}: TOML syntax error")
+
+
 def test_time_origin_is_the_earliest_stamp(tmp_path):
     """A forearm sensor that starts 0.5 s after the upper arm: its span starts at 0.50 s
     on the file's clock, and the arm sensors' overlap starts there too (stamps are

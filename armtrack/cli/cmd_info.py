@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from ..errors import InputError
+from ..errors import ConfigError, InputError
 from .common import config_option, load_config_option
 
 
@@ -33,6 +33,8 @@ def _text(info, duration_s: float, layers: list[str]) -> list[str]:
     """The human-readable report of one :class:`~armtrack.info.RecordingInfo`."""
     d = info.to_dict()
     if not info.sensors:
+        if (info.problem or "").startswith("its config: "):  # not read: its NAME.toml is bad
+            return [f"{info.path}: not read, {info.problem}"]
         return [f"{info.path}: cannot be read: {info.problem}"]
     version = f"Opal format {info.format_version}" if info.format_version else "Opal file"
     lines = [f"{info.path}: {version}, {len(info.sensors)} sensor"
@@ -103,7 +105,7 @@ def command(recordings: tuple[Path, ...], config_path: Path | None,
     REC.h5 merged over it. Nothing is written. Exit 2 if any recording is not ready to track
     as it is (unreadable, an arm sensor missing, or a start that is not still), else 0.
     """
-    from ..info import describe_recording
+    from ..info import RecordingInfo, describe_recording
     from ..io.configfile import load_config_layers
 
     load_config_option(config_path)  # a bad -c is an error before any file is read
@@ -117,7 +119,15 @@ def command(recordings: tuple[Path, ...], config_path: Path | None,
         # as batch reads it: -c, then a NAME.toml beside the recording merged over it
         own = p.with_name(p.name[:-3] + ".toml") if p.name.endswith(".h5") else None
         layers = [x for x in (config_path, own if own and own.is_file() else None) if x]
-        cfg = load_config_layers(layers)
+        try:
+            cfg = load_config_layers(layers)
+        except ConfigError as exc:
+            if len(recordings) == 1:
+                raise
+            # one bad NAME.toml is that recording's problem; the others are still described
+            infos.append(RecordingInfo(str(p), problem=f"its config: {exc}"))
+            used.append((load_config_option(config_path), [str(x) for x in layers]))
+            continue
         infos.append(describe_recording(p, cfg, cal))
         used.append((cfg, [str(x) for x in layers]))
     if as_json:
