@@ -220,3 +220,23 @@ def test_with_a_session_calibration_the_start_need_not_be_still(tmp_path):
     other.write_text(json.dumps(d2))
     line = one_error_line(_info(str(h5), "--calibration", str(other)))
     assert f"{h5}: the upper_arm sensor is XI-000101" in line and "OTHER-1" in line
+
+
+def test_a_closed_stdout_ends_quietly_as_sigpipe(tmp_path):
+    """`armtrack info ... | head -1` (or batch under a log reader that died): before, 'armtrack:
+    error: cannot write it: Broken pipe (check the -o path ...)', exit 2, blaming -o. Now
+    exit 141, as a shell reports SIGPIPE, and nothing on stderr."""
+    import os
+    import subprocess
+    import sys
+
+    rec = make_recording(tmp_path / "a.h5", seconds=5.0)
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # nobody reads: the first write fails with EPIPE
+    try:
+        proc = subprocess.run([sys.executable, "-m", "armtrack", "info", str(rec)],
+                              stdout=write_end, stderr=subprocess.PIPE, text=True,
+                              env={**os.environ, **ENV}, timeout=120)
+    finally:
+        os.close(write_end)
+    assert (proc.returncode, proc.stderr) == (141, "")

@@ -7,6 +7,7 @@ lists only commands that work.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import importlib
 import importlib.util
@@ -83,6 +84,14 @@ class _Group(click.Group):
             return super().invoke(ctx)
         except ArmtrackError as exc:
             abort(exc, debug=bool(ctx.obj and ctx.obj.get("debug")))
+        except BrokenPipeError as exc:
+            if exc.filename is not None:
+                raise
+            # stdout's reader went away (`armtrack ... | head`): stop as a shell's SIGPIPE
+            # would, without blaming -o; stdout is closed, so nothing more is written there
+            with contextlib.suppress(OSError):
+                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            sys.exit(141)
         except OSError as exc:
             # the inputs are checked where they are read; what reaches here is a path that
             # cannot be written (a folder where a file should go, no permission, a full disk)
