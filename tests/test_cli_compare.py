@@ -414,3 +414,37 @@ def test_summarize_warns_when_the_reports_were_made_differently(tmp_path):
         f"armtrack: warning: the reports differ in armtrack_version (\"{__version__}\" in "
         f"{dirs[0]}, {dirs[2]}; not recorded in {dirs[1]}): {tail}"]
     assert run("summarize", *dirs[:1]).stderr == ""  # alike: no warning
+
+
+def test_summarize_a_folder_of_reports_and_its_figure(tmp_path):
+    """A folder without a report.json of its own (a batch's OUTPUT_DIR) is searched below:
+    the same table as the reports listed one by one; -o also draws summary.png (five angles:
+    9.5 x 8 in at 150 dpi = 1425 x 1200 px), --no-figures leaves it out."""
+    study = tmp_path / "study"
+    dirs = []
+    for i, phi in enumerate((0.2, 0.4, 0.6)):
+        a, o = write_pair(tmp_path, phi=phi, name=f"rec{i}")
+        d = study / f"sub{i % 2}" / f"rec{i}.report"
+        assert run("compare", a, o, "-o", d, "--no-figures").exit_code == 0
+        dirs.append(d)
+    # a killed batch's staged report (hidden) is not a recording of the study
+    staged = study / "sub0" / ".rec9.1a2b3c4d.tmp.report"
+    staged.mkdir()
+    (staged / "report.json").write_text((dirs[0] / "report.json").read_text())
+    by_folder = run("summarize", study, "-o", tmp_path / "s1")
+    assert by_folder.exit_code == 0, by_folder.output
+    assert f"{study}: 3 report(s) below it" in by_folder.stderr
+    one_by_one = run("summarize", *sorted(dirs), "-o", tmp_path / "s2", "--no-figures")
+    assert one_by_one.exit_code == 0
+    assert (tmp_path / "s1" / "summary.csv").read_text() == \
+        (tmp_path / "s2" / "summary.csv").read_text()
+    assert by_folder.stdout.split("wrote summary")[0] == one_by_one.stdout.split("wrote")[0]
+    png = (tmp_path / "s1" / "summary.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    assert int.from_bytes(png[16:20], "big") == 1425 and int.from_bytes(png[20:24], "big") == 1200
+    assert "summary.png" in by_folder.stdout
+    assert not (tmp_path / "s2" / "summary.png").exists()
+    empty = tmp_path / "nothing"
+    (empty / "sub").mkdir(parents=True)
+    assert "no report.json in this directory or below it" in one_error_line(
+        run("summarize", empty))

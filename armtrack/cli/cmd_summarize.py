@@ -18,20 +18,31 @@ _REQUIRED = ("angles", "clock_offset_s", "offsets_deg", "excluded_fraction")
                 type=click.Path(path_type=Path), metavar="REPORT_DIR...")
 @click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False, path_type=Path),
               default=None, metavar="OUT_DIR",
-              help="Write summary.md and summary.csv here (without it, only print the table).")
-def command(report_dirs: tuple[Path, ...], out_dir: Path | None) -> None:
+              help="Write summary.md, summary.csv and summary.png here (without it, only "
+                   "print the table).")
+@click.option("--no-figures", is_flag=True,
+              help="With -o: write the tables only, not summary.png.")
+def command(report_dirs: tuple[Path, ...], out_dir: Path | None, no_figures: bool) -> None:
     """Mean ± SD across recordings of each angle's RMSE, r, peak error, bias and MAE.
 
     Each REPORT_DIR is the output of `armtrack compare -o` (its report.json is read; a
-    report.json path is accepted too). Like the seed paper's Tables II and III: one row
-    per angle, and one per task and angle where the reports have tasks.
+    report.json path is accepted too), or a folder holding such reports below it (a
+    `batch` OUTPUT_DIR: every report.json below it is read). Like the seed paper's Tables
+    II and III: one row per angle, and one per task and angle where the reports have
+    tasks. With -o, summary.png shows each recording's RMSE, peak error and r per angle.
     """
     from ..io.atomic import atomic_write
     from ..reporting.tables import summarize_reports, summary_csv, summary_markdown
 
+    expanded: list[Path] = []
+    for d in report_dirs:
+        below = reports_below(d)
+        if below:
+            click.echo(f"{d}: {len(below)} report(s) below it", err=True)
+        expanded += below or [d]
     # the same report given twice (a glob and a name, dir and dir/report.json) counts once
     seen: dict[Path, Path] = {}
-    for d in report_dirs:
+    for d in expanded:
         key = (d / "report.json" if d.is_dir() else d).resolve()
         if key in seen:
             click.echo(f"armtrack: warning: {d}: the same report as {seen[key]}; counted once",
@@ -51,7 +62,23 @@ def command(report_dirs: tuple[Path, ...], out_dir: Path | None) -> None:
             fh.write(summary_csv(summary))
         with atomic_write(out_dir / "summary.md", "w", encoding="utf-8") as fh:
             fh.write(md)
-        click.echo(f"wrote summary.md and summary.csv to {out_dir}")
+        if no_figures:
+            click.echo(f"wrote summary.md and summary.csv to {out_dir}")
+        else:
+            from ..reporting.figures import plot_summary
+
+            plot_summary(reports, labels, out_dir / "summary.png")
+            click.echo(f"wrote summary.md, summary.csv and summary.png to {out_dir}")
+
+
+def reports_below(path: Path) -> list[Path]:
+    """The report folders below ``path`` (sorted) when it is a folder without a report.json
+    of its own (a batch's OUTPUT_DIR, a folder of compare outputs); else []. Hidden folders
+    (a running or killed batch's staged ``.NAME.*.tmp.report``) are left out."""
+    if not path.is_dir() or (path / "report.json").exists():
+        return []
+    return sorted(p.parent for p in path.rglob("report.json") if p.is_file()
+                  and not any(part.startswith(".") for part in p.relative_to(path).parts))
 
 
 # what a report's metrics depend on: reports that differ in one are not alike
@@ -87,7 +114,8 @@ def read_report(path: Path) -> dict[str, Any]:
     try:
         text = file.read_text(encoding="utf-8")
     except FileNotFoundError:
-        what = "no report.json in this directory" if path.is_dir() else "not found"
+        what = ("no report.json in this directory or below it" if path.is_dir()
+                else "not found")
         raise InputError(f"{what} (expected the output folder of `armtrack compare -o`)",
                          path) from None
     except (OSError, UnicodeDecodeError) as exc:

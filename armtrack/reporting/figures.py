@@ -1,9 +1,9 @@
-"""Figures of a comparison, in the seed paper's style (Figs. 4-7).
+"""Figures of a comparison, in the seed paper's style (Figs. 4-7), and of a summary.
 
 Optical angle dashed, inertial angle solid, their difference (inertial - optical) in grey,
 against time in s on the inertial clock; the unscored start (the calibration still
 period) is shaded and task starts are marked. One PNG per angle and one overview with all
-angles stacked, 150 dpi.
+angles stacked, 150 dpi. Across recordings (``summarize``): :func:`plot_summary`.
 
 matplotlib is imported inside the functions and each figure is drawn on its own
 ``Figure`` with the Agg canvas: no global backend is selected, nothing happens at import,
@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ..io.atomic import atomic_path
@@ -95,4 +97,56 @@ def plot_overview(result: CompareResult, path: str | os.PathLike) -> None:
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside lower center", ncol=4, fontsize=9)
     fig.suptitle("Inertial vs optical joint angles", fontsize=11)
+    _save(fig, path)
+
+
+# ---------------------------------------------------------------------------------------
+# across recordings
+
+SUMMARY_FIGURE_METRICS = (("rmse", "RMSE (deg)"), ("peak", "peak error (deg)"),
+                          ("r", "Pearson r"))
+
+
+def plot_summary(reports: Sequence[Mapping[str, Any]], labels: Sequence[str],
+                 path: str | os.PathLike) -> None:
+    """``summary.png``: each recording's RMSE, peak error and r per angle, one dot each
+    (spread sideways by a fixed pattern, not at random), the mean as a bar and ± SD as a
+    line; the worst recording of each angle (largest RMSE) is named under its dot when there
+    are several. reports: report.json dicts; labels: (len(reports),) names. Written
+    atomically."""
+    import numpy as np
+
+    from ..config import ANGLE_COLUMNS
+
+    rank = {c: i for i, c in enumerate(ANGLE_COLUMNS)}
+    cols = sorted(dict.fromkeys(c for rep in reports for c in rep["angles"]),
+                  key=lambda c: (rank.get(c, len(rank)), c))
+    fig = _new_figure(max(6.0, 1.6 * len(cols) + 1.5), 8.0)
+    axes = fig.subplots(len(SUMMARY_FIGURE_METRICS), 1, sharex=True, squeeze=False)[:, 0]
+    for ax, (key, name) in zip(axes, SUMMARY_FIGURE_METRICS, strict=True):
+        for i, c in enumerate(cols):
+            vals = [(lab, float(v)) for lab, rep in zip(labels, reports, strict=True)
+                    if (v := (rep["angles"].get(c) or {}).get(key)) is not None
+                    and math.isfinite(float(v))]
+            if not vals:
+                continue
+            y = np.array([v for _, v in vals])
+            # a deterministic sideways spread: golden-ratio offsets in (-0.25, 0.25)
+            x = i + 0.5 * (((np.arange(y.size) * 0.6180339887) % 1.0) - 0.5)
+            ax.scatter(x, y, s=14, color="tab:blue", alpha=0.7, zorder=3, linewidths=0)
+            mean = float(y.mean())
+            ax.hlines(mean, i - 0.32, i + 0.32, color="black", linewidth=2.0, zorder=4)
+            if y.size > 1:
+                sd = float(y.std(ddof=1))
+                ax.vlines(i + 0.36, mean - sd, mean + sd, color="black", linewidth=1.2,
+                          zorder=4)
+            if key == "rmse" and y.size > 2:
+                k = int(np.argmax(y))
+                ax.annotate(Path(vals[k][0]).name, (x[k], y[k]), xytext=(3, 3),
+                            textcoords="offset points", fontsize=7, color="tab:red")
+        ax.set_ylabel(name)
+        ax.grid(True, axis="y", alpha=0.3)
+    axes[-1].set_xticks(range(len(cols)), [angle_label(c) for c in cols], fontsize=9)
+    fig.suptitle(f"Agreement across {len(reports)} recording(s): each dot one recording, "
+                 "bar the mean, line ± SD", fontsize=10)
     _save(fig, path)
