@@ -492,3 +492,30 @@ def test_a_full_output_disk_is_a_one_line_error_not_an_internal_one(tmp_path, mo
                             "device); free space on its disk or make it writable, and run "
                             "again")
     assert [p.name for p in (out / "s1").iterdir()] == []
+
+
+def test_summarize_of_a_batch_output_reads_the_last_runs_reports(tmp_path):
+    """`summarize OUTPUT_DIR` reads the reports batch-summary.json lists: a recording
+    removed from INPUT_DIR since an earlier run leaves its old report in OUTPUT_DIR, but
+    it is not one of the study's recordings any more and is not counted."""
+    src = tmp_path / "study"
+    src.mkdir()
+    for i, name in enumerate(("a", "b", "c")):
+        make_recording(src / f"{name}.h5", 8.0, seed=10 + i, optical=True)
+    out = tmp_path / "out"
+    assert run(src, "-o", out, "--no-figures").exit_code == 0
+    (src / "c.h5").unlink()
+    assert run(src, "-o", out, "--no-figures").exit_code == 0
+    assert (out / "c.report" / "report.json").exists()  # the old output stays (not ours to delete)
+    res = CliRunner().invoke(main, ["summarize", str(out), "-o", str(tmp_path / "s"),
+                                    "--no-figures"], env=ENV)
+    assert res.exit_code == 0, res.output
+    assert f"{out}: 2 report(s): the reports of its last batch run (batch-summary.json)" \
+        in res.stderr
+    assert "| `" + str(out / "a.report") + "` |" in res.stdout
+    assert "c.report" not in res.stdout
+    rows = summary(out)["recordings"]
+    expected = np.mean([r["rmse_deg"][ANGLE_COLUMNS[3]] for r in rows])
+    s = __import__("pandas").read_csv(tmp_path / "s" / "summary.csv")
+    got = s[(s["task"] == "(all)") & (s["angle"] == ANGLE_COLUMNS[3])]["rmse_mean"].item()
+    assert got == pytest.approx(expected, abs=1e-6)  # %.6f in the CSV

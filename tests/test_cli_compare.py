@@ -433,7 +433,7 @@ def test_summarize_a_folder_of_reports_and_its_figure(tmp_path):
     (staged / "report.json").write_text((dirs[0] / "report.json").read_text())
     by_folder = run("summarize", study, "-o", tmp_path / "s1")
     assert by_folder.exit_code == 0, by_folder.output
-    assert f"{study}: 3 report(s) below it" in by_folder.stderr
+    assert f"{study}: 3 report(s): below it" in by_folder.stderr
     one_by_one = run("summarize", *sorted(dirs), "-o", tmp_path / "s2", "--no-figures")
     assert one_by_one.exit_code == 0
     assert (tmp_path / "s1" / "summary.csv").read_text() == \

@@ -26,8 +26,9 @@ def command(report_dirs: tuple[Path, ...], out_dir: Path | None, no_figures: boo
     """Mean ± SD across recordings of each angle's RMSE, r, peak error, bias and MAE.
 
     Each REPORT_DIR is the output of `armtrack compare -o` (its report.json is read; a
-    report.json path is accepted too), or a folder holding such reports below it (a
-    `batch` OUTPUT_DIR: every report.json below it is read). Like the seed paper's Tables
+    report.json path is accepted too), or a folder holding reports below it: a `batch`
+    OUTPUT_DIR (the reports of the recordings its batch-summary.json lists) or any other
+    folder (every report.json below it). Like the seed paper's Tables
     II and III: one row per angle, and one per task and angle where the reports have
     tasks. With -o, summary.png shows each recording's RMSE, peak error and r per angle.
     """
@@ -36,9 +37,9 @@ def command(report_dirs: tuple[Path, ...], out_dir: Path | None, no_figures: boo
 
     expanded: list[Path] = []
     for d in report_dirs:
-        below = reports_below(d)
+        below, where = reports_below(d)
         if below:
-            click.echo(f"{d}: {len(below)} report(s) below it", err=True)
+            click.echo(f"{d}: {len(below)} report(s): {where}", err=True)
         expanded += below or [d]
     # the same report given twice (a glob and a name, dir and dir/report.json) counts once
     seen: dict[Path, Path] = {}
@@ -71,14 +72,33 @@ def command(report_dirs: tuple[Path, ...], out_dir: Path | None, no_figures: boo
             click.echo(f"wrote summary.md, summary.csv and summary.png to {out_dir}")
 
 
-def reports_below(path: Path) -> list[Path]:
-    """The report folders below ``path`` (sorted) when it is a folder without a report.json
-    of its own (a batch's OUTPUT_DIR, a folder of compare outputs); else []. Hidden folders
-    (a running or killed batch's staged ``.NAME.*.tmp.report``) are left out."""
+def reports_below(path: Path) -> tuple[list[Path], str]:
+    """The report folders below ``path`` when it is a folder without a report.json of its
+    own, and where they came from; else ([], "").
+
+    A batch OUTPUT_DIR (it holds ``batch-summary.json``): the reports of the recordings its
+    last run lists with a report (``NAME.report`` beside each one's angles), so that the
+    old outputs of a recording since removed from INPUT_DIR, or one that failed this time,
+    are not counted. Any other folder: every report.json below it, sorted; hidden folders (a
+    running or killed batch's staged ``.NAME.*.tmp.report``) are left out.
+    """
     if not path.is_dir() or (path / "report.json").exists():
-        return []
-    return sorted(p.parent for p in path.rglob("report.json") if p.is_file()
-                  and not any(part.startswith(".") for part in p.relative_to(path).parts))
+        return [], ""
+    from ..batch import SUMMARY_JSON
+
+    summary = path / SUMMARY_JSON
+    if summary.is_file():
+        try:
+            rows = json.loads(summary.read_text(encoding="utf-8"))["recordings"]
+            rel = [Path(r["recording"]) for r in rows if r.get("report")]
+        except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:
+            raise InputError(f"cannot read the batch's recordings ({exc}); run the batch "
+                             "again, or give the report folders themselves", summary) from None
+        return ([path / r.parent / f"{r.stem}.report" for r in rel],
+                f"the reports of its last batch run ({SUMMARY_JSON})")
+    return (sorted(p.parent for p in path.rglob("report.json") if p.is_file()
+                   and not any(part.startswith(".") for part in p.relative_to(path).parts)),
+            "below it")
 
 
 # what a report's metrics depend on: reports that differ in one are not alike
