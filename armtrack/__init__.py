@@ -26,3 +26,8 @@ def __getattr__(name: str):
 
         return getattr(api, name)
     raise AttributeError(f"module 'armtrack' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    """The lazily loaded names too, so that a notebook's tab completion offers them."""
+    return sorted(set(globals()) | set(__all__))

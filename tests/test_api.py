@@ -108,3 +108,11 @@ def test_ctrl_c_during_track_is_a_keyboard_interrupt(monkeypatch):
     monkeypatch.setattr(ukf, "_run_compiled", bug)
     with pytest.raises(SystemError, match="a real one"):
         armtrack.track(f"{SAMPLE}.h5", f"{SAMPLE}.toml")
+
+
+def test_dir_lists_the_lazily_loaded_api():
+    # tab completion in a notebook uses dir(); the API functions load on first use
+    import armtrack
+
+    assert {"track", "calibrate", "load_config", "__version__"} <= set(dir(armtrack))
+    assert callable(armtrack.track) and callable(armtrack.load_config)
