@@ -124,7 +124,18 @@ def calibrate(recording: str | os.PathLike | Recording,
     rec = _as_recording(recording, cfg)
     with _plain_interrupts():
         i0 = still_start_of(rec, cfg, _as_still_start(still_start_s))
-        return _calibrate(rec.slice(i0, len(rec)) if i0 else rec, cfg, pose)
+        cal = _calibrate(rec.slice(i0, len(rec)) if i0 else rec, cfg, pose)
+    from .calibration import large_tilt_note
+
+    note = large_tilt_note(cal)
+    if note:
+        import warnings
+
+        from .errors import ArmtrackWarning
+
+        warnings.warn(f"{getattr(rec, 'source', None) or 'the recording'}: {note}",
+                      ArmtrackWarning, stacklevel=2)
+    return cal
 
 
 def track_full(recording: str | os.PathLike | Recording,
@@ -142,11 +153,33 @@ def track_full(recording: str | os.PathLike | Recording,
     still_start_s = _as_still_start(still_start_s)
     cfg = _as_config(config)
     rec = _as_recording(recording, cfg)
+    cal = _as_calibration(calibration)
     with _plain_interrupts():
         i0 = still_start_of(rec, cfg, still_start_s)
-        return track_recording(rec, cfg, _as_calibration(calibration),
-                               initial_pose_deg=initial_pose_deg, engine=engine,
-                               smooth=smooth, progress=progress, still_start=i0)
+        res = track_recording(rec, cfg, cal, initial_pose_deg=initial_pose_deg,
+                              engine=engine, smooth=smooth, progress=progress, still_start=i0)
+    _warn(rec, res, calibrated_here=cal is None)
+    return res
+
+
+def _warn(rec: Recording, res: TrackResult, calibrated_here: bool) -> None:
+    """The CLI's warnings as :class:`~armtrack.errors.ArmtrackWarning`: a still period
+    far from the assumed pose (when calibrated on the recording itself), and samples whose
+    angles are predicted because an arm sensor had no reading."""
+    import warnings
+
+    from .calibration import large_tilt_note
+    from .errors import ArmtrackWarning
+
+    where = getattr(rec, "source", None) or "the recording"
+    note = large_tilt_note(res.calibration) if calibrated_here else None
+    if note:
+        warnings.warn(f"{where}: {note}", ArmtrackWarning, stacklevel=3)
+    n = int(res.stats.get("n_predict_only_samples", 0) or 0)
+    if n:
+        warnings.warn(f"{where}: {n} sample(s) ({n * rec.dt:.2f} s) without a reading of "
+                      "both arm sensors: the angles there are predicted, not measured (their "
+                      "_sd_deg columns grow)", ArmtrackWarning, stacklevel=3)
 
 
 def track(recording: str | os.PathLike | Recording,

@@ -9,6 +9,11 @@ code 2 (see ``armtrack.cli.abort``); library users catch it like any exception.
 from __future__ import annotations
 
 
+class ArmtrackWarning(UserWarning):
+    """What the Python API says where the CLI prints ``armtrack: warning: ...`` (a still
+    period far from the assumed pose, angles predicted through missing readings)."""
+
+
 class ArmtrackError(Exception):
     """Base class of all errors caused by input (exit code 2 in the CLI)."""
 

@@ -116,3 +116,33 @@ def test_dir_lists_the_lazily_loaded_api():
 
     assert {"track", "calibrate", "load_config", "__version__"} <= set(dir(armtrack))
     assert callable(armtrack.track) and callable(armtrack.load_config)
+
+
+def test_the_api_warns_where_the_cli_does():
+    """A still period far from the given pose (elbow said 90 deg, held straight) and a
+    stretch without forearm readings come out as ArmtrackWarning (the CLI prints them);
+    the plain run warns of nothing."""
+    import dataclasses
+    import warnings
+
+    from armtrack.errors import ArmtrackWarning
+    from armtrack.io.opal import read_recording
+    from armtrack.recording import SensorData
+
+    cfg = armtrack.load_config(f"{SAMPLE}.toml")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # any warning fails the plain run
+        armtrack.track(f"{SAMPLE}.h5", cfg)
+    with pytest.warns(ArmtrackWarning, match=r"the forearm sensor's by \d+ deg"):
+        armtrack.calibrate(f"{SAMPLE}.h5", cfg, [0, 0, 0, 90, 0])
+    with pytest.warns(ArmtrackWarning, match=r"the forearm sensor's by \d+ deg"):
+        armtrack.track(f"{SAMPLE}.h5", cfg, initial_pose_deg=[0, 0, 0, 90, 0])
+    rec = read_recording(f"{SAMPLE}.h5", cfg.sensors.upper_arm.label,
+                         cfg.sensors.forearm.label)
+    s = rec.forearm
+    acc, gyro = s.acc.copy(), s.gyro.copy()
+    acc[640:704] = np.nan  # 64 samples = 0.50 s at 128 Hz, mid-recording
+    gyro[640:704] = np.nan
+    gappy = dataclasses.replace(rec, forearm=SensorData(s.label, s.sensor_id, acc, gyro, s.mag))
+    with pytest.warns(ArmtrackWarning, match=r"64 sample\(s\) \(0\.50 s\) without a reading"):
+        armtrack.track(gappy, cfg)
