@@ -27,7 +27,7 @@ b+ = b + w. It is linear, so the prediction is the exact x = F x, P = F P F^T + 
 2n+1 sigma points x +- c L[:, i] with L the lower Cholesky factor of P and
 c = sqrt(n + lambda). Because of the state order and L's triangular shape, the
 sigma points of columns 5..n-1 keep the mean q: the kernel computes the
-q-dependent poses only 11 times per sample instead of 2n+1 (see ``_measure_sigma``).
+q-dependent poses only 11 (2J+1) times per sample instead of 2n+1 (see ``_measure_sigma``).
 With magnetometers the measurement has 18 rows (12:18 the two field directions).
 
 Robustness: P is symmetrised after each update; if its Cholesky factor fails
@@ -62,11 +62,15 @@ class UKFParams:
 
     F: (n, n) process matrix; Q: (n, n) process noise covariance; F_hold: (n, n) the
     process matrix used after a sample without any measurement (see :func:`hold_matrix`);
-    R: (18,) measurement noise variances (IMU rows 0:12, magnetometer rows 12:18);
+    R: (18,) measurement noise variances (IMU rows 0:12, (rad/s)^2 gyro and (m/s^2)^2 acc,
+    model column order; magnetometer rows 12:18, unitless);
     Wm, Wc: (2n+1,) sigma-point weights; c: sigma-point spread;
     gate: (18,) robust-update threshold in sigma per measurement (0 = off); the config's
     ``gate_sigma`` applies to the accelerometer rows only: a gyro innovation at a movement
     onset is information about the onset, an accelerometer one mostly model error.
+    bias_off, mount_off: state index of the first gyro-bias / mounting-error state (-1: none);
+    rom_lo, rom_hi: (J,) rad range-of-motion limits (-inf, inf: none); Q_hold: (n, n) the
+    process noise used with F_hold (None: Q; :attr:`Qh` gives the one in use).
     """
 
     F: np.ndarray
@@ -88,6 +92,7 @@ class UKFParams:
 
     @property
     def Qh(self) -> np.ndarray:
+        """(n, n) the process noise of a prediction with F_hold: Q_hold, or Q when None."""
         return self.Q if self.Q_hold is None else self.Q_hold
 
     @property
@@ -99,12 +104,13 @@ def process_matrices(dt: float, alpha: float, accel_var: float, n_bias: int = 0,
                      bias_walk_var: float = 0.0, n_mount: int = 0,
                      mount_walk_var: float = 0.0, n_joints: int = 5,
                      carrying_accel_var: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """F (n, n) and Q (n, n) for sample period ``dt`` s.
+    """F (n, n) and Q (n, n) for sample period ``dt`` s, n = 3 n_joints + n_bias + n_mount.
 
-    accel_var: (rad/s^2)^2 variance of u per sample; bias_walk_var: (rad/s)^2 per second
-    of the bias random walk (per sample: bias_walk_var * dt); mount_walk_var: rad^2 per
-    second of the mounting-error random walk; n_joints: 5, or 6 with the carrying joint
-    (joint 4), whose u has variance carrying_accel_var per sample.
+    alpha: AR(1) coefficient of the accelerations (unitless); accel_var: (rad/s^2)^2
+    variance of u per sample; bias_walk_var: (rad/s)^2 per second of the bias random walk
+    (per sample: bias_walk_var * dt); mount_walk_var: rad^2 per second of the
+    mounting-error random walk; n_joints: 5, or 6 with the carrying joint (joint 4), whose
+    u has variance carrying_accel_var ((rad/s^2)^2) per sample.
     """
     J = n_joints
     b0 = 3 * J
@@ -135,6 +141,9 @@ HOLD_RATE_SD_DEG_S = 30.0
 def hold_noise(dt: float, Q: np.ndarray, n_joints: int = 5) -> np.ndarray:
     """(n, n) process noise of a prediction through a data gap (with :func:`hold_matrix`).
 
+    dt: s, sample period; Q: (n, n) the normal process noise (:func:`process_matrices`),
+    to which the rates' variance below is added (the copy is returned).
+
     The rates decay to rest with HOLD_TIME_CONSTANT_S, but the arm may just as well have
     kept moving: each rate is an Ornstein-Uhlenbeck process of stationary one-sigma
     HOLD_RATE_SD_DEG_S (variance added per sample: sd^2 (1 - decay^2)), so the angles'
@@ -154,7 +163,9 @@ def hold_matrix(dt: float, n_extra: int = 0, n_joints: int = 5) -> np.ndarray:
 
     Extrapolating a constant acceleration through a gap of seconds throws the angles
     around by whole turns; instead the acceleration is dropped and the velocity decays
-    with a time constant of HOLD_TIME_CONSTANT_S, while P still grows by Q each sample.
+    with a time constant of HOLD_TIME_CONSTANT_S, while P still grows by the process noise
+    each sample (:func:`hold_noise`). dt: s; n = 3 n_joints + n_extra (bias and mounting
+    states, held constant).
     """
     J = n_joints
     n = 3 * J + n_extra
@@ -189,8 +200,10 @@ def make_params(dt: float, alpha: float, accel_var: float, gyro_var: float, acc_
                 carrying_accel_var: float = 0.0) -> UKFParams:
     """All derived constants of a filter run from the physical parameters (units as above).
 
-    n_bias: 0 or 6 gyro-bias states; n_mount: 0 or 6 mounting-error states (a small
-    rotation vector per sensor, rad, sensor frame: R_true = R_model Exp(m)); mag_var: unitless
+    dt: s; gyro_var: (rad/s)^2 and acc_var: (m/s^2)^2, measurement noise variances; gate:
+    sigma, robust threshold of the accelerometer rows (0 = off); n_bias: 0 or 6 gyro-bias
+    states; n_mount: 0 or 6 mounting-error states (a small rotation vector per sensor, rad,
+    sensor frame: R_true = R_model Exp(m)); mag_var: unitless
     (the rows are the field over the still period's magnitude) and mag_gate: sigma, of the
     magnetometer rows 12:18 (used when Z has 18 columns);
     n_joints: 5, or 6 with the carrying joint (its u variance carrying_accel_var per sample).
@@ -221,7 +234,7 @@ def make_params(dt: float, alpha: float, accel_var: float, gyro_var: float, acc_
 
 @njit(cache=True)
 def _predict(x, P, F, Q):
-    """Exact linear prediction: returns F x, F P F^T + Q."""
+    """Exact linear prediction of x (n,), P (n, n): returns F x, F P F^T + Q (symmetrised)."""
     x2 = F @ x
     P2 = F @ P @ F.T + Q
     return x2, 0.5 * (P2 + P2.T)
@@ -264,7 +277,8 @@ def _safe_cholesky(P):
 
 @njit(cache=True)
 def sigma_points(x, P, c):
-    """(2n+1, n) sigma points x, x + c L_i, x - c L_i (L lower Cholesky factor of P)."""
+    """(2n+1, n) sigma points x, x + c L_i, x - c L_i of x (n,), P (n, n) (L lower Cholesky
+    factor of P, :func:`_safe_cholesky`)."""
     n = x.shape[0]
     L = _safe_cholesky(P)
     X = np.empty((2 * n + 1, n))
@@ -304,12 +318,14 @@ def unscented_update(x, P, X, Zs, z, R, Wm, Wc, gate):
     """Measurement update from sigma points X (2n+1, n) and their predictions Zs (2n+1, m),
     m = 12 (IMU) or 18 (with the magnetometer rows).
 
-    Rows of z that are NaN are left out; gate: (m,) per-row robust threshold in sigma
+    x: (n,), P: (n, n) the predicted state; z: (m,) the measurement (model column order,
+    units of :func:`run_filter`'s Z), rows that are not finite are left out; R: (m,) noise
+    variances; Wm, Wc: (2n+1,) weights; gate: (m,) per-row robust threshold in sigma
     (0 = off). Returns (x, P, n_used, n_gated, nll, nis) with nll the innovation's
     negative log-likelihood 0.5 (nu^T S^-1 nu + log det S), robust (Huber beyond NLL_HUBER
     sigma), 0 without measurements, and nis the normalised innovation squared nu^T S^-1 nu
     (a consistent filter averages 1 per row used). Plain loops:
-    the matrices are 12 x 12 and 15 x 12, too small for BLAS calls to pay.
+    S is at most 18 x 18 and Pxz n x 18, too small for BLAS calls to pay.
     """
     n = x.shape[0]
     m_all = z.shape[0]
@@ -422,8 +438,10 @@ def unscented_update(x, P, X, Zs, z, R, Wm, Wc, gate):
 def apply_sensor_states(Zs, X, s, bias_off, mount_off):
     """Turn model readings (nominal sensor frames) of sigma point s into the true frames.
 
-    With mounting states m (rotation vector, rad): v_true = Exp(m)^T v_nominal for each
-    sensor's gyro and accelerometer; with bias states b (rad/s): gyro += b.
+    Zs: (2n+1, 12 or 18) readings, row s changed in place; X: (2n+1, n) sigma points;
+    bias_off, mount_off: as in :class:`UKFParams`. With mounting states m (rotation vector,
+    rad): v_true = Exp(m)^T v_nominal for each sensor's gyro, accelerometer and (with 18
+    columns) magnetometer; with bias states b (rad/s): gyro += b.
     """
     if mount_off >= 0:
         for k in range(2):
@@ -559,8 +577,8 @@ def rts_backward(xf, Pf, hold, F, F_hold, Q, xs_end, Ps_end, nj=5, Q_hold=None):
     filter was restarted at sample k after a sensor's gap, so no information flows back
     across it and sample k - 1 keeps its filtered state); xs_end (n,), Ps_end (n, n): the smoothed
     state at sample M-1 (the filtered one at the end of the data); nj: joints (angles are
-    x[0:nj]); Q_hold: the process noise of the hold steps (None: Q). The process model is
-    linear, so the unscented RTS smoother is exactly this one:
+    x[0:nj]); F, F_hold, Q, Q_hold: (n, n) as in :class:`UKFParams` (Q_hold None: Q). The
+    process model is linear, so the unscented RTS smoother is exactly this one:
     C = Pf F^T Pp^-1, xs = xf + C (xs+ - F xf), Ps = Pf + C (Ps+ - Pp) C^T.
     Returns xs (M, n) and their one-sigma sds (M, n).
     """
@@ -612,7 +630,8 @@ def _rom_update(x, P, lo, hi, var):
     """Range-of-motion limits by estimate projection (Simon & Chia 2002): an angle past its
     limit is moved onto it, and the states correlated with it move with it (x - P e_i
     (x_i - limit) / P_ii); P is left as it is, so the filter keeps listening to the data.
-    ``var`` is unused (kept for a soft variant). lo, hi: (J,) rad, one per joint."""
+    ``var`` is unused (kept for a soft variant). x: (n,), P: (n, n); lo, hi: (J,) rad, one
+    per joint. Returns (x, P)."""
     for i in range(lo.shape[0]):
         if x[i] < lo[i]:
             target = lo[i]
@@ -630,7 +649,8 @@ def _rom_update(x, P, lo, hi, var):
 @njit(cache=True)
 def _zero_rate_update(x, P, var, nj):
     """Linear pseudo-measurement dq = 0, ddq = 0 (the arm is at rest): variance ``var`` on
-    the rates x[nj:2nj], 100 ``var`` on the accelerations x[2nj:3nj]; nj joints."""
+    the rates x[nj:2nj] ((rad/s)^2), 100 ``var`` on the accelerations x[2nj:3nj]; nj joints;
+    x: (n,), P: (n, n). Returns (x, P), P by the Joseph form."""
     n = x.shape[0]
     m = 2 * nj
     H = np.zeros((m, n))
@@ -684,8 +704,9 @@ def run_filter(Z: np.ndarray, x0: np.ndarray, P0: np.ndarray, params: UKFParams,
                store_covariance: bool = False, base: np.ndarray | None = None) -> FilterResult:
     """Filter a block of measurements.
 
-    Z: (N, 12) IMU readings, or (N, 18) with the two magnetometers (normalised field, see
-    ``mag_ref``) (NaN = missing), model column order, bias-corrected or not;
+    Z: (N, 12) IMU readings (gyro rad/s, acc m/s^2, sensor frames), or (N, 18) with the two
+    magnetometers (field over its still-period magnitude, unitless, sensor frames) (NaN =
+    missing), model column order, bias-corrected or not;
     x0: (n,) and P0: (n, n) the state before the first sample's update (the first sample is
     updated without a prediction when ``first_is_prior``; a chunk that continues a run passes
     the previous ``x_end, P_end`` with ``first_is_prior=False`` so that it is predicted first,
