@@ -1,4 +1,5 @@
-"""The 5-DOF arm as a Pinocchio model, and the IMU measurement function.
+"""The 5-DOF arm (6 with the carrying joint) as a Pinocchio model, and the IMU measurement
+function.
 
 Frames (CONTRACT.md section 1): thorax T (x anterior, y superior, z to the
 subject's right) is Pinocchio's world frame; the shoulder centre is its origin.
@@ -13,16 +14,18 @@ Joints, in the contract's order, for the right arm:
 
 The left arm mirrors joints 2, 3 and 5 (Rx(+q2), Ry(-q3), Ry(-q5); carrying: Rx(+carrying))
 so that every positive direction keeps its clinical meaning. ``[arm] elbow_axis`` and
-``pronation_axis`` replace the axes of joints 4 and 5. Each sensor is an operational
+``pronation_axis`` replace the axes of joints 4 and 5. With ``[arm] carrying_joint`` a
+varus-valgus joint about joint 4's frame x (Rx(-q) right, Rx(+q) left) sits between
+joints 4 and 5 (J = 6 joints; ``CARRYING_JOINT`` its index). Each sensor is an operational
 frame on its segment with placement ``jMf = (R_segment_sensor, position)``.
 
 The measurement of a state (q, dq, ddq) is 12 numbers (column order used
 everywhere in armtrack):
 
     0:3  upper-arm gyroscope, rad/s, upper-arm sensor frame
-    3:6  upper-arm accelerometer (specific force, gravity included), m/s^2
+    3:6  upper-arm accelerometer (specific force, gravity included), m/s^2, same frame
     6:9  forearm gyroscope, rad/s, forearm sensor frame
-    9:12 forearm accelerometer, m/s^2
+    9:12 forearm accelerometer, m/s^2, same frame
 
 Two engines compute it: :meth:`ArmModel.measure_pinocchio` (Pinocchio's forward
 kinematics: frame velocity and classical acceleration) and a compiled kernel
@@ -46,7 +49,8 @@ SENSORS = ("upper_arm", "forearm")
 
 
 def joint_axes(side: str) -> np.ndarray:
-    """(5, 3) unit rotation axis of each joint in its own joint frame, contract order."""
+    """(5, 3) unit rotation axis of each joint in its own joint frame, contract order, for
+    ``side`` "right" | "left" (the contract's axes; no carrying joint)."""
     s = 1.0 if side == "right" else -1.0
     return np.array(
         [[0.0, 0.0, 1.0], [-s, 0.0, 0.0], [0.0, s, 0.0], [0.0, 0.0, 1.0], [0.0, s, 0.0]]
@@ -62,7 +66,7 @@ class KernelConstants:
     axis:     (J, 3) unit joint axis in the joint frame (J = 5, or 6 with the carrying joint)
     sensor_R: (2, 3, 3) jMf rotation (R_segment_sensor) of each sensor frame
     sensor_p: (2, 3) m, jMf translation of each sensor frame
-    sensor_joint: (2,) int, 0-based index (into the 5 joints) of the joint carrying each sensor
+    sensor_joint: (2,) int, 0-based index (into the J joints) of the joint carrying each sensor
     gravity:  (3,) m/s^2 in T, (0, -9.81, 0)
     """
 
@@ -179,7 +183,8 @@ class ArmModel:
 
     def measure_pinocchio_batch(self, q: np.ndarray, dq: np.ndarray,
                                 ddq: np.ndarray) -> np.ndarray:
-        """(N, J) x3 -> (N, 12), one Pinocchio evaluation per row (slow, reference)."""
+        """q, dq, ddq: (N, J) rad, rad/s, rad/s^2 -> (N, 12) (module column order), one
+        Pinocchio evaluation per row (slow, reference)."""
         return np.array([self.measure_pinocchio(a, b, c) for a, b, c in zip(q, dq, ddq,
                                                                            strict=True)])
 
@@ -187,7 +192,8 @@ class ArmModel:
     def measure(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
         """IMU readings for many states with the compiled kernel.
 
-        q: (N, J) rad, dq: (N, J) rad/s, ddq: (N, J) rad/s^2 -> (N, 12).
+        q: (N, J) rad, dq: (N, J) rad/s, ddq: (N, J) rad/s^2 (a single (J,) row is taken
+        as N = 1) -> (N, 12), column order in the module doc.
         """
         q = np.ascontiguousarray(np.atleast_2d(q), dtype=float)
         dq = np.ascontiguousarray(np.atleast_2d(dq), dtype=float)
@@ -198,7 +204,8 @@ class ArmModel:
 
     # -- poses ---------------------------------------------------------------------------
     def frame_pose(self, q: np.ndarray, name: str) -> pin.SE3:
-        """oMf of a named frame (upper_arm, forearm, elbow, wrist) at configuration q (J,) rad."""
+        """oMf of a named frame (upper_arm, forearm, elbow, wrist) at configuration q (J,) rad:
+        rotation R_T_frame (3, 3), translation (3,) m in T (a copy)."""
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
         return self.data.oMf[self.frame_ids[name]].copy()
 
