@@ -43,17 +43,18 @@ SENSOR_NAMES = ("upper_arm", "forearm")
 class SensorCalibration:
     """Calibration of one IMU.
 
-    gyro_bias: (3,) rad/s in the sensor frame; mounting: (3, 3) refined R_segment_sensor;
-    tilt_correction_deg: angle of the refinement; gyro_std: (3,) rad/s, acc_std: (3,) m/s^2
-    spread over the still period; acc_norm: m/s^2, |mean acc|; mag_mean: (3,) in the file's
-    units (µT for an Opal file; stored as ``mag_mean_ut`` whatever they are: the filter
-    uses only its direction and compares magnitudes with the same file's)
-    and acc_mean: (3,) m/s^2, the still period's mean field and specific force, sensor
-    frame (the field survey's reference dip, :class:`armtrack.tracker.FieldSurvey`; None
-    where the file had no magnetometer, or in calibration files written before
-    acc_mean was stored); acc_bias: (3,) m/s^2, sensor frame, the accelerometer bias that
-    tracking subtracts (None: none; set by :func:`armtrack.accbias.corrected_calibration`,
-    which also re-aligns the mounting on acc_mean - acc_bias).
+    gyro_bias: (3,) rad/s in the sensor frame; mounting: (3, 3) refined R_segment_sensor
+    (the trunk sensor's: R_T_sensor); tilt_correction_deg: deg, angle of the refinement;
+    gyro_std: (3,) rad/s, acc_std: (3,) m/s^2 spread over the still period; acc_norm:
+    m/s^2, |mean acc|; mag_mean: (3,) in the file's units (µT for an Opal file; stored as
+    ``mag_mean_ut`` whatever they are: the filter uses only its direction and compares
+    magnitudes with the same file's) and acc_mean: (3,) m/s^2, the still period's mean
+    field and specific force, sensor frame (the field survey's reference dip,
+    :class:`armtrack.tracker.FieldSurvey`; None where the file had no magnetometer, or in
+    calibration files written before acc_mean was stored); acc_bias: (3,) m/s^2, sensor
+    frame, the accelerometer bias that tracking subtracts (None: none; set by
+    :func:`armtrack.accbias.corrected_calibration`, which also re-aligns the mounting on
+    acc_mean - acc_bias).
     """
 
     gyro_bias: np.ndarray
@@ -103,12 +104,18 @@ class SensorCalibration:
 
 @dataclass(frozen=True)
 class Calibration:
-    """Result of :func:`calibrate`: both sensors, the pose used, where it came from."""
+    """Result of :func:`calibrate`: both sensors, the pose used, where it came from.
+
+    initial_pose_deg: (5,) deg, contract order, the still pose in the model's frames (a pose
+    given in the reported, anatomical frames is converted by :func:`calibrate`); start_s: s,
+    duration_s: s, n_samples: the still period. The other fields are described where they
+    are declared.
+    """
 
     upper_arm: SensorCalibration
     forearm: SensorCalibration
     initial_pose_deg: tuple[float, ...]
-    start_s: float  # time_s of the still period's first sample
+    start_s: float  # s, time_s of the still period's first sample (the file's clock)
     duration_s: float
     n_samples: int
     source: dict[str, Any] = field(default_factory=dict)  # input file identity
@@ -134,6 +141,7 @@ class Calibration:
     sensor_ids: dict[str, str] | None = None
 
     def sensor(self, name: str) -> SensorCalibration:
+        """The calibration of sensor ``name`` ("upper_arm", "forearm" or "thorax")."""
         return getattr(self, name)
 
     def check_fits(self, config: Config, sensor_ids: dict[str, str],
@@ -305,9 +313,12 @@ def calibrate(recording: Recording, config: Config,
     """Estimate gyro biases and refine mounting tilt on the still period.
 
     recording: the two arm sensors on a common time base; config: nominal geometry and
-    thresholds; initial_pose_deg: (5,) deg, the pose held (default: the config's);
-    start_s: where the still period starts (default: the first sample). Raises
-    :class:`CalibrationError` if the period is too short or not still.
+    thresholds; initial_pose_deg: (5,) deg, contract order, the pose held, read in the
+    reported (anatomical) frames (default: the config's ``[calibration] initial_pose_deg``,
+    taken as the model's); start_s: s on the file's clock, where the still period starts
+    (default: the first sample). With a trunk sensor (``[filter] trunk_sensor``) its bias
+    and R_T_sensor (from gravity) are calibrated too. Raises :class:`CalibrationError` if
+    the period is too short or not still.
     """
     cal = config.calibration
     pose = np.asarray(cal.initial_pose_deg if initial_pose_deg is None else initial_pose_deg,
@@ -458,8 +469,9 @@ def estimate_pose_from_gravity(recording: Recording, config: Config,
 
     Each accelerometer gives its sensor's tilt (two angles each); the heading of the whole
     arm about the vertical is invisible to gravity, so the solution is the pose nearest the
-    default (the config's initial pose) along that direction. Returns (pose_deg (5,), note):
-    the note says what was left to the defaults.
+    default_deg (5,) deg (the config's initial pose) along that direction; window_s: s.
+    Returns (pose_deg, note): pose_deg (5,) deg, contract order, the model's frames (no
+    ``[arm] anatomical_*`` applied); the note says what was left to the defaults.
     """
     n = max(2, int(round(window_s / recording.dt)))
     meas = []
@@ -483,9 +495,9 @@ _ANGLE_NAMES = ("flexion", "abduction", "rotation", "elbow", "pronation")
 def gravity_pose(config: Config, acc: np.ndarray,
                  default_deg: np.ndarray | None = None) -> tuple[np.ndarray, str]:
     """The pose whose gravity directions match ``acc`` (2, 3) (upper-arm and forearm mean
-    specific force, m/s^2, sensor frames), nearest ``default_deg`` (5,) (default: the
-    config's initial pose) in what gravity does not see. Returns (pose_deg (5,), note), as
-    :func:`estimate_pose_from_gravity`.
+    specific force, m/s^2, sensor frames), nearest ``default_deg`` (5,) deg (default: the
+    config's initial pose) in what gravity does not see. Returns (pose_deg (5,) deg, note),
+    as :func:`estimate_pose_from_gravity`.
 
     Gravity never sees the heading of the whole arm about the vertical; it sees less where
     two joint axes are near vertical: with the arm hanging and the elbow straight, shoulder
@@ -638,6 +650,8 @@ class StillFinder:
         self.found: int | None = None
 
     def add(self, block: np.ndarray) -> int | None:
+        """Feed the next block (n, 6 k); the still period's first sample (index counted
+        from the first block's first row) once found, else None."""
         from .windows import trailing_window_stats
 
         if self.found is not None:

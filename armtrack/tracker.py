@@ -63,8 +63,9 @@ STILL_GUARD_S = 0.25  # s: a still period found by "auto" starts this long after
 class TrackResult:
     """Joint angles of a recording.
 
-    time_s: (N,) s on the file's clock; angles_deg: (N, 5) contract order; sd_deg: (N, 5)
-    one-sigma from the filter covariance; calibration used; stats: counts and timings.
+    time_s: (N,) s on the file's clock; angles_deg: (N, 5) deg, contract order; sd_deg:
+    (N, 5) deg, one-sigma from the filter covariance; calibration used; stats: counts and
+    timings.
     """
 
     time_s: np.ndarray
@@ -74,6 +75,7 @@ class TrackResult:
     stats: dict[str, Any] = field(default_factory=dict)
 
     def to_dataframe(self):
+        """A pandas DataFrame: ``time_s``, the five angle columns, then their ``*_sd_deg``."""
         import pandas as pd
 
         df = pd.DataFrame({"time_s": self.time_s})
@@ -85,7 +87,7 @@ class TrackResult:
 
 
 def filter_params(config: Config, dt: float):
-    """UKF constants for a sample period ``dt`` s.
+    """UKF constants (:class:`armtrack.ukf.UKFParams`) for a sample period ``dt`` s.
 
     The process noise variance is the paper's per-sample variance at 128 Hz; at other
     rates it is scaled by dt * 128 so that the motion model means the same in time.
@@ -377,13 +379,15 @@ class StreamingTracker:
     block to the next, so tracking block by block gives exactly the whole-run result.
 
     config: nominal geometry (the calibration's refined mountings are applied here);
-    calibration: biases and mountings; dt: s, sample period; initial_pose_deg: (5,) deg
-    (default: the calibration's); still_samples: how many first samples are known to be at
+    calibration: biases and mountings; dt: s, sample period; initial_pose_deg: (5,) deg,
+    contract order, read in the reported (anatomical) frames (default: the calibration's,
+    the model's own); still_samples: how many first samples are known to be at
     rest (zero-rate pseudo-measurements; the recording's own still period), 0 = none;
     smooth: run a Rauch-Tung-Striebel smoother behind the filter. It works on fixed segments
     of SMOOTH_SEGMENT samples with SMOOTH_LAG samples of look-ahead, so memory stays bounded
     and :meth:`process` returns fewer rows than it was given (the rest come later, and from
-    :meth:`flush` at the end).
+    :meth:`flush` at the end). engine: "compiled" or "pinocchio" (see
+    :func:`armtrack.ukf.run_filter`; the trunk sensor needs "compiled").
     field_survey: the magnetometer survey of the whole recording (:func:`survey_field`), or
     None (a live stream, which cannot look ahead: the magnetometers are used).
     """
@@ -512,6 +516,7 @@ class StreamingTracker:
 
     @property
     def uses_magnetometer(self) -> bool:
+        """True when the magnetometer rows are filtered (a still-period reference exists)."""
         return self.mag_ref is not None
 
     def process(self, imu: np.ndarray, mag: np.ndarray | None = None,
@@ -533,7 +538,8 @@ class StreamingTracker:
         return self._drain(final=False)
 
     def flush(self) -> tuple[np.ndarray, np.ndarray]:
-        """The samples still held by the smoother (none without smoothing)."""
+        """angles_deg (m, 5), sd_deg (m, 5) of the samples still held by the smoother (m = 0
+        without smoothing)."""
         if not self.smooth:
             return np.empty((0, 5)), np.empty((0, 5))
         return self._drain(final=True)
@@ -738,6 +744,7 @@ class StreamingTracker:
         return self.nis / self.n_rows if self.n_rows else float("nan")
 
     def stats(self) -> dict[str, Any]:
+        """Counts of the run so far (samples, gated, rest, restarts, magnetometer, trunk)."""
         return {"n_samples": self.n_done, "n_gated_measurements": self.n_gated,
                 "n_predict_only_samples": self.n_skipped, "engine": self.engine,
                 "smoothed": self.smooth,
@@ -768,11 +775,13 @@ class StreamingTracker:
 def detect_rest(imu: np.ndarray, window: int, gyro_var: float, acc_var: float) -> np.ndarray:
     """(n,) bool: samples at which both sensors have been at rest for ``window`` samples.
 
-    imu: (n + window - 1, 12) bias-corrected readings, the first window - 1 rows being the
-    history before the block (NaN rows count as not at rest). A sample is at rest when,
-    over the trailing window, every gyro axis has |mean| < 4 sd / sqrt(window) + 0.005 rad/s
-    (about 1 deg/s at 128 Hz and 0.4 s) and sd < 1.5 sd_noise, and every accelerometer axis
-    has sd < 2 sd_noise (+0.02 m/s^2): slow motion of a few deg/s is not taken for rest.
+    imu: (n + window - 1, 12) bias-corrected readings (model column order: rad/s, m/s^2), the
+    first window - 1 rows being the history before the block (NaN rows count as not at
+    rest); gyro_var: (rad/s)^2, acc_var: (m/s^2)^2, the noise variances (sd_noise below).
+    A sample is at rest when, over the trailing window, every gyro axis has
+    |mean| < 4 sd_noise / sqrt(window) + 0.005 rad/s (about 1 deg/s at 128 Hz and 0.4 s) and
+    sd < 1.5 sd_noise, and every accelerometer axis has sd < 2 sd_noise (+0.02 m/s^2): slow
+    motion of a few deg/s is not taken for rest.
     """
     mean, sd, complete = trailing_window_stats(imu, window)
     g_sd, a_sd = np.sqrt(gyro_var), np.sqrt(acc_var)
@@ -1033,10 +1042,12 @@ def track_recording(recording: Recording, config: Config,
 
     calibration: from :func:`armtrack.calibration.calibrate` (on another recording, e.g. a
     static trial); None calibrates on this recording's own still period.
-    initial_pose_deg: (5,) deg, the pose in the still period: at the first sample, or at
-    ``still_start`` (default: the calibration's).
+    initial_pose_deg: (5,) deg, contract order, read in the reported (anatomical) frames: the
+    pose in the still period, at the first sample, or at ``still_start`` (default: the
+    calibration's).
     engine: "compiled" or "pinocchio" (see :func:`armtrack.ukf.run_filter`).
     smooth: Rauch-Tung-Striebel smoothing after the filter (offline, more accurate).
+    chunk_size: samples per filter block (the result does not depend on it).
     progress: called as progress(samples_done, samples_total) after each chunk.
     still_start: index of the sample where the still period starts (where tracking starts,
     in the pose ``initial_pose_deg``); the samples before it are tracked backwards in time
