@@ -138,9 +138,10 @@ class RestCollector:
 
 @dataclass(frozen=True)
 class BiasFit:
-    """One sensor's sphere fit. bias, sd: (3,) m/s^2, sensor frame (the estimate and its
-    one-sigma); radius: m/s^2, the fitted |gravity| (absorbs a scale error); resid_rms:
-    m/s^2, the rests' scatter about the sphere; spread: the smallest eigenvalue of the
+    """One sensor's sphere fit. n_rests: rests fitted; bias, sd: (3,) m/s^2, sensor frame
+    (the estimate, zeros where it is not applied, and its one-sigma, NaN where no fit was
+    made); radius: m/s^2, the fitted |gravity| (absorbs a scale error); resid_rms: m/s^2,
+    the rests' scatter about the sphere; spread: unitless, the smallest eigenvalue of the
     rests' mean direction scatter (0: all in one orientation, 1/3: all around);
     applied: whether the estimate is used; reason: why not (None when applied)."""
 
@@ -232,6 +233,7 @@ class AccelBias:
 
     @property
     def applied(self) -> bool:
+        """Whether either sensor's bias is applied."""
         return any(f.applied for f in self.fits)
 
     def as_dict(self) -> dict[str, Any]:

@@ -132,10 +132,10 @@ _MIRROR = np.diag([1.0, 1.0, -1.0])  # sagittal reflection (the optical module's
 
 @dataclass(frozen=True)
 class ElbowLandmarks:
-    """The ISB forearm frame's landmarks about the elbow's rotation centre o, m.
+    """The ISB forearm frame's landmarks about the elbow's rotation centre o.
 
-    elbow_centre_H: (3,) the epicondyles' midpoint E in the model's humerus frame H;
-    ulnar_styloid_F, radial_styloid_F: (3,) the styloids in the model's forearm frame F;
+    elbow_centre_H: (3,) m, the epicondyles' midpoint E in the model's humerus frame H;
+    ulnar_styloid_F, radial_styloid_F: (3,) m, the styloids in the model's forearm frame F;
     all three relative to o, the point the humerus and the forearm turn about together.
     """
 

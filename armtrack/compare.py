@@ -115,6 +115,7 @@ class ClockOffset:
 
     offset_s: s, t_inertial = t_optical + offset_s
     score:    mean Pearson r over the angles used, at offset_s
+    max_lag_s: s, the half-width of the searched range
     at_edge:  True when the best lag is at the end of the searched range (likely wrong)
     n_angles: angles that took part (constant angles cannot)
     """

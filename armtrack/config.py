@@ -138,7 +138,8 @@ class ArmConfig:
     # which config_from_dict sets from the side)
     pronation_axis: tuple[float, float, float] = (0.0, 1.0, 0.0)
     # deg, fixed valgus of the forearm between the elbow and the pronation joint: the forearm
-    # frame is turned by Rx(-sign * carrying) about H's x (an optical reference's
+    # frame is turned by Rx(-sign * carrying) about the elbow joint frame's x (H's x at zero
+    # elbow flexion; an optical reference's
     # elbow_carrying_deg column reads -carrying_angle_deg)
     carrying_angle_deg: float = 0.0
     # a third elbow degree of freedom: the carrying angle becomes a filter joint (varus-valgus
@@ -235,7 +236,8 @@ class FilterConfig:
     # the calibration's own statistics: gyro noise sd / sqrt(still samples))
     mounting_states: bool  # estimate each sensor's residual mounting rotation from movement
     mounting_sd_deg: float  # one sigma of the residual mounting rotation about each axis
-    rom_limits: bool  # hold the angles inside the physiological range of motion (soft)
+    rom_limits: bool  # hold the angles inside the physiological range of motion (hard: the
+    # estimate is projected back inside, armtrack.ukf._rom_update)
     rom_min_deg: tuple[float, float, float, float, float]  # contract order, deg
     rom_max_deg: tuple[float, float, float, float, float]
     rest_detection: bool  # zero-rate updates wherever both sensors are detected at rest

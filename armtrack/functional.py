@@ -42,8 +42,9 @@ def _angles_of(v: np.ndarray) -> tuple[float, float]:
 @dataclass(frozen=True)
 class HingeFit:
     """j1 (3,) in sensor 1, j2 (3,) in sensor 2 (unit); sd1_deg, sd2_deg their approximate
-    angular one-sigma; rms: residual rms, rad/s; n: samples used; motion: rms of the
-    relative angular rate, rad/s."""
+    angular one-sigma, deg; rms: residual rms, rad/s; n: samples used; motion: rms of
+    sensor 2's angular rate |gyro2| over those samples, rad/s (stored as
+    ``relative_rate_rms_rad_s``)."""
 
     j1: np.ndarray
     j2: np.ndarray
@@ -66,7 +67,8 @@ def fit_hinge(gyro1: np.ndarray, gyro2: np.ndarray, guess1: np.ndarray, guess2: 
     gyro1, gyro2: (N, 3) rad/s, bias-corrected, sensor frames, same time base (NaN rows
     skipped); guess1, guess2: (3,) starting axes (and the sign convention: the result points
     the same way as the guess); min_rate: rad/s, samples where neither sensor turns faster
-    are left out.
+    are left out; max_samples: more are thinned evenly to this many. Raises
+    :class:`CalibrationError` with fewer than 50 moving samples.
     """
     g1 = np.asarray(gyro1, float)
     g2 = np.asarray(gyro2, float)
@@ -118,6 +120,7 @@ def fit_hinge(gyro1: np.ndarray, gyro2: np.ndarray, guess1: np.ndarray, guess2: 
 
 
 def angle_between_deg(a: np.ndarray, b: np.ndarray) -> float:
+    """deg, the angle between two (3,) directions (any lengths)."""
     a = a / np.linalg.norm(a)
     b = b / np.linalg.norm(b)
     return float(np.degrees(np.arccos(np.clip(a @ b, -1.0, 1.0))))

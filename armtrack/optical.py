@@ -514,6 +514,7 @@ def elbow_landmarks(static: Mapping[str, np.ndarray], centre: np.ndarray, R_H: n
     static: landmark role -> (3,) mm in the static trial (EL, EM, US, RS); centre: (3,) mm,
     the elbow's rotation centre there (:func:`elbow_centre`); R_H, R_F: (3, 3) the model's
     humerus and forearm frames in the same lab coordinates at that pose (columns = axes).
+    The landmarks are returned in m, relative to the centre (E in H, the styloids in F).
     """
     from .angles import ElbowLandmarks
 

@@ -30,7 +30,9 @@ class SensorData:
 
     acc:  (N, 3) m/s^2, specific force in the sensor frame, gravity included; NaN = missing
     gyro: (N, 3) rad/s, angular velocity in the sensor frame; NaN = missing
-    mag:  (N, 3) uT in the sensor frame, or None when the file has none
+    mag:  (N, 3) in the sensor frame, the file's units (µT for an Opal file; an imported
+          Xsens DOT file's normalised units, ~1: the filter uses only directions and
+          magnitudes relative to the still period), or None when the file has none
     """
 
     label: str
@@ -46,7 +48,8 @@ class Recording:
 
     time_s: (N,) s since the earliest time stamp of any sensor in the file
     fs:     nominal sample rate, Hz (the file's ``Sample Rate``)
-    dt:     s, the actual sample period of the common time base (from the time stamps)
+    dt:     s, the actual sample period of the common time base (from the time stamps;
+            None: 1 / fs)
     """
 
     time_s: np.ndarray
@@ -81,7 +84,8 @@ class Recording:
                           self.forearm.gyro, self.forearm.acc]).astype(float)
 
     def mag_matrix(self) -> np.ndarray | None:
-        """(N, 6) uT, upper-arm then forearm magnetometer in sensor frames; None if absent."""
+        """(N, 6) upper-arm then forearm magnetometer, file units (see :class:`SensorData`),
+        sensor frames; None if absent."""
         if self.upper_arm.mag is None or self.forearm.mag is None:
             return None
         return np.hstack([self.upper_arm.mag, self.forearm.mag]).astype(float)

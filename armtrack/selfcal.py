@@ -53,12 +53,13 @@ def rotate_long_axis(calibration: Calibration, deg: dict[str, float]) -> Calibra
 class MountingEstimate:
     """Result of :func:`estimate_long_axis_mounting`.
 
-    long_axis_deg / sd_deg: per sensor, the estimated rotation about the segment's long axis
-    and its approximate one-sigma (inf: the movement could not tell); applied_deg: what was
-    applied to the calibration's mounting (0 where not determined to MAX_SD_DEG);
-    nll_nominal / nll_best: the
-    innovation NLL without and with it; movement_rad: the joint excursion seen (sum over
-    joints of the angle range), a measure of how much the recording could tell.
+    long_axis_deg / sd_deg: per sensor, deg, the estimated rotation about the segment's long
+    axis and its approximate one-sigma (inf: the movement could not tell); applied_deg: deg,
+    what was applied to the calibration's mounting (0 where not determined to MAX_SD_DEG);
+    nll_nominal / nll_best: the innovation NLL (nats) without and with it; n_samples: samples
+    of the recording scanned; movement_rad: rad, the joint excursion seen (sum over joints
+    of the angle range), a measure of how much the recording could tell; calibration: the
+    calibration with applied_deg applied.
     """
 
     long_axis_deg: dict[str, float]
@@ -71,6 +72,7 @@ class MountingEstimate:
     calibration: Calibration
 
     def determined(self, name: str) -> bool:
+        """Whether sensor ``name``'s estimate is sharp enough to apply (sd <= MAX_SD_DEG)."""
         return bool(self.sd_deg[name] <= MAX_SD_DEG)
 
     def to_dict(self) -> dict[str, Any]:
@@ -164,10 +166,12 @@ def estimate_long_axis_mounting(recording: Recording, config: Config,
     the forearm sensor; the upper-arm sensor needs the upper arm to move too: a static upper
     arm reads gravity only, whatever its rotation about the vertical); calibration: its
     still-period calibration (biases, tilt); own_still_period: the recording starts with that
-    still period (zero-rate updates there); search_deg: half-width of the search, deg;
-    field_survey: the whole recording's magnetometer survey
-    (:func:`armtrack.tracker.survey_field`), so that the scan uses the magnetometers exactly
-    where tracking will (None: they are used where the config and the file have them).
+    still period (zero-rate updates there); initial_pose_deg: (5,) deg, contract order, read
+    in the reported frames (default: the calibration's); search_deg: half-width of the
+    search, deg; min_movement_rad: rad, see below; field_survey: the whole recording's
+    magnetometer survey (:func:`armtrack.tracker.survey_field`), so that the scan uses the
+    magnetometers exactly where tracking will (None: they are used where the config and the
+    file have them).
 
     A rotation the movement cannot tell (flat likelihood) is reported with sd = inf and left
     at 0; one less sharp than MAX_SD_DEG is reported but not applied. Raises
@@ -277,7 +281,8 @@ def self_calibrate(head: Recording, config: Config, calibration: Calibration, *,
 
     head: the recording's first ``[calibration] self_calibration_s`` seconds (what
     :func:`estimate_long_axis_mounting` looks at); own_still_period: head starts with the
-    calibration's still period; field_survey: see :func:`estimate_long_axis_mounting`.
+    calibration's still period; initial_pose_deg, field_survey: see
+    :func:`estimate_long_axis_mounting`.
     Returns (calibration, report): the calibration carries the
     estimate (``self_calibration``) when one was applied; the report (JSON-able) says what was
     estimated, or why nothing was (too little movement: the calibration is returned as is,

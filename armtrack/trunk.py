@@ -77,7 +77,9 @@ class TrunkMotion:
 
     R_T_sensor: (3, 3) sternum mounting; gyro_bias: (3,) rad/s, sensor frame; dt: s;
     mag_ref: (2, 3) the arm magnetometer references in T at the first sample, or None;
-    gravity: (3,) m/s^2, gravity in T at the first sample (default upright).
+    gravity: (3,) m/s^2, gravity in T at the first sample (default upright); tilt_gain:
+    rad/s per rad; lowpass_hz: Hz, low-pass of the rate and acceleration; gyro_noise_var:
+    (rad/s)^2, the sternum gyro's noise (sets the rate's dead band).
     """
 
     def __init__(self, R_T_sensor: np.ndarray, gyro_bias: np.ndarray, dt: float, *,
@@ -126,7 +128,8 @@ class TrunkMotion:
 @njit(cache=True)
 def _trunk_kernel(gyro, acc, R_TS, bias, dt, g0, mag_ref, k_tilt, beta, beta2, acc_trust,
                   deadband, R, w, a, al, started, out):
-    """Complementary filter of the thorax orientation; writes base rows, updates R, w, a.
+    """Complementary filter of the thorax orientation; writes base rows (n, 18) into out,
+    updates the state R, w, a, al, started in place.
 
     Returns the largest tilt of T from its first-sample orientation seen, rad.
     """
