@@ -192,7 +192,9 @@ def track(recording: str | os.PathLike | Recording,
     Columns: time_s (s, the file's clock), the five contract angles (deg) and their
     one-sigma uncertainties ``<angle>_sd_deg``. ``config`` may be a Config, a TOML path or
     None (defaults); ``calibration`` a Calibration, a calibration JSON path or None (the
-    recording's own still period); ``smooth``: the Rauch-Tung-Striebel smoother behind the
+    recording's own still period); ``initial_pose_deg``: five angles, deg, contract order,
+    the still pose (default: the calibration's / the config's); ``engine``: "compiled" or
+    "pinocchio" (slow reference); ``smooth``: the Rauch-Tung-Striebel smoother behind the
     filter (``track --smooth``); ``still_start_s``: where the still period starts, seconds on
     the file's clock or "auto" (``track --still-start-s``; default: the first sample).
     """

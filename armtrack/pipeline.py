@@ -42,7 +42,9 @@ class TrackFiles:
     """What :func:`track_to_files` wrote.
 
     csv_path / sidecar_path: the files; n_samples and duration_s (s) of the common time
-    base; run_time_s: s of wall time (from ``started``); sidecar: the JSON written.
+    base; run_time_s: s of wall time (from ``started``); calibration: the one tracked with
+    (after the accelerometer-bias, re-alignment and self-calibration steps); sidecar: the
+    JSON written.
     """
 
     csv_path: Path
@@ -73,7 +75,8 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
 
     calibration: a :class:`Calibration` (e.g. from a static trial; ``calibration_source``
     names it in the sidecar) or None to calibrate on the recording's own still period;
-    initial_pose_deg: (5,) deg, the pose held (default: the config's / the calibration's);
+    initial_pose_deg: (5,) deg, contract order, the pose held, read in the reported frames
+    (default: the config's / the calibration's); engine: "compiled" or "pinocchio";
     smooth: Rauch-Tung-Striebel smoothing behind the filter (bounded memory too, see
     :class:`armtrack.tracker.StreamingTracker`); block_size: samples per block;
     progress(done, total) after each block; started: ``time.perf_counter()`` at the start of
