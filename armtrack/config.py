@@ -210,6 +210,7 @@ class TrunkSensorConfig:
 
     @property
     def R(self) -> np.ndarray | None:
+        """(3, 3) R_T_sensor: v_T = R @ v_sensor; None: taken from the still period's gravity."""
         return None if self.mounting is None else np.array(self.mounting, dtype=float)
 
 
