@@ -223,6 +223,18 @@ def anatomical_of(arm) -> tuple[np.ndarray, np.ndarray] | None:
     return C_H, C_F
 
 
+def reported_pose_deg(arm, pose_deg: np.ndarray) -> np.ndarray:
+    """The model's contract angles (5,) deg -> the same pose read in the reported
+    (anatomical) frames, the inverse of :func:`model_pose_deg` (exact where the anatomical
+    offsets add no carrying angle, which has no column); unchanged without offsets."""
+    offsets = anatomical_of(arm)
+    if offsets is None:
+        return np.asarray(pose_deg, dtype=float)
+    q = np.deg2rad(np.asarray(pose_deg, dtype=float)).reshape(1, 5)
+    A_TH, A_HF = to_anatomical(*contract_rotations(q, arm.side), *offsets)
+    return np.rad2deg(contract_angles(A_TH, A_HF, arm.side, near=q[:, 0:3])[0][0])
+
+
 def model_pose_deg(arm, pose_deg: np.ndarray) -> np.ndarray:
     """A pose given by the user (read in the reported, anatomical frames) -> the model's
     contract angles (5,) deg; unchanged without anatomical offsets."""

@@ -165,3 +165,35 @@ def test_calibrate_anatomical_from_a_bad_file_is_one_line_and_no_output(tmp_path
         assert r.exit_code == 2
         assert why in r.output and str(ref) in r.output
         assert not out.exists()
+
+
+def test_a_gravity_pose_is_not_turned_into_the_anatomical_frames_twice(tmp_path):
+    """`--initial-pose-from gravity` with [arm] anatomical_*: the gravity pose is the
+    model's; it is handed on as a reported pose (as every given pose is read) and turned
+    back, so the calibration holds the model pose gravity gave. The offset here, 10 deg
+    about the humerus's long axis, reads as +10 deg of shoulder rotation and -10 of
+    pronation at the sample's straight elbow, exactly (no carrying angle arises); before,
+    the calibration's pose was off by that (rotation -10, pronation +10)."""
+    sample = ROOT / "data-samples" / "elbow_flexion_right"
+    base = tmp_path / "base.toml"
+    base.write_text((sample.with_suffix(".toml")).read_text())
+    turned = tmp_path / "turned.toml"
+    c, s = np.cos(np.deg2rad(10.0)), np.sin(np.deg2rad(10.0))
+    turned.write_text(base.read_text().replace(
+        "[arm]\n", f"[arm]\nanatomical_humerus = [[{c}, 0, {s}], [0, 1, 0], [{-s}, 0, {c}]]\n"))
+    poses, printed = [], []
+    for cfg in (base, turned):
+        out = tmp_path / f"{cfg.stem}.json"
+        r = CliRunner().invoke(main, ["calibrate", str(sample.with_suffix(".h5")), "-c", str(cfg),
+                                      "--initial-pose-from", "gravity", "-o", str(out)], env=ENV)
+        assert r.exit_code == 0, r.output
+        poses.append(np.array(json.loads(out.read_text())["initial_pose_deg"]))
+        line = next(ln for ln in r.stderr.splitlines() if ln.startswith("initial pose from"))
+        printed.append(np.array([float(v) for v in line.split(": ")[1].split(" deg")[0]
+                                 .split(", ")]))
+    # the same model pose: the gravity pose's elbow is -0.1 deg, not exactly straight, so the
+    # round trip through the five angles drops a carrying angle of ~0.1 x sin 10 deg:
+    # measured 0.003 deg on the elbow, 0.01 allows for it
+    np.testing.assert_allclose(poses[1], poses[0], atol=0.01)
+    # printed in the reported frames: rotation +10, pronation -10 (to the print's 0.1 deg)
+    np.testing.assert_allclose(printed[1] - printed[0], [0, 0, 10, 0, -10], atol=0.11)

@@ -114,9 +114,13 @@ def resolve_pose(config: Config, initial_pose: str | None, initial_pose_from: Pa
     if initial_pose_from is not None and str(initial_pose_from) == "gravity":
         if first is None:
             raise UsageError("--initial-pose-from gravity is not available here")
+        from ..angles import reported_pose_deg
         from ..calibration import estimate_pose_from_gravity
 
         pose, note = estimate_pose_from_gravity(first(), config)
+        # the model's frames -> the reported ones, as every given pose is read (calibrate and
+        # track turn it back; before, [arm] anatomical_* was applied to it a second time)
+        pose = reported_pose_deg(config.arm, pose)
         click.echo(f"initial pose from gravity: {', '.join(f'{v:.1f}' for v in pose)} deg "
                    f"({note})", err=True)
         return pose
