@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install test demo lint bench bench-memory accuracy accuracy-seeds accuracy-real clean
+.PHONY: install test demo lint bench bench-memory accuracy accuracy-seeds accuracy-real score-trial clean
 
 install: $(STAMP)
 
@@ -40,6 +40,11 @@ accuracy-seeds: $(STAMP)
 
 accuracy-real: $(STAMP)
 	$(BIN)/python scripts/accuracy_real.py
+
+# any converted trial of the real-arm-dot session, scored as accuracy-real scores 11 and 13:
+# make score-trial TRIAL=../shared/real-arm-dot/converted/13_shoulderFlexion
+score-trial: $(STAMP)
+	$(BIN)/python scripts/score_trial.py $(TRIAL)
 
 clean:
 	rm -rf out .pytest_cache build *.egg-info

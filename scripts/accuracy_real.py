@@ -66,27 +66,39 @@ def arm(*args: str) -> None:
                    stdout=subprocess.DEVNULL)
 
 
-def main() -> int:
-    OUT.mkdir(parents=True, exist_ok=True)
-    conv = REAL / "converted"
-    for t in (1, 3, 6, 11, 13):
+def session_calibration(out: Path = OUT, trials: tuple[int, ...] = ()) -> Path:
+    """The session's calibration of the recommended settings, from the raw files: trials 1,
+    3 and 6 (and ``trials``) imported, the N-pose's optical angles, and the N-pose
+    calibrated with the functional pronation axis (trial 3) and the landmark forearm (the
+    elbow centre from trials 3 and 6). Returns out/landmarks.calib.json."""
+    out.mkdir(parents=True, exist_ok=True)
+    for t in (1, 3, 6, *trials):
         arm("import", "xsens-dot", *sorted((REAL / "raw" / "IMU").glob(f"*_{STAMP[t]}.csv.gz")),
-            "-o", OUT / f"{t:02d}.h5")
-    for t in (1, 11, 13):
+            "-o", out / f"{t:02d}.h5")
+    arm("optical", REAL / "raw" / "OPTO" / C3D[1], "-o", out / "01.optical.csv",
+        "--start-s", START[1], "--repair-from", REAL / "raw" / "OPTO" / C3D[1])
+    cfg = out / "session.toml"
+    cfg.write_text((REAL / "converted" / "01_N_cali.toml").read_text()
+                   + "\n[filter]\nuse_magnetometer = false\n")
+    opto = REAL / "raw" / "OPTO"
+    arm("calibrate", out / "01.h5", "-c", cfg, "--initial-pose-from", out / "01.optical.csv",
+        "--functional", out / "03.h5", "--landmarks-from", opto / C3D[1],
+        "--elbow-centre-from", opto / C3D[3], "--elbow-centre-from", opto / C3D[6],
+        "-o", out / "landmarks.calib.json")
+    return out / "landmarks.calib.json"
+
+
+def main() -> int:
+    conv = REAL / "converted"
+    session_calibration(OUT, trials=(11, 13))
+    for t in (11, 13):
         arm("optical", REAL / "raw" / "OPTO" / C3D[t], "-o", OUT / f"{t:02d}.optical.csv",
             "--start-s", START[t], "--repair-from", REAL / "raw" / "OPTO" / C3D[1])
     cfg = OUT / "session.toml"
-    cfg.write_text((conv / "01_N_cali.toml").read_text()
-                   + "\n[filter]\nuse_magnetometer = false\n")
     arm("calibrate", OUT / "01.h5", "-c", cfg, "--initial-pose-from", OUT / "01.optical.csv",
         "-o", OUT / "plain.calib.json")
     arm("calibrate", OUT / "01.h5", "-c", cfg, "--initial-pose-from", OUT / "01.optical.csv",
         "--functional", OUT / "03.h5", "-o", OUT / "functional.calib.json")
-    opto = REAL / "raw" / "OPTO"
-    arm("calibrate", OUT / "01.h5", "-c", cfg, "--initial-pose-from", OUT / "01.optical.csv",
-        "--functional", OUT / "03.h5", "--landmarks-from", opto / C3D[1],
-        "--elbow-centre-from", opto / C3D[3], "--elbow-centre-from", opto / C3D[6],
-        "-o", OUT / "landmarks.calib.json")
     # the carrying angle the N-pose's optical reference shows (10.4 deg), contract axes
     arm("calibrate", OUT / "01.h5", "-c", cfg, "--initial-pose-from", OUT / "01.optical.csv",
         "--carrying-from", OUT / "01.optical.csv", "-o", OUT / "carrying.calib.json")
