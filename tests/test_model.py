@@ -51,8 +51,9 @@ def finite_difference_imu(t, cfg, h_w=1e-5, h_a=1e-3):
 
     gyro: body angular velocity vee(R^T dR/dt), central difference, step h_w (truncation
     ~h_w^2 |R'''| ~ 1e-10, round-off ~1e-16/h_w ~ 1e-11).
-    acc: R^T (p'' - g), central second difference, step h_a (truncation ~h_a^2/12 |p''''|
-    ~ 1e-7 m/s^2, round-off ~1e-16 * 0.5 m / h_a^2 ~ 5e-11 m/s^2).
+    acc: R^T (p'' - g), central second difference, step h_a (truncation h_a^2/12 |p''''|:
+    measured 1.4e-6 m/s^2 at worst over the 8 cases of the test below, 3.6e-7 with h_a / 2,
+    so it is truncation (~h_a^2); round-off ~1e-16 * 0.5 m / h_a^2 ~ 5e-11 m/s^2).
     """
     g = np.array([0.0, -GRAVITY, 0.0])
     out = []
@@ -89,11 +90,14 @@ def test_readings_match_finite_differences(side, t):
     ref = finite_difference_imu(t, cfg)
     pin_z = m.measure_pinocchio(q, dq, ddq)
     ker_z = m.measure(q, dq, ddq)[0]
-    # 1e-6 relative to the reading's scale (|acc| ~ 10 m/s^2, |gyro| ~ 2 rad/s); the finite
-    # differences themselves are good to ~1e-7 m/s^2 and ~1e-10 rad/s (see the docstring).
-    scale = np.r_[[2.0] * 3, [10.0] * 3, [2.0] * 3, [10.0] * 3]
-    np.testing.assert_allclose(pin_z, ref, rtol=0, atol=1e-6 * scale.max())
-    np.testing.assert_allclose(ker_z, ref, rtol=0, atol=1e-6 * scale.max())
+    # per row, from the reference's own error (see the docstring), measured over the 8 cases
+    # and both engines: gyro 3.3e-10 rad/s -> 1e-8 (30x, the round-off of a 1e-5 step);
+    # accelerometer 1.4e-6 m/s^2 (the h_a^2 truncation) -> 5e-6 (3.5x; the truncation is a
+    # fixed property of this trajectory, not noise). A model error is far larger: a sensor
+    # 1 mm off reads ~|w|^2 1 mm + |dw/dt| 1 mm ~ 5e-3 m/s^2 more on this trajectory.
+    atol = np.r_[[1e-8] * 3, [5e-6] * 3, [1e-8] * 3, [5e-6] * 3]
+    assert (np.abs(pin_z - ref) <= atol).all(), np.abs(pin_z - ref)
+    assert (np.abs(ker_z - ref) <= atol).all(), np.abs(ker_z - ref)
 
 
 @pytest.mark.parametrize("side", ["right", "left"])

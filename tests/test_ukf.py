@@ -8,6 +8,7 @@ import pytest
 from armtrack.config import default_config
 from armtrack.model import ArmModel
 from armtrack.ukf import (
+    _predict,
     make_params,
     process_matrices,
     run_filter,
@@ -28,7 +29,9 @@ def kalman_step(x, P, z, H, R):
 
 @pytest.mark.parametrize("n", [15, 21])
 def test_ukf_equals_kalman_filter_on_a_linear_model(n):
-    """With a linear measurement the unscented transform is exact: UKF == KF."""
+    """With a linear measurement the unscented transform is exact: UKF == KF. The UKF side
+    uses the filter's own prediction (ukf._predict, as run_filter does) and update; the KF
+    side plain matrix algebra. Compared after every sample, not only at the end."""
     rng = np.random.default_rng(0)
     F, Q = process_matrices(1 / 128, 0.9, 1.0, n_bias=n - 15, bias_walk_var=1e-6)
     H = rng.normal(size=(12, n))
@@ -41,7 +44,7 @@ def test_ukf_equals_kalman_filter_on_a_linear_model(n):
         z = rng.normal(size=12)
         if k % 7 == 3:
             z[[1, 5, 9]] = np.nan  # partly missing: the update uses the other rows only
-        x_u, P_u = F @ x_u, F @ P_u @ F.T + Q
+        x_u, P_u = _predict(x_u, P_u, F, Q)
         x_k, P_k = F @ x_k, F @ P_k @ F.T + Q
         X = sigma_points(x_u, P_u, c)
         Zs = X @ H.T
@@ -49,9 +52,12 @@ def test_ukf_equals_kalman_filter_on_a_linear_model(n):
         ok = np.isfinite(z)
         assert used == ok.sum()
         x_k, P_k = kalman_step(x_k, P_k, z[ok], H[ok], R[ok])
-    # Both are exact; they differ by the rounding of two different algebraic routes.
-    np.testing.assert_allclose(x_u, x_k, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(P_u, P_k, rtol=0, atol=1e-10)
+        # Both are exact; they differ by the rounding of two different algebraic routes.
+        # Measured over the 200 samples: |dx| <= 3.7e-12 (|x| ~ 1.5), |dP| <= 3.7e-14
+        # (|P| ~ 0.07), n = 21 the larger; 1e-10 and 1e-12 leave ~30x for other BLAS/libm.
+        # An error in a weight or a gain term is of the order of x and P themselves.
+        np.testing.assert_allclose(x_u, x_k, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(P_u, P_k, rtol=0, atol=1e-12)
 
 
 def test_all_nan_sample_is_predict_only():
@@ -125,8 +131,9 @@ def test_compiled_engine_equals_pinocchio_engine():
     P0 = np.eye(21) * 0.01
     a = run_filter(Z, x0, P0, p, m, engine="compiled")
     b = run_filter(Z, x0, P0, p, m, engine="pinocchio")
-    # same filter, measurement model equal to ~1e-13 (test_model): states agree to 1e-9
-    np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-9)
+    # same filter, measurement model equal to ~1e-13 (test_model): states measured to agree
+    # to 4.1e-14 over the 150 samples; 1e-11 leaves 250x for rounding on other platforms
+    np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-11)
 
 
 def test_covariance_stays_symmetric_positive_definite_over_a_long_run():
@@ -147,6 +154,9 @@ def test_covariance_stays_symmetric_positive_definite_over_a_long_run():
     assert r.n_skipped == 500
     np.testing.assert_allclose(r.P_end, r.P_end.T, rtol=0, atol=0)  # symmetric by design
     assert np.linalg.eigvalsh(r.P_end).min() > 0
-    # the angles still follow the truth at the end (a sanity bound, not an accuracy target)
+    # the elbow and pronation still follow the truth at the end (a sanity bound, not an
+    # accuracy target): measured 0.12 deg mean over the last 1000 samples; 0.5 deg is 4x
+    # that. (The shoulder angles are not checked: without magnetometers their heading
+    # combination is unobservable and has drifted by tens of degrees after 20 min.)
     err = np.rad2deg(np.abs(r.x[-1000:, 3:5] - q[-1000:, 3:5])).mean()
-    assert err < 5.0
+    assert err < 0.5
