@@ -60,9 +60,12 @@ def test_smoother_equals_the_batch_least_squares_solution():
             A[s, t] -= F.T @ Qi
             A[t, s] -= Qi @ F
     batch = np.linalg.solve(A, b).reshape(N, n)
-    # two exact solutions of the same problem: agreement to rounding (cond(A) ~ 1e8)
-    np.testing.assert_allclose(xs[:, 5:], batch[:, 5:], rtol=0, atol=1e-6)
-    np.testing.assert_allclose(xs[:, :5], batch[:, :5], rtol=0, atol=1e-6)
+    # two exact solutions of the same problem: agreement to rounding. cond(A) = 3.2e5 and
+    # |x| <= 2.2, so rounding is ~cond * eps * |x| ~ 1.5e-10; measured 2.4e-12 (rates,
+    # accelerations) and 1.6e-12 (angles). 1e-9 is 7x the rounding bound; an error in the
+    # smoother gain is of the order of x itself.
+    np.testing.assert_allclose(xs[:, 5:], batch[:, 5:], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(xs[:, :5], batch[:, :5], rtol=0, atol=1e-9)
 
 
 def _rmse_pair(errors, **kw):
@@ -83,10 +86,12 @@ def _rmse_pair(errors, **kw):
 def test_smoother_is_more_accurate_than_the_filter():
     """Paper noise: every angle improves (noise is what smoothing removes). Realistic
     sensors: the sum over angles improves; constant errors (mounting, lengths) stay, so a
-    single angle may not. Measured sums: noise 0.82 -> 0.48 deg, realistic 1.96 -> 1.94 deg."""
+    single angle may not. Measured sums: noise 0.82 -> 0.48 deg (ratio 0.59, every angle
+    by 21-53 %; asserted below 0.7), realistic 1.96 -> 1.94 deg (asserted only as an
+    improvement: the constant errors dominate there)."""
     f, s = _rmse_pair(SensorErrors(), repetitions=3)
     assert np.all(s < f)
-    assert s.sum() < 0.85 * f.sum()
+    assert s.sum() < 0.7 * f.sum()
     f, s = _rmse_pair(SensorErrors.realistic(), repetitions=3)
     assert s.sum() < f.sum()
 

@@ -41,11 +41,13 @@ def without_mag(rec: Recording) -> Recording:
 def test_paper_noise_exact_geometry_within_half_a_degree(motion, kw, mag):
     """Issue 3: seed-paper noise only, exact geometry: <= 0.5 deg RMSE per angle.
 
-    With the magnetometers (Opal files carry them) the target holds: measured 0.08-0.2 deg.
+    With the magnetometers (Opal files carry them) the target holds: worst angle measured
+    0.18-0.38 deg over the three motions (0.38: shoulder rotation, elbow motion).
     Without them the heading (shoulder rotation with the arm down) integrates the still
     period's bias error, sigma / sqrt(N) = 0.09 deg/s per gyro for 3 s at 128 Hz, which is
     0.3-0.6 deg after 5-10 s of motion: no filter can do better (PHYSICS-NOTES items 1, 5).
-    That case is pinned at 0.8 deg (measured 0.15-0.59 deg on seeds 0-3).
+    That case is pinned at 0.8 deg (measured 0.15-0.59 deg on seeds 0-3; on seed 0 here the
+    worst angles are 0.59, 0.16, 0.46 deg).
     """
     sim = simulate(motion, default_config(), seed=0, errors=SensorErrors(), **kw)
     rec = sim.recording() if mag else without_mag(sim.recording())
@@ -58,16 +60,22 @@ def test_paper_noise_exact_geometry_within_half_a_degree(motion, kw, mag):
 def test_realistic_sensors_planar(speed, limit):
     """Issue 3: realistic sensors (bias drift, +-3 deg mounting, +-5 % lengths, +-1 cm
     positions, soft tissue): <= 4 deg at 180 deg/s, <= 5 deg at 420 deg/s, every angle.
-    Without magnetometer (the harder case). Measured (seed 1): 1.6 / 2.8 deg."""
+    Without magnetometer (the harder case). Measured (seed 1): worst angle 0.57 / 1.87 deg
+    (pronation both). Besides the issue's targets, a regression pin: 1.0 / 2.8 deg (75 % /
+    50 % above the measured values; more than a change of seed moves them)."""
     sim = simulate("planar", default_config(), seed=1, errors=SensorErrors.realistic(),
                    speed_dps=speed, repetitions=2)
     res = track_recording(without_mag(sim.recording()), sim.nominal_config)
     assert rmse_after_still(sim, res).max() <= limit
+    assert rmse_after_still(sim, res).max() <= {180.0: 1.0, 420.0: 2.8}[speed]
 
 
 def test_left_arm_as_accurate_as_right():
-    """The same motion on the mirrored arm: RMSE within 0.2 deg of the right arm's (noise
-    draws differ between the arms only through the model's mirrored axes)."""
+    """The same motion on the mirrored arm: the same RMSE. The simulation draws the same
+    noise for both arms and the model mirrors the axes exactly, so the two runs are mirror
+    images: measured RMSE difference 1.8e-13 deg (worst angle 0.28 deg on both). 1e-6 deg
+    leaves room for rounding amplified through the filter on other platforms; a sign error in
+    one side's axes would show as tenths of a degree or more."""
     out = {}
     for side in ("right", "left"):
         sim = simulate("planar", default_config(side), seed=4, errors=SensorErrors(),
@@ -75,13 +83,14 @@ def test_left_arm_as_accurate_as_right():
         res = track_recording(without_mag(sim.recording()), sim.nominal_config)
         out[side] = rmse_after_still(sim, res)
     assert out["left"].max() <= 0.5
-    np.testing.assert_allclose(out["left"], out["right"], atol=0.2)
+    np.testing.assert_allclose(out["left"], out["right"], rtol=0, atol=1e-6)
 
 
 def test_twenty_minutes_daily_life_does_not_drift_with_magnetometer():
     """Issue 3: 20-minute daily life with rests: last two minutes within 1.5x of the first
-    two, per angle (realistic sensors, magnetometers in the file). Measured: whole-recording
-    RMSE 0.4-1.0 deg; last/first ratio 0.8-1.4."""
+    two, per angle (realistic sensors, magnetometers in the file). Measured (seed 0):
+    whole-recording RMSE 0.13-0.22 deg per angle, asserted <= 0.4 deg (80 % margin; the
+    issue's realistic-sensor target is 4 deg); last/first ratio 0.88-1.08."""
     sim = simulate("daily", default_config(), seed=0, errors=SensorErrors.realistic(),
                    duration_s=1200.0)
     res = track_recording(sim.recording(), sim.nominal_config)
@@ -91,7 +100,7 @@ def test_twenty_minutes_daily_life_does_not_drift_with_magnetometer():
     first = np.sqrt((e[k:k + w] ** 2).mean(axis=0))
     last = np.sqrt((e[-w:] ** 2).mean(axis=0))
     whole = np.sqrt((e[k:] ** 2).mean(axis=0))
-    assert whole.max() <= 4.0
+    assert whole.max() <= 0.4
     # 1.5x, or within 0.3 deg where both are tiny (the ratio of two small numbers is noise)
     assert np.all((last <= 1.5 * first) | (last - first <= 0.3))
 
@@ -116,20 +125,23 @@ def test_a_long_gap_predicts_without_nan_and_recovers():
     res = track_recording(rec, sim.nominal_config)
     assert np.isfinite(res.angles_deg).all() and np.isfinite(res.sd_deg).all()
     e = np.abs(res.angles_deg - np.rad2deg(sim.q))
-    # a transient of a few degrees where the data come back (measured 2.8 deg), then
-    # re-converged: < 1 deg over the last 0.5 s (measured 0.5 deg)
-    assert e[900:1000].max() < 5.0
+    # a transient where the data come back (measured 0.78 deg; 2.8 deg before the hold's
+    # rate noise, ukf.hold_noise), then re-converged: < 1 deg over the last 0.5 s (measured
+    # 0.46 deg). Bounds about twice the measured values.
+    assert e[900:1000].max() < 1.5
     assert e[-64:].max() < 1.0
 
 
 def test_uncertainty_is_consistent_with_the_error():
-    """Noise-only elbow: the filter's one-sigma is the right size (0.3x to 3x the RMSE)."""
+    """Noise-only elbow: the filter's one-sigma is the right size: measured RMS one-sigma
+    0.127 deg against an RMSE of 0.183 deg (ratio 0.69; a consistent filter gives ~1).
+    Asserted 0.5x to 1.5x: a one-sigma off by a factor of two either way fails."""
     sim = simulate("planar", default_config(), seed=5, errors=SensorErrors(), joint="elbow")
     res = track_recording(without_mag(sim.recording()), sim.nominal_config)
     k = int(3 * sim.fs)
     rms = rmse_after_still(sim, res)[3]
     sd = np.sqrt((res.sd_deg[k:, 3] ** 2).mean())
-    assert 0.3 * rms <= sd <= 3.0 * rms
+    assert 0.5 * rms <= sd <= 1.5 * rms
 
 
 # --- calibration ------------------------------------------------------------------------
@@ -155,8 +167,11 @@ def test_calibration_recovers_gyro_bias_and_tilt():
         up_true = R_true.T @ np.array([0.0, 1.0, 0.0])  # zero pose: segment y is up
         up_cal = R_cal.T @ np.array([0.0, 1.0, 0.0])
         angle = np.degrees(np.arccos(np.clip(up_true @ up_cal, -1, 1)))
+        # measured 0.030 / 0.033 deg; the noise one-sigma is 0.1/sqrt(384)/9.81 = 0.03 deg
+        # per axis: 0.1 deg is 3.3 sigma
         assert angle < 0.1
-        assert cal.sensor(name).tilt_correction_deg > 0.5  # there was a tilt to correct
+        # there was a tilt to correct (measured 0.94 / 4.85 deg for this seed's errors)
+        assert cal.sensor(name).tilt_correction_deg > 0.5
 
 
 def test_moving_still_period_is_refused_naming_the_sensor():
@@ -244,7 +259,7 @@ def test_config_extra_keys_change_the_filter():
 def test_range_of_motion_limits_hold_the_estimate_inside():
     """A configured elbow limit of 100 deg against a movement to 120 deg: with the limits on
     the estimate is held at the limit (projection: exactly, up to the wrap-around guard),
-    off it follows the data to 120 deg (within 1 deg)."""
+    off it follows the data to 120 deg (within 1 deg; measured peak 120.57 deg)."""
     from armtrack.config import config_from_dict
 
     sim = simulate("planar", default_config(), seed=0, errors=SensorErrors(), joint="elbow",
@@ -298,14 +313,16 @@ def test_pose_from_gravity_holds_what_a_hanging_arm_hides():
     """Arm hanging, elbow straight (the zero pose): shoulder rotation and pronation are both
     turns about the vertical, which gravity cannot see. With realistic sensors (+-3 deg
     mountings, accelerometer bias) the solver used to turn pronation by -27 deg to explain
-    a degree of mounting error; now those two stay at the default (0) within 0.5 deg and
-    the note says gravity fixed 3 angles. Flexion, abduction and elbow: within 3 deg
-    (the mounting errors, tilted into the pose)."""
+    a degree of mounting error; now those two stay at the default (0): measured 0.001 and
+    0.008 deg, asserted within 0.05 deg (the prior holds them; a solver that moves them by
+    a tenth of a degree explains mounting error with them again), and the note says gravity
+    fixed 3 angles. Flexion, abduction and elbow: within 3 deg (the +-3 deg mounting
+    errors, tilted into the pose; measured 1.07 deg at most, elbow)."""
     from armtrack.calibration import estimate_pose_from_gravity
 
     sim = simulate("still", default_config(), seed=2, errors=SensorErrors.realistic())
     est, note = estimate_pose_from_gravity(sim.recording(), default_config())
-    assert abs(est[2]) < 0.5 and abs(est[4]) < 0.5, est
+    assert abs(est[2]) < 0.05 and abs(est[4]) < 0.05, est
     assert np.abs(est[[0, 1, 3]]).max() < 3.0, est
     assert note.startswith("gravity fixes 3 of the 5 angles at this pose; rotation and "
                            "pronation (turns about the vertical here) are left at the default")
