@@ -69,7 +69,9 @@ def test_kernel_equals_pinocchio_with_a_carrying_angle(side):
 
 def test_forearm_sensor_rates_equal_finite_differences_of_poses():
     """Gyro of the forearm sensor = the body rate of its pose, by central differences of the
-    poses the chain gives (h = 1e-6 s; truncation ~1e-10 rad/s, rounding ~1e-9)."""
+    poses the chain gives (h = 1e-6 s; truncation ~h^2 |omega''| ~ 1e-12 rad/s, rounding
+    ~eps / h ~ 2e-10 rad/s). Measured 1.4e-11 rad/s (|omega| 2.3 rad/s; 1.4e-9 with h = 1e-5,
+    1.4e-7 with 1e-4: truncation); asserted to 1e-9, 5x the rounding bound."""
     m = ArmModel(carried())
     rng = np.random.default_rng(6)
     q0, dq = rng.uniform(-1, 1, 5), rng.normal(size=5)
@@ -78,7 +80,7 @@ def test_forearm_sensor_rates_equal_finite_differences_of_poses():
     W = R[0].T @ R[1] / (2 * h)  # ~ skew(omega) in the sensor frame
     omega = np.array([W[2, 1] - W[1, 2], W[0, 2] - W[2, 0], W[1, 0] - W[0, 1]]) / 2
     np.testing.assert_allclose(m.measure(q0[None], dq[None], np.zeros((1, 5)))[0, 6:9], omega,
-                               atol=1e-6)
+                               rtol=0, atol=1e-9)
 
 
 def test_tracking_with_the_right_carrying_angle_is_as_accurate_as_without_one():

@@ -47,13 +47,14 @@ def _rmse_after(sim, angles):
 
 @pytest.mark.parametrize("name", ["upper_arm", "forearm"])
 def test_after_a_gap_the_filter_tracks_as_without_it(doorknob, name, monkeypatch):
-    """2 s of one sensor missing mid-reach: from 2 s after the gap on, every angle within
-    0.5 deg of the run without the gap (measured: 0.29 deg at most, shoulder rotation; the
-    restart's state is not the uninterrupted run's, so the two settle a little apart), and
-    the restart counted. Without the restart (its threshold set beyond the gap) the hold's
-    rate noise (ukf.hold_noise) alone brings the filter back: within 1.5 deg of the run
-    without the gap (measured 0.8 deg). With neither, the elbow ends up tens of degrees
-    off: that is what the two are for."""
+    """2 s of one sensor missing mid-reach: from 2 s after the gap on, every angle's RMSE
+    within 0.15 deg of the run without the gap (measured: 0.04 deg at most, shoulder
+    rotation; the restart's state is not the uninterrupted run's, so the two settle a
+    little apart), and the restart counted. Without the restart (its threshold set beyond
+    the gap) the hold's rate noise (ukf.hold_noise) alone brings the filter back: within
+    0.6 deg of the run without the gap (measured 0.31 deg). With neither, the elbow ends up
+    tens of degrees off (measured 58 deg): that is what the two are for. (A gap in either
+    sensor gives the same numbers: the tracker drops the samples where one is missing.)"""
     import armtrack.ukf as ukf
 
     sim, cfg = doorknob
@@ -61,9 +62,9 @@ def test_after_a_gap_the_filter_tracks_as_without_it(doorknob, name, monkeypatch
     ref = _rmse_after(sim, track_recording(sim.recording(), cfg).angles_deg)
     res = track_recording(gap, cfg)
     assert res.stats["gap_restarts"] == 1
-    assert np.abs(_rmse_after(sim, res.angles_deg) - ref).max() < 0.5
+    assert np.abs(_rmse_after(sim, res.angles_deg) - ref).max() < 0.15
     monkeypatch.setattr(tracker, "GAP_RESET_S", 1e9)
-    assert np.abs(_rmse_after(sim, track_recording(gap, cfg).angles_deg) - ref).max() < 1.5
+    assert np.abs(_rmse_after(sim, track_recording(gap, cfg).angles_deg) - ref).max() < 0.6
     monkeypatch.setattr(ukf, "HOLD_RATE_SD_DEG_S", 0.0)
     assert _rmse_after(sim, track_recording(gap, cfg).angles_deg)[3] > 20.0
 
@@ -72,8 +73,9 @@ def test_the_one_sigma_grows_through_a_gap(doorknob):
     """0.3 s of the forearm missing mid-turn (doorknob, 8.0-8.3 s): the angles are
     predicted, not measured, so their one-sigma must grow with what the arm could have done
     (a rate one-sigma of ukf.HOLD_RATE_SD_DEG_S = 30 deg/s, relaxing over 0.25 s: about
-    5 deg after 0.3 s), and the error at the gap's end stay within 3 sigma. Before, the
-    one-sigma stayed at its value before the gap (0.2 deg) while the elbow was 12 deg off."""
+    5 deg after 0.3 s; measured 5.08 deg), and the error at the gap's end stay within 3
+    sigma (measured 2.4 sigma at most, elbow). Before, the one-sigma stayed at its value
+    before the gap (0.2 deg; measured 0.09-0.17 deg) while the elbow was 12 deg off."""
     sim, cfg = doorknob
     rec = sim.recording()
     a, b = int(8.0 * sim.fs), int(8.3 * sim.fs)
@@ -103,15 +105,15 @@ def test_a_gap_across_block_edges_gives_the_whole_run_result(doorknob):
 
 
 def test_the_smoother_does_not_carry_information_back_across_a_restart(doorknob):
-    """Smoothed: after the gap within 0.5 deg of the smoothed run without it (measured
-    0.25), and up to 2 s before the gap within 0.3 deg, sample by sample (measured 0.12:
+    """Smoothed: after the gap within 0.1 deg of the smoothed run without it (measured
+    0.024), and up to 2 s before the gap within 0.3 deg, sample by sample (measured 0.12:
     the backward pass stops at the restart, so the restarted state, and what the held gap
     looks like, reach back only through the held samples' own smoothing)."""
     sim, cfg = doorknob
     gap = _with_gap(sim.recording(), "forearm", sim.fs)
     ref = track_recording(sim.recording(), cfg, smooth=True).angles_deg
     res = track_recording(gap, cfg, smooth=True).angles_deg
-    assert np.abs(_rmse_after(sim, res) - _rmse_after(sim, ref)).max() < 0.5
+    assert np.abs(_rmse_after(sim, res) - _rmse_after(sim, ref)).max() < 0.1
     before = slice(int(3 * sim.fs), int((GAP_S[0] - 2.0) * sim.fs))
     assert np.abs(res[before] - ref[before]).max() < 0.3
 

@@ -74,7 +74,7 @@ def test_elbow_rotates_about_the_configured_axis():
     target = np.radians([10, 20, 30, 40, 50])
     qj = joint_coordinates_for(m, target)
     ang, _ = contract_angles(*m.segment_rotations_batch(qj[None]), "right")
-    np.testing.assert_allclose(ang[0], target, atol=1e-9)
+    np.testing.assert_allclose(ang[0], target, atol=1e-9)  # measured 6e-15 rad
 
 
 def test_tracking_with_the_right_oblique_axes_is_as_accurate_as_orthogonal():
@@ -111,4 +111,4 @@ def test_functional_calibration_recovers_the_pronation_axis():
     cal = calibrate(rec, nominal, pose)
     axes = functional_axes([rec], cal, nominal)
     assert angle_between_deg(np.array(axes["pronation_axis"]), np.array(PRON)) < 2.0
-    assert axes["pronation_axis_sd_deg"] < 2.0
+    assert axes["pronation_axis_sd_deg"] < 2.0  # the same target; measured 0.023 deg

@@ -52,10 +52,11 @@ def test_real_trial_agrees_with_optical_capture():
     assert rmse["shoulder_abduction_deg"] <= 4.15
     assert rmse["shoulder_rotation_deg"] <= 3.4
     assert rmse["elbow_flexion_deg"] <= 4.4  # the target: 5
-    assert r["elbow_flexion_deg"] >= 0.99
+    assert r["elbow_flexion_deg"] >= 0.995  # measured 0.9991 (target 0.97): 1 - r 5x over
     assert rmse["forearm_pronation_deg"] <= 5.65  # the target: 7
-    # the clock offset between the systems is small (no hardware sync; README: within a sample)
-    assert abs(out.to_json_dict()["clock_offset_s"]) < 0.1
+    # the clock offset between the systems is small (no hardware sync; README: within a
+    # sample): measured 0.0115 s, asserted within one 60 Hz optical frame (0.0167 s)
+    assert abs(out.to_json_dict()["clock_offset_s"]) < 1 / 60
 
 
 def test_functional_axis_and_carrying_joint_are_what_help():
@@ -108,11 +109,13 @@ def test_the_landmark_forearm_on_the_real_sample():
         rmse[name] = {k: v["rmse"] for k, v in m.items()}
     lm, plain = rmse["real_session_landmarks"], rmse["real_session"]
     assert read_calibration(D / "real_session_landmarks.calib.json").elbow_landmarks
-    # measured: elbow 2.38 (4.08 without), pronation 5.85 (5.35); the shoulder is untouched
+    # measured: elbow 2.38 (4.08 without: a gain of 1.70), pronation 5.85 (5.35); the
+    # shoulder is untouched
     assert lm["elbow_flexion_deg"] <= 2.7
     assert plain["elbow_flexion_deg"] - lm["elbow_flexion_deg"] >= 1.4
     assert lm["forearm_pronation_deg"] <= 6.15
     for c in ("shoulder_flexion_deg", "shoulder_abduction_deg", "shoulder_rotation_deg"):
         # 0.1 deg: the shoulder angles are reported as before; only the filter's start
-        # (the initial pose read through the landmarks) differs
+        # (the initial pose read through the landmarks) differs (measured differences
+        # 0.015, 0.003, 0.041 deg)
         assert abs(lm[c] - plain[c]) <= 0.1

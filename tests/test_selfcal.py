@@ -22,7 +22,10 @@ def long_axis_truth(sim, cal):
     out = {}
     for name in ("upper_arm", "forearm"):
         D = getattr(sim.config.sensors, name).R @ cal.sensor(name).mounting.T
-        assert abs(D[1, 1] - 1.0) < 1e-3  # what is left is (almost) a pure y rotation
+        # what is left is (almost) a pure y rotation: 1 - D_yy = 1 - cos(residual tilt),
+        # measured <= 1.9e-5 (0.35 deg: the accelerometer bias the still period cannot
+        # tell from tilt) on every simulation of this file; 1e-4 allows 0.8 deg
+        assert abs(D[1, 1] - 1.0) < 1e-4
         out[name] = float(np.degrees(np.arctan2(D[0, 2], D[0, 0])))
     return out
 
@@ -45,7 +48,7 @@ def test_recovers_both_long_axis_rotations_from_30_s_of_movement():
         R = est.calibration.sensor(name).mounting
         R_true = getattr(sim.config.sensors, name).R
         angle = np.degrees(np.arccos(np.clip((np.trace(R.T @ R_true) - 1) / 2, -1, 1)))
-        assert angle < 1.5
+        assert angle < 1.5  # measured 0.58 / 0.35 deg (long axis and residual tilt)
 
 
 def test_without_magnetometers_the_forearm_is_held_by_the_initial_pronation(monkeypatch):

@@ -71,8 +71,12 @@ def test_kernel_with_moving_thorax_matches_finite_differences(side, t):
     base = base_by_finite_differences(t)
     got = kernel_readings(ArmModel(cfg), q[None], dq[None], ddq[None], base[None])[0]
     # the finite differences of the base (h = 1e-4, nested for alpha) are good to ~1e-6
-    # rad/s^2 and ~1e-7 m/s^2; the readings to ~1e-7 (see test_model): 1e-5 is 10x above
-    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-5)
+    # rad/s^2 and ~1e-7 m/s^2; the readings' to ~1e-6 m/s^2 (h_a^2 truncation, see
+    # test_model). Measured over the 6 cases: gyro 4.4e-9 rad/s, accelerometer 2.7e-6
+    # m/s^2; asserted per row to 1e-7 rad/s (23x) and 1e-5 m/s^2 (3.7x; truncation is a
+    # fixed property of the trajectory, not noise)
+    atol = np.r_[[1e-7] * 3, [1e-5] * 3, [1e-7] * 3, [1e-5] * 3]
+    assert (np.abs(got - ref) <= atol).all(), np.abs(got - ref)
 
 
 def test_still_base_gives_the_plain_kernel():
@@ -103,10 +107,13 @@ def test_trunk_motion_follows_a_lean():
     g_err = np.rad2deg(np.arccos(np.clip(np.sum(out[:, 9:12] * base[:, 9:12], 1)
                                          / GRAVITY ** 2, -1, 1)))
     # gravity direction in T within 0.5 deg over a 20 deg lean: the rate is integrated
-    # exactly up to the 8 Hz low-pass lag (~20 ms x 0.4 rad/s ~ 0.5 deg at the fastest)
+    # exactly up to the 8 Hz low-pass lag (~20 ms x 0.4 rad/s ~ 0.5 deg at the fastest);
+    # measured 0.32 deg
     assert g_err.max() < 0.5
-    assert tm.max_tilt_deg == pytest.approx(np.rad2deg(lean.max()), abs=0.5)
-    # the thorax rate itself, to the noise and the low-pass lag
+    # the largest lean, measured 0.10 deg off; 0.25 deg is half the lag bound above
+    assert tm.max_tilt_deg == pytest.approx(np.rad2deg(lean.max()), abs=0.25)
+    # the thorax rate itself, to the noise and the low-pass lag: measured 0.0105 rad/s
+    # (peak rate 0.21 rad/s; the gyro noise is 0.005 rad/s, ~0.018 at its largest of 1500)
     assert np.abs(out[:, 2] - base[:, 2]).max() < 0.03
 
 
