@@ -241,7 +241,7 @@ def test_lock_refuses_a_second_run_and_stale_lock_is_taken_over(tmp_path):
 
 
 def test_dask_cluster_gives_the_same_outputs(tmp_path, study):
-    distributed = pytest.importorskip("distributed")
+    import distributed  # a dev dependency (pyproject [dev]): required, not skipped
     (study / "s02" / "broken.h5").unlink()
     local = tmp_path / "local"
     assert run(study, "-o", local, "--jobs", "1", "--no-figures").exit_code == 0

@@ -379,7 +379,7 @@ def test_sigterm_mid_run_leaves_no_partial_output(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "armtrack", "track", str(rec), "-o",
                              str(out / "rec.angles.csv"), "--smooth", "--no-progress"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "NO_COLOR": "1"})
+                            env={**os.environ, **ENV})
     deadline = time.monotonic() + 120.0
     while not list(out.glob(".rec.angles.csv.*.tmp")) and time.monotonic() < deadline:
         assert proc.poll() is None, proc.communicate()

@@ -531,7 +531,10 @@ def test_cli_bad_option_exits_2_with_one_line(tmp_path, args):
 def test_shoulder_shift_adds_the_centre_acceleration_only_to_the_accelerometers():
     """The moving shoulder centre changes the accelerometers by the second derivative of
     d(t) rotated into each sensor (checked here against finite differences of the sensor
-    positions built from the model's poses, 2 ms step: ~1e-4 m/s^2), gyros not at all."""
+    positions built from the model's poses, 2 ms step: measured 4.4e-5 m/s^2 against a
+    contribution of up to 0.87 m/s^2), gyros not at all. The samples are taken in the
+    flexion stroke (3-4 s; before, samples 600-610 lay in the final rest, where the shift's
+    contribution is exactly zero on both sides and the comparison could not fail)."""
     from armtrack.config import default_config as dc
     from armtrack.model import ArmModel
     from armtrack.simulate import simulate as sim_
@@ -544,12 +547,16 @@ def test_shoulder_shift_adds_the_centre_acceleration_only_to_the_accelerometers(
     np.testing.assert_array_equal(a.imu[:, [0, 1, 2, 6, 7, 8]], b.imu[:, [0, 1, 2, 6, 7, 8]])
     m = ArmModel(dc())
     h = 2e-3
-    t = a.time_s[600:610]
+    k = slice(430, 440)  # around the largest shift acceleration, mid-stroke
+    t = a.time_s[k]
     d = [shoulder_shift(m, a.trajectory.evaluate(t + s)[0], 0.05) for s in (-h, 0.0, h)]
     dd = (d[0] - 2 * d[1] + d[2]) / h ** 2
-    R_TH, _ = m.segment_rotations_batch(a.q[600:610])
+    R_TH, _ = m.segment_rotations_batch(a.q[k])
     expected = np.einsum("nji,nj->ni", R_TH @ dc().sensors.upper_arm.R, dd)
-    np.testing.assert_allclose(b.imu[600:610, 3:6] - a.imu[600:610, 3:6], expected, atol=1e-3)
+    shift_acc = b.imu[k, 3:6] - a.imu[k, 3:6]
+    assert np.abs(shift_acc).max() > 0.5  # there is a contribution to check (0.87 m/s^2)
+    # FD truncation, measured 4.4e-5 m/s^2: 2e-4 is 4.5x that, 0.02 % of the contribution
+    np.testing.assert_allclose(shift_acc, expected, rtol=0, atol=2e-4)
 
 
 def test_an_out_of_range_config_pose_names_the_config_and_the_optical_rate_is_bounded(tmp_path):
@@ -558,14 +565,14 @@ def test_an_out_of_range_config_pose_names_the_config_and_the_optical_rate_is_bo
     write a million-row CSV; now at most 2000 Hz."""
     cfg = tmp_path / "pose.toml"
     cfg.write_text("[calibration]\ninitial_pose_deg = [0, 0, 0, 150, 0]\n")
-    r = CliRunner(env={"NO_COLOR": "1"}).invoke(main, ["simulate", "still", "-c", str(cfg),
-                                                       "-o", str(tmp_path / "s")])
+    r = CliRunner(env=ENV).invoke(main, ["simulate", "still", "-c", str(cfg),
+                                         "-o", str(tmp_path / "s")])
     assert r.exit_code == 2
     assert r.stderr.strip() == (
         f"armtrack: error: {cfg}: [calibration] initial_pose_deg: the initial pose's "
         "elbow_flexion is 150 deg, outside the simulator's range 0..140 deg; give a pose "
         "inside the range, or --initial-pose-deg")
-    r = CliRunner(env={"NO_COLOR": "1"}).invoke(main, ["simulate", "still", "--optical-fs",
-                                                       "100000", "-o", str(tmp_path / "s")])
+    r = CliRunner(env=ENV).invoke(main, ["simulate", "still", "--optical-fs",
+                                         "100000", "-o", str(tmp_path / "s")])
     assert r.exit_code == 2 and "at most 2000" in r.stderr
     assert not list(tmp_path.glob("s*"))
