@@ -136,7 +136,8 @@ def test_bad_offset_matrix_names_the_key():
 def test_calibrate_anatomical_from_cli(tmp_path):
     """The touch-nose sample's optical CSV is in the contract's (= model's) frames, with 0.3
     deg of optical noise and the sample's +-3 deg mounting errors: the offsets found are small
-    (< 5 deg) and track uses them."""
+    (measured 0.055 deg humerus, 0.071 deg forearm; asserted < 0.5 deg, 7x: the frames
+    agree, and a frame mix-up or a sign error shows as degrees) and track uses them."""
     s = ROOT / "data-samples" / "touch_nose_right"
     cal = tmp_path / "c.json"
     r = CliRunner().invoke(main, ["calibrate", f"{s}.h5", "-c", f"{s}.toml", "-o", str(cal),
@@ -144,7 +145,7 @@ def test_calibrate_anatomical_from_cli(tmp_path):
     assert r.exit_code == 0, r.output
     assert "anatomical frames from touch_nose_right.optical.csv: humerus turned" in r.output
     a = json.loads(cal.read_text())["anatomical_offsets"]
-    assert a["humerus_angle_deg"] < 5.0 and a["forearm_angle_deg"] < 5.0
+    assert a["humerus_angle_deg"] < 0.5 and a["forearm_angle_deg"] < 0.5
     out = tmp_path / "t.angles.csv"
     r = CliRunner().invoke(main, ["track", f"{s}.h5", "-c", f"{s}.toml", "--calibration",
                                   str(cal), "-o", str(out)], env=ENV)

@@ -151,8 +151,9 @@ def test_align_recovers_a_known_clock_offset(d):
     assert res.alignment is not None and not res.alignment.at_edge
     assert res.to_json_dict()["clock_offset_s"] == res.clock_offset_s
     # after alignment only the 128 Hz interpolation error remains (f'' <~ 1e3 deg/s^2 for
-    # these sums of sines: h^2/8 * 1e3 ~ 8e-3 deg), far below a misalignment's error
-    assert max(m.rmse for m in res.angles.values()) < 0.05
+    # these sums of sines: h^2/8 * 1e3 ~ 8e-3 deg; measured 0.0071-0.0075 deg over the four
+    # offsets), far below a misalignment's error (22.7 deg for 0.2 s, the test below)
+    assert max(m.rmse for m in res.angles.values()) < 0.015
 
 
 def test_without_align_the_offset_is_zero_and_costs_accuracy():
@@ -161,7 +162,7 @@ def test_without_align_the_offset_is_zero_and_costs_accuracy():
     inertial = frame(t, smooth_signal(t - 0.2, seed=3))
     res = compare(inertial, optical)
     assert res.clock_offset_s == 0.0 and res.alignment is None
-    assert min(m.rmse for m in res.angles.values()) > 0.5
+    assert min(m.rmse for m in res.angles.values()) > 10.0  # measured 22.7 deg
 
 
 def test_estimate_clock_offset_with_missing_samples():

@@ -184,8 +184,8 @@ def test_calibrate_with_landmarks_on_the_real_session(tmp_path):
     assert "elbow centre from 3.eProCali.c3d, 6.eFlexCali.c3d: 18.4 mm" in res.stdout
     d = json.loads(out.read_text())["elbow_landmarks"]
     # the centre 14 mm distal of the epicondyles' midpoint (the capitulum and trochlea lie
-    # distal of the epicondyles), measured 18.4 mm in all; 0.5 mm: the CSV-free C3D chain is
-    # deterministic, this only guards the number quoted in the docs
+    # distal of the epicondyles), measured 18.4 mm in all; 0.05 mm (the quoted figure's
+    # rounding): the CSV-free C3D chain is deterministic, this guards the number in the docs
     assert np.linalg.norm(d["centre_from_epicondyles_H_mm"]) == pytest.approx(18.4, abs=0.05)
     assert d["centre_from_epicondyles_H_mm"][1] < -10.0
     assert d["centre_singular_value"] > ELBOW_CENTRE_MIN_SV

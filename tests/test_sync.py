@@ -87,7 +87,7 @@ def test_the_real_trials_starts(trial):
     # within half an optical frame (4.2 ms) of the README's estimate, which it gives as
     # "within one sample" (measured: 3.2 ms on trial 11, 0.2 ms on trial 13)
     assert est.start_s == pytest.approx(known, abs=1 / 240)
-    assert est.r > 0.9
+    assert est.r > 0.9  # measured 0.993 (trial 11), 0.947 (trial 13)
 
 
 def test_cli_sync_to_writes_the_frames_on_the_recordings_clock(tmp_path):
