@@ -401,7 +401,8 @@ def test_error_remove_offset_without_reference_in_still_period():
         compare(ine, opt.iloc[N_SKIP:], remove_offset=True)
 
 
-@settings(max_examples=50, deadline=None)
+# derandomize: the same 50 examples on every run (seeded, as the other hypothesis tests)
+@settings(max_examples=50, deadline=None, derandomize=True)
 @given(arrays(np.float64, st.integers(10, 200), elements=st.floats(-180, 180)))
 def test_metric_identities(e):
     """For any error series: RMSE^2 = bias^2 + (population) variance, MAE <= RMSE <= peak."""
