@@ -33,7 +33,9 @@ class RecordingInfo:
     magnetometer: per arm sensor, whether it has one; still: True when the still period at
     the start ([calibration] duration_s) passes calibrate's tests, False when not (then
     still_problem says why and first_still_s where the first still period starts, None if
-    nowhere), None when the file cannot be tracked at all or when it is tracked with a
+    nowhere; still_warning: still, but its gravity far from what the config's initial pose
+    predicts, :func:`~armtrack.calibration.large_tilt_note`), None when the file cannot be
+    tracked at all or when it is tracked with a
     session calibration (``calibrated``: then no still period of its own is needed, and the
     units and the calibration's fit to the sensors are checked instead); problem: the
     one-line error that keeps ``track`` from running on the file (None: it can be tracked).
@@ -52,6 +54,7 @@ class RecordingInfo:
     still: bool | None = None
     still_problem: str | None = None
     first_still_s: float | None = None
+    still_warning: str | None = None  # still, but far from the assumed pose (large_tilt_note)
     problem: str | None = None
     calibrated: bool = False
 
@@ -86,6 +89,7 @@ class RecordingInfo:
                                       "samples": g[3], "bridged": g[4]} for g in self.gaps]},
             "still_period": {"still": self.still, "problem": self.still_problem,
                              "first_still_s": s6(self.first_still_s),
+                             "warning": self.still_warning,
                              "needed": not self.calibrated},
             "problem": self.problem, "ok": self.ok,
         }
@@ -103,7 +107,7 @@ def describe_recording(path: str | Path, config: Config,
     only ``problem`` set; one whose arm sensors cannot be matched or read, with its sensors
     and ``problem``.
     """
-    from .calibration import calibrate, check_units
+    from .calibration import calibrate, check_units, large_tilt_note
     from .pipeline import still_start_of
 
     p = str(path)
@@ -144,7 +148,7 @@ def describe_recording(path: str | Path, config: Config,
             return RecordingInfo(**info, calibrated=True)
         n_need = int(round(config.calibration.duration_s / stream.dt))
         try:
-            calibrate(stream.block(0, min(stream.n, n_need + 1)), config)
+            cal = calibrate(stream.block(0, min(stream.n, n_need + 1)), config)
         except CalibrationError as exc:
             if "still period (" not in exc.message:  # too short, units...
                 return RecordingInfo(**info, problem=exc.message)
@@ -157,4 +161,4 @@ def describe_recording(path: str | Path, config: Config,
                                  first_still_s=first)
         except ArmtrackError as exc:  # units, NaN in the still period...
             return RecordingInfo(**info, problem=exc.message)
-    return RecordingInfo(**info, still=True)
+    return RecordingInfo(**info, still=True, still_warning=large_tilt_note(cal))

@@ -240,3 +240,28 @@ def test_a_closed_stdout_ends_quietly_as_sigpipe(tmp_path):
     finally:
         os.close(write_end)
     assert (proc.returncode, proc.stderr) == (141, "")
+
+
+def test_a_still_start_far_from_the_configured_pose_is_a_warning(tmp_path):
+    """The bundled elbow sample starts still with the elbow straight; a config saying the
+    still pose has the elbow at 90 deg makes calibrate turn the forearm's mounting by
+    ~90 deg, which info reports as calibrate would (a warning line, "warning" in JSON);
+    the file stays ready to track (exit 0), as calibrate still writes its calibration."""
+    from pathlib import Path
+
+    sample = Path(__file__).resolve().parents[1] / "data-samples" / "elbow_flexion_right"
+    cfg = tmp_path / "bent.toml"
+    straight = "initial_pose_deg = [0.0, 0.0, 0.0, 0.0, 0.0]"
+    assert straight in sample.with_suffix(".toml").read_text()
+    cfg.write_text(sample.with_suffix(".toml").read_text().replace(
+        straight, "initial_pose_deg = [0, 0, 0, 90, 0]"))
+    rec = tmp_path / "rec.h5"  # away from the sample's own NAME.toml, which info would layer
+    rec.write_bytes(sample.with_suffix(".h5").read_bytes())
+    res = _info(str(rec), "-c", str(cfg))
+    assert res.exit_code == 0, res.output
+    warn = [ln for ln in res.stdout.splitlines() if ln.startswith("  warning: ")]
+    assert len(warn) == 1 and "the forearm sensor's by" in warn[0], res.stdout
+    res, (d,) = _json(str(rec), "-c", str(cfg))
+    assert d["ok"] is True and "the forearm sensor's by" in d["still_period"]["warning"]
+    res, (d,) = _json(str(rec), "-c", str(sample.with_suffix(".toml")))
+    assert d["still_period"]["warning"] is None

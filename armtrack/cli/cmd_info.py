@@ -71,6 +71,8 @@ def _text(info, duration_s: float, layers: list[str]) -> list[str]:
                      "sensors fit the calibration")
     elif info.still is True:
         lines.append(f"  still period (first {duration_s:g} s): still")
+        if info.still_warning:
+            lines.append(f"  warning: {info.still_warning}")
     elif info.still is False:
         where = ("no still period of that length anywhere" if info.first_still_s is None
                  else f"the first still period starts at {info.first_still_s:.2f} s "
