@@ -2,7 +2,9 @@
 
 For each recording in data-samples/: `armtrack track` (angles CSV + sidecar JSON), then
 `armtrack compare` against its optical CSV (report, figures), then `armtrack summarize`
-over all reports. Everything is written under out/.
+over the reports compared alike (the simulated samples; the real trial is compared with
+its own options, NAME.compare-args, and keeps its own report). Everything is written
+under out/.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ def run(*args: str) -> None:
 
 def main() -> int:
     OUT.mkdir(exist_ok=True)
-    reports = []
+    reports, apart = [], []
     for rec in sorted(SAMPLES.glob("*.h5")):
         name = rec.stem
         cfg = rec.with_suffix(".toml")
@@ -45,9 +47,12 @@ def main() -> int:
             if flags.exists():
                 cargs += flags.read_text().split()
             run(*cargs)
-            reports.append(str(report.relative_to(ROOT)))
+            # a summary averages reports made alike (summarize warns otherwise)
+            (apart if flags.exists() else reports).append(str(report.relative_to(ROOT)))
     if reports:
         run("summarize", *reports, "-o", str((OUT / "summary").relative_to(ROOT)))
+    for r in apart:
+        print(f"{r}: compared with its own options (not in the summary)")
     print(f"\ndemo outputs in {OUT.relative_to(ROOT)}/")
     return 0
 
