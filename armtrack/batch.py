@@ -472,6 +472,13 @@ def _track_and_compare(job: Job, cfg, cal, identity: dict[str, Any],
             if job.find_still or cal is not None:
                 raise
             raise with_still_hint(exc, stream, cfg, "--find-still-period") from exc
+    warnings = [f"{job.optical}: {n}" if job.optical else n for n in notes]
+    if cal is None:  # calibrated on its own still period: was the arm in the assumed pose?
+        from .calibration import large_tilt_note
+
+        tilt = large_tilt_note(res.calibration)
+        if tilt:
+            warnings.append(f"{job.recording}: {tilt}")
     mags = magnetometer_status(res.sidecar["stats"])
     acc_bias = accel_bias_status(res.sidecar["stats"])
     rmse = report = None
@@ -490,8 +497,7 @@ def _track_and_compare(job: Job, cfg, cal, identity: dict[str, Any],
     write_json(job.manifest, manifest)  # last: its presence marks a complete result
     return _row(job, status="ok", duration_s=res.duration_s, n_samples=res.n_samples,
                 magnetometers=mags, accel_bias=acc_bias, rmse_deg=rmse, report=report,
-                **({"warnings": [f"{job.optical}: {n}" if job.optical else n for n in notes]}
-                   if notes else {}))
+                **({"warnings": warnings} if warnings else {}))
 
 
 def magnetometer_status(stats: dict[str, Any]) -> str:

@@ -519,3 +519,30 @@ def test_summarize_of_a_batch_output_reads_the_last_runs_reports(tmp_path):
     s = __import__("pandas").read_csv(tmp_path / "s" / "summary.csv")
     got = s[(s["task"] == "(all)") & (s["angle"] == ANGLE_COLUMNS[3])]["rmse_mean"].item()
     assert got == pytest.approx(expected, abs=1e-6)  # %.6f in the CSV
+
+
+def test_a_still_period_far_from_the_configured_pose_is_a_warning_of_the_row(tmp_path):
+    """The elbow sample (still with the elbow straight) under a config whose initial pose
+    has the elbow at 90 deg: the row is ok, with calibrate's warning (the forearm's tilt
+    of ~90 deg) in the summary and on its log line; with the right pose, no warning."""
+    import shutil
+
+    samples = Path(__file__).resolve().parents[1] / "data-samples"
+    inp = tmp_path / "in"
+    inp.mkdir()
+    shutil.copy(samples / "elbow_flexion_right.h5", inp / "rec.h5")
+    straight = "initial_pose_deg = [0.0, 0.0, 0.0, 0.0, 0.0]"
+    text = (samples / "elbow_flexion_right.toml").read_text()
+    assert straight in text
+    (inp / "rec.toml").write_text(text.replace(straight, "initial_pose_deg = [0, 0, 0, 90, 0]"))
+    out = tmp_path / "out"
+    r = run(inp, "-o", out, "--no-figures", "--no-progress")
+    assert r.exit_code == 0, r.output + r.stderr
+    (row,) = summary(out)["recordings"]
+    (warning,) = row["warnings"]
+    assert warning.startswith(f"{inp / 'rec.h5'}: the still period's gravity differs")
+    assert "the forearm sensor's by" in warning and f"; warning: {warning}" in r.output
+    (inp / "rec.toml").write_text(text)
+    assert run(inp, "-o", out, "--no-figures", "--no-progress").exit_code == 0
+    (row,) = summary(out)["recordings"]
+    assert row["status"] == "ok" and "warnings" not in row  # redone (config changed), quiet
