@@ -659,7 +659,7 @@ class StreamingTracker:
             self.n_rows += res.n_rows
             parts.append(res)
         self.n_done += n
-        if len(parts) == 1:
+        if len(parts) == 1 and not (self.smooth and restarts):  # (a restart at 0: one part)
             return parts[0]
         hold = None
         if self.smooth:  # int codes for rts_backward: 2 = a cut at the restart

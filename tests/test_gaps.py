@@ -184,3 +184,15 @@ def test_a_restart_resets_pronation_with_the_carrying_joint():
     assert abs(np.rad2deg(trk.x[5])) < 0.5
     assert abs(np.rad2deg(trk.x[4]) - 3.0) < 1e-12
     np.testing.assert_allclose(np.rad2deg(trk.x[idx]), np.rad2deg(q[idx]), atol=0.5)
+
+
+def test_smoothed_a_gap_that_ends_at_a_block_edge_gives_the_whole_run_result(doorknob):
+    """Smoothed, blocks of 1280 samples: the restart falls on a block's first sample. The
+    smoother must stop there as it does inside a block (the cut code of rts_backward), so
+    the angles equal the one-block smoothed run (to 1e-9 deg: the same arithmetic)."""
+    sim, cfg = doorknob
+    gap = _with_gap(sim.recording(), "upper_arm", sim.fs)
+    whole = track_recording(gap, cfg, chunk_size=1 << 20, smooth=True)
+    edge = track_recording(gap, cfg, chunk_size=int(GAP_S[1] * sim.fs), smooth=True)
+    np.testing.assert_allclose(edge.angles_deg, whole.angles_deg, rtol=0, atol=1e-9)
+
