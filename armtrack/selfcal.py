@@ -125,6 +125,7 @@ def _nll(recording: Recording, config: Config, calibration: Calibration, still: 
         _pin_initial_pronation(trk)
     angles, _ = trk.process(recording.imu_matrix(), recording.mag_matrix(),
                             recording.trunk_matrix())
+    angles = np.concatenate([angles, trk.flush()[0]])  # rows held back after a late gap
     return trk.nll, angles, trk.nis_per_row
 
 

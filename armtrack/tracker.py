@@ -452,6 +452,7 @@ class StreamingTracker:
         self.n_rows = 0  # measurement rows used
         self.smooth = bool(smooth)
         self._buf: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self._pending: tuple | None = None  # rows held back for the next block (process)
 
     def _mag_reference(self) -> np.ndarray | None:
         """(2, 3): each sensor's still-period field as a unit vector in T, or None.
@@ -528,21 +529,53 @@ class StreamingTracker:
         magnetometer (any unit), or None; trunk_imu: (n, 6) the trunk sensor's gyro rad/s and
         acc m/s^2 (its own frame), used when the calibration has the trunk sensor,
         ``[filter] trunk_sensor`` is on and the engine is compiled. Returns
-        angles_deg (m, 5) and sd_deg (m, 5) of the next m samples: m = n without smoothing;
-        with it, whatever the smoother has finished.
+        angles_deg (m, 5) and sd_deg (m, 5) of the next m samples: m = n without smoothing,
+        except where a sensor comes back from a gap within GAP_GRAVITY_S of the block's end
+        (the restart reads that long after the gap: those rows are held back for the next
+        block, or :meth:`flush`); with it, whatever the smoother has finished.
         """
+        if self._pending is not None:
+            imu, mag, trunk_imu = _joined(self._pending, (imu, mag, trunk_imu))
+            self._pending = None
+        cut = self._lookahead_cut(imu)
+        if cut < imu.shape[0]:
+            self._pending = tuple(None if v is None else v[cut:] for v in (imu, mag, trunk_imu))
+            if cut == 0:
+                return np.empty((0, 5)), np.empty((0, 5))
+            imu, mag, trunk_imu = (None if v is None else v[:cut] for v in (imu, mag, trunk_imu))
+        return self._process(imu, mag, trunk_imu)
+
+    def _process(self, imu: np.ndarray, mag: np.ndarray | None,
+                 trunk_imu: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         res = self._forward(imu, mag, trunk_imu)
         if not self.smooth:
             return self._angles(res.x, res.sd)
         self._buf.append((res.x, res.P, res.hold))
         return self._drain(final=False)
 
+    def _lookahead_cut(self, imu: np.ndarray) -> int:
+        """The first row of ``imu`` (n, 12) where a sensor comes back from a gap long enough
+        for a restart from gravity (GAP_GRAVITY_MIN_S) with fewer than GAP_GRAVITY_S of rows
+        after it in the block, or n."""
+        n = imu.shape[0]
+        m = max(1, int(round(GAP_GRAVITY_S / self.dt)))
+        present = [np.isfinite(imu[:, 6 * j:6 * j + 6]).any(axis=1) for j in range(2)]
+        restarts, _ = _restart_runs(present, self.n_missing, self._n_gap)
+        late = [k for k, r in restarts.items()
+                if k + m > n and r * self.dt >= GAP_GRAVITY_MIN_S]
+        return min(late) if late else n
+
     def flush(self) -> tuple[np.ndarray, np.ndarray]:
-        """angles_deg (m, 5), sd_deg (m, 5) of the samples still held by the smoother (m = 0
-        without smoothing)."""
+        """angles_deg (m, 5), sd_deg (m, 5) of the samples still held back (rows after a
+        gap's end, see :meth:`process`) or by the smoother."""
+        a, s = np.empty((0, 5)), np.empty((0, 5))
+        if self._pending is not None:
+            pending, self._pending = self._pending, None
+            a, s = self._process(*pending)
         if not self.smooth:
-            return np.empty((0, 5)), np.empty((0, 5))
-        return self._drain(final=True)
+            return a, s
+        a2, s2 = self._drain(final=True)
+        return np.concatenate([a, a2]), np.concatenate([s, s2])
 
     def _angles(self, x: np.ndarray, sd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Contract angles (deg) of filter states x (m, n); one-sigma from sd (m, n).
@@ -679,22 +712,13 @@ class StreamingTracker:
         back after at least GAP_RESET_S without any. present: (2,) of (n,) bool, whether
         the upper-arm / forearm sensor has any reading at each sample of the block; the
         count of missing samples runs across blocks."""
-        n_gap = max(1, int(round(GAP_RESET_S / self.dt)))
-        out: dict[int, int] = {}
-        for j in range(2):
-            n = present[j].shape[0]
-            valid = np.flatnonzero(present[j])
-            if valid.size == 0:
-                self.n_missing[j] += n
-                continue
-            # the run of missing samples before each valid one (the first continues the
-            # previous block's run)
-            runs = np.diff(np.r_[-1 - self.n_missing[j], valid]) - 1
-            for k, r in zip(valid[runs >= n_gap], runs[runs >= n_gap], strict=True):
-                out[int(k)] = max(out.get(int(k), 0), int(r))
-            self.n_missing[j] = n - 1 - int(valid[-1])
+        out, self.n_missing = _restart_runs(present, self.n_missing, self._n_gap)
         self.n_restarts += len(out)
-        return dict(sorted(out.items()))
+        return out
+
+    @property
+    def _n_gap(self) -> int:
+        return max(1, int(round(GAP_RESET_S / self.dt)))
 
     def _restart(self, Z: np.ndarray | None) -> None:
         """Restart the filter after a gap, from the samples that follow it (Z: (m, 12+)
@@ -770,6 +794,44 @@ class StreamingTracker:
                 "residual_gyro_bias_deg_s": (
                     np.rad2deg(self.x[self.params.bias_off:self.params.bias_off + 6]).tolist()
                     if self.params.bias_off >= 0 else None)}
+
+
+def _restart_runs(present: list[np.ndarray], n_missing: list[int], n_gap: int
+                  ) -> tuple[dict[int, int], list[int]]:
+    """({index in the block: gap length in samples} where an arm sensor's readings come
+    back after at least n_gap samples without any, each sensor's missing samples at the
+    block's end). present: (2,) of (n,) bool per sample; n_missing: (2,) the missing
+    samples before the block (the run continues across blocks)."""
+    out: dict[int, int] = {}
+    n_end = list(n_missing)
+    for j in range(2):
+        n = present[j].shape[0]
+        valid = np.flatnonzero(present[j])
+        if valid.size == 0:
+            n_end[j] += n
+            continue
+        # the run of missing samples before each valid one (the first continues the
+        # previous block's run)
+        runs = np.diff(np.r_[-1 - n_missing[j], valid]) - 1
+        for k, r in zip(valid[runs >= n_gap], runs[runs >= n_gap], strict=True):
+            out[int(k)] = max(out.get(int(k), 0), int(r))
+        n_end[j] = n - 1 - int(valid[-1])
+    return dict(sorted(out.items())), n_end
+
+
+def _joined(first: tuple, second: tuple) -> tuple:
+    """Rows of ``first`` then ``second``, each (imu, mag or None, trunk or None); a part
+    one of them lacks is NaN there (None when both lack it)."""
+    out = []
+    for a, b, width in zip(first, second, (12, 6, 6), strict=True):
+        if a is None and b is None:
+            out.append(None)
+            continue
+        na, nb = first[0].shape[0], second[0].shape[0]
+        a = np.full((na, width), np.nan) if a is None else np.asarray(a, float)
+        b = np.full((nb, width), np.nan) if b is None else np.asarray(b, float)
+        out.append(np.vstack([a, b]))
+    return tuple(out)
 
 
 def detect_rest(imu: np.ndarray, window: int, gyro_var: float, acc_var: float) -> np.ndarray:

@@ -196,3 +196,14 @@ def test_smoothed_a_gap_that_ends_at_a_block_edge_gives_the_whole_run_result(doo
     edge = track_recording(gap, cfg, chunk_size=int(GAP_S[1] * sim.fs), smooth=True)
     np.testing.assert_allclose(edge.angles_deg, whole.angles_deg, rtol=0, atol=1e-9)
 
+
+def test_a_gap_that_ends_just_before_a_block_edge_gives_the_whole_run_result(doorknob):
+    """Blocks of 1283 samples: the upper-arm sensor is back at sample 1280, three samples
+    before the block ends. The restart's pose from gravity reads the GAP_GRAVITY_S after
+    the gap, whatever the block size, so the angles equal the one-block run (to 1e-9 deg)."""
+    sim, cfg = doorknob
+    gap = _with_gap(sim.recording(), "upper_arm", sim.fs)
+    whole = track_recording(gap, cfg, chunk_size=1 << 20)
+    edge = track_recording(gap, cfg, chunk_size=int(GAP_S[1] * sim.fs) + 3)
+    assert edge.stats["gap_restarts"] == whole.stats["gap_restarts"] == 1
+    np.testing.assert_allclose(edge.angles_deg, whole.angles_deg, rtol=0, atol=1e-9)
