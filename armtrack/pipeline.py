@@ -135,6 +135,10 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
         ((b.mag_matrix(), b.imu_matrix()) for b in stream.blocks(block_size, start=i0)))
     # the accelerometer biases from the rests (armtrack.accbias), and the mountings
     # re-aligned on them, before the self-calibration scans with them
+    if survey is not None:  # the backward run uses the magnetometers before i0 too
+        for a in range(0, i0, block_size):
+            b = stream.block(a, min(i0, a + block_size))
+            survey.add(b.mag_matrix(), b.imu_matrix())
     calibration = with_accel_bias(calibration, acc_bias)
     realigned = None
     if realign:

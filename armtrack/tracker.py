@@ -1138,6 +1138,9 @@ def track_recording(recording: Recording, config: Config,
     # magnetometers exactly where tracking does
     Z = recording.imu_matrix()
     survey, acc_bias = survey_recording(config, calibration, recording.dt, [(M, Z)])
+    if survey is not None and i0:  # the backward run uses the magnetometers there too
+        head = before.slice(0, i0)
+        survey.add(head.mag_matrix(), head.imu_matrix())
     calibration = with_accel_bias(calibration, acc_bias)
     realigned = None
     if realign:

@@ -262,3 +262,38 @@ def test_progress_covers_the_backward_part(files, sim, tmp_path):
     done = [d for d, _ in seen]
     assert done == sorted(done) and done[-1] == len(sim.time_s)
     assert sum(d <= i0 for d in done) >= 3  # the backward part reported as it went
+
+
+def test_the_field_survey_covers_the_samples_before_the_still_period(sim):
+    """The magnetometers are used before the still period too (the backward run), so the
+    survey that decides whether the field is the same everywhere must read those samples.
+    Both magnetometers read 40 % stronger for the 6 s before the still period (every
+    reading there fails the 15 % norm test): 6 of the 16 s, 37 %, beyond the 20 % of
+    [filter] mag_disturbed_max_fraction, so the whole recording is tracked without them,
+    as the same recording is when the disturbance comes after the still period."""
+    import dataclasses
+
+    from armtrack.recording import SensorData
+
+    rec = sim.recording()
+    cfg = sim.nominal_config
+    assert rec.upper_arm.mag is not None and rec.forearm.mag is not None
+    i0 = still_start_index("auto", float(rec.time_s[0]), len(rec), rec.dt, cfg,
+                           still_blocks([rec]))
+    n_need = int(round(cfg.calibration.duration_s / rec.dt))
+
+    def disturbed(rows):
+        new = {}
+        for name in ("upper_arm", "forearm"):
+            s = getattr(rec, name)
+            mag = s.mag.copy()
+            mag[rows] *= 1.4
+            new[name] = SensorData(s.label, s.sensor_id, s.acc, s.gyro, mag)
+        return dataclasses.replace(rec, **new)
+
+    after = track_recording(disturbed(slice(i0 + n_need, i0 + n_need + i0)), cfg,
+                            still_start=i0)
+    before = track_recording(disturbed(slice(0, i0)), cfg, still_start=i0)
+    assert after.stats["magnetometer_field_verdict"] == "magnitude"
+    assert before.stats["magnetometer_field_verdict"] == "magnitude"
+    assert not before.stats["magnetometer_used"]
