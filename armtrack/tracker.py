@@ -537,7 +537,7 @@ class StreamingTracker:
         if self._pending is not None:
             imu, mag, trunk_imu = _joined(self._pending, (imu, mag, trunk_imu))
             self._pending = None
-        cut = self._lookahead_cut(imu)
+        cut = self._lookahead_cut(imu, trunk_imu)
         if cut < imu.shape[0]:
             self._pending = tuple(None if v is None else v[cut:] for v in (imu, mag, trunk_imu))
             if cut == 0:
@@ -553,17 +553,23 @@ class StreamingTracker:
         self._buf.append((res.x, res.P, res.hold))
         return self._drain(final=False)
 
-    def _lookahead_cut(self, imu: np.ndarray) -> int:
-        """The first row of ``imu`` (n, 12) where a sensor comes back from a gap long enough
+    def _lookahead_cut(self, imu: np.ndarray, trunk_imu: np.ndarray | None) -> int:
+        """The first row of ``imu`` (n, 12) (``trunk_imu``: (n, 6) or None, the same rows'
+        trunk readings) where a sensor comes back from a gap long enough
         for a restart from gravity (GAP_GRAVITY_MIN_S) with fewer than GAP_GRAVITY_S of rows
-        after it in the block, or n."""
+        after it in the block, or n; 0 while the thorax tracker waits for the TRUNK_LEVEL_S
+        of readings that level it (:meth:`_start_trunk`)."""
         n = imu.shape[0]
         m = max(1, int(round(GAP_GRAVITY_S / self.dt)))
         present = [np.isfinite(imu[:, 6 * j:6 * j + 6]).any(axis=1) for j in range(2)]
         restarts, _ = _restart_runs(present, self.n_missing, self._n_gap)
         late = [k for k, r in restarts.items()
                 if k + m > n and r * self.dt >= GAP_GRAVITY_MIN_S]
-        return min(late) if late else n
+        cut = min(late) if late else n
+        if self.trunk_cal is not None and self.trunk is None and trunk_imu is not None \
+                and cut < max(1, int(round(TRUNK_LEVEL_S / self.dt))):
+            return 0
+        return cut
 
     def flush(self) -> tuple[np.ndarray, np.ndarray]:
         """angles_deg (m, 5), sd_deg (m, 5) of the samples still held back (rows after a

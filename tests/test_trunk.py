@@ -214,3 +214,22 @@ def test_a_trial_that_starts_leaning_keeps_its_lean_with_a_session_calibration()
     assert lost[0] > 3.0
     with pytest.raises(ConfigError, match=r"'sensors\.thorax\.upright' must be one of"):
         config_from_dict({"sensors": {"thorax": {"upright": "yes"}}})
+
+
+def test_a_leaning_trunk_tracked_in_small_blocks_gives_the_one_block_result():
+    """The thorax is levelled on its first TRUNK_LEVEL_S (0.5 s, 64 samples) of readings;
+    blocks of 20 samples must not level it on the first block's 20 instead (before: up to
+    0.16 deg apart on this trial). A session calibration (trunk upright), a trial starting
+    with the arm at 60 deg and the trunk leaning: the angles equal the one-block run to
+    1e-9 deg (the same arithmetic)."""
+    still = simulate("still", seed=3, duration_s=5.0)
+    cal = calibrate(with_trunk_lean(still, 0.0), config_with(still, True))
+    trial = simulate("planar", joint="shoulder_flexion", amplitude_deg=60, speed_dps=60,
+                     repetitions=1, seed=4, initial_pose_deg=(60.0, 0, 0, 0, 0))
+    rec = with_trunk_lean(trial, 20.0)
+    cfg = config_with(trial, True)
+    pose = np.array([60.0, 0, 0, 0, 0])
+    one = track_recording(rec, cfg, cal, initial_pose_deg=pose)
+    small = track_recording(rec, cfg, cal, initial_pose_deg=pose, chunk_size=20)
+    assert small.stats["trunk_sensor_used"]
+    np.testing.assert_allclose(small.angles_deg, one.angles_deg, rtol=0, atol=1e-9)
