@@ -769,9 +769,32 @@ def find_sensor(sensors: Sequence[RawSensor], key: str, *,
     if len(by_id) == 1:
         return by_id[0]
     found = ", ".join(f"'{s.label or '(no label)'}' (id {s.sensor_id})" for s in sensors)
+    other = _OTHER_ARM_LABEL.get(wanted)
+    if other is not None and any(_norm_label(s.label) == _norm_label(other[1])
+                                 for s in sensors):
+        # the file holds the other arm's default label: the config is for the wrong arm, and
+        # renaming the label alone would track that arm with this one's mountings and axes
+        this = "left" if other[0] == "right" else "right"
+        raise InputError(f"no sensor labelled '{_clean(str(key))}', but there is "
+                         f"'{other[1]}' (labels found: {found}): if the sensors are on the "
+                         f"{other[0]} arm, use a {other[0]}-arm config ([arm] side = "
+                         f"\"{other[0]}\", as in {_SIDE_CONFIG[other[0]]}); changing only the "
+                         f"label would keep the {this} arm's mountings, positions and axes",
+                         path)
     raise InputError(f"no sensor labelled '{_clean(str(key))}'; labels found: {found}; set "
                      "the sensor's label in the config ([sensors.upper_arm] / "
                      "[sensors.forearm] label) to one of these labels or ids", path)
+
+
+# the built-in label of each arm sensor (config.default_dict) -> (the other arm's side, its
+# label for the same sensor)
+_OTHER_ARM_LABEL = {
+    _norm_label("Right Upper Arm"): ("left", "Left Upper Arm"),
+    _norm_label("Right Wrist"): ("left", "Left Wrist"),
+    _norm_label("Left Upper Arm"): ("right", "Right Upper Arm"),
+    _norm_label("Left Wrist"): ("right", "Right Wrist"),
+}
+_SIDE_CONFIG = {"right": "configs/default.toml", "left": "configs/left.toml"}
 
 
 def file_identity(path: str | os.PathLike) -> dict[str, Any]:
