@@ -50,3 +50,51 @@ def test_a_label_of_no_arm_keeps_the_plain_message(tmp_path):
                               "-o", tmp_path / "a.csv"))
     assert "no sensor labelled 'UA'; labels found:" in line
     assert "arm config" not in line
+
+
+def test_a_subject_file_that_turns_the_study_config_to_the_left_arm_gets_its_defaults(tmp_path):
+    """batch and info merge a recording's NAME.toml over the study's -c config. A study config
+    that spells out the right arm's defaults (a copy of configs/default.toml) and a subject
+    file with only [arm] side = "left" (and its lengths) used to give the left arm the right
+    arm's mountings, positions and pronation axis: batch reported "ok" with 81 deg flexion
+    and 117 deg elbow RMSE on a simulated left touch-nose. The spelled-out defaults now give
+    way to the left arm's, so the result is exactly the built-in left arm."""
+    from armtrack.config import default_config
+    from armtrack.io.configfile import load_config_layers
+
+    subject = tmp_path / "subject.toml"
+    subject.write_text('[arm]\nside = "left"\nupper_arm_length = 0.31\n')
+    cfg = load_config_layers([ROOT / "configs" / "default.toml", subject])
+    left = default_config("left")
+    assert cfg.sensors == left.sensors
+    assert cfg.arm.pronation_axis == (0.0, -1.0, 0.0)
+    assert cfg.arm.side == "left" and cfg.arm.upper_arm_length == 0.31
+    # and back: a left study config, a right subject
+    subject.write_text('[arm]\nside = "right"\n')
+    cfg = load_config_layers([ROOT / "configs" / "left.toml", subject])
+    assert cfg.sensors == default_config("right").sensors
+    assert cfg.arm.pronation_axis == (0.0, 1.0, 0.0)
+
+
+def test_a_study_mounting_meant_for_the_other_arm_is_an_error_naming_both_files(tmp_path):
+    """A side-dependent value that is not the default (a measured position) cannot be
+    mirrored by guesswork: the subject file that changes the side must give it again."""
+    from armtrack.errors import ConfigError
+    from armtrack.io.configfile import load_config_layers
+
+    study = tmp_path / "study.toml"
+    study.write_text("[sensors.upper_arm]\nposition = [0.01, -0.15, 0.045]\n"
+                     "mounting = [[0, 1, 0], [-1, 0, 0], [0, 0, 1]]\n")
+    subject = tmp_path / "subject.toml"
+    subject.write_text('[arm]\nside = "left"\n')
+    with pytest.raises(ConfigError) as e:
+        load_config_layers([study, subject])
+    msg = str(e.value)
+    assert "subject.toml" in msg and "'sensors.upper_arm.position' in " in msg
+    assert "study.toml is for the right arm" in msg
+    subject.write_text('[arm]\nside = "left"\n[sensors.upper_arm]\n'
+                       'position = [0.01, -0.15, -0.045]\n')
+    cfg = load_config_layers([study, subject])  # given again: fine; the default mounting
+    assert cfg.sensors.upper_arm.position == (0.01, -0.15, -0.045)  # spelled out in the study
+    assert cfg.sensors.upper_arm.mounting == ((0.0, -1.0, 0.0), (-1.0, 0.0, 0.0),
+                                              (0.0, 0.0, -1.0))  # gave way to the left's

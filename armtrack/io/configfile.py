@@ -83,11 +83,65 @@ def load_config_layers(paths: Sequence[str | os.PathLike]) -> Config:
     if not paths:
         return default_config("right")
     merged: dict[str, Any] = {}
+    given: dict[tuple[str, ...], Path] = {}  # side-dependent key -> the file that gave it
     for path in paths:
         table = read_config_table(path)
         config_from_dict(table, source=str(Path(path)))
+        _other_side_keys(merged, table, given, Path(path))
+        for key in _SIDED_KEYS:
+            if _get(table, key) is not None:
+                given[key] = Path(path)
         merged = _deep_merge(merged, table)
     return config_from_dict(merged, source=" + ".join(str(Path(p)) for p in paths))
+
+
+# keys whose values belong to one arm (the left arm's are the right's mirrored)
+_SIDED_KEYS: tuple[tuple[str, ...], ...] = (
+    ("arm", "elbow_axis"), ("arm", "pronation_axis"), ("arm", "anatomical_humerus"),
+    ("arm", "anatomical_forearm"),
+    *(("sensors", s, k) for s in ("upper_arm", "forearm") for k in ("label", "position",
+                                                                     "mounting")))
+
+
+def _get(table: dict[str, Any], key: tuple[str, ...]) -> Any:
+    for k in key:
+        if not isinstance(table, dict) or k not in table:
+            return None
+        table = table[k]
+    return table
+
+
+def _side(table: dict[str, Any]) -> str | None:
+    arm = table.get("arm")
+    return arm.get("side") if isinstance(arm, dict) else None
+
+
+def _other_side_keys(merged: dict[str, Any], table: dict[str, Any],
+                     given: dict[tuple[str, ...], Path], path: Path) -> None:
+    """A layer that changes [arm] side: the earlier layers' side-dependent keys that spell out
+    the earlier side's defaults (a copy of configs/default.toml) are dropped from ``merged``,
+    so that the new side's defaults apply; one with another value, which the layer does not
+    give again, is an error (it was meant for the other arm)."""
+    from ..config import default_dict
+
+    old, new = _side(merged) or "right", _side(table)
+    if not merged or new is None or new == old:
+        return
+    defaults = default_dict(old)
+    for key in _SIDED_KEYS:
+        value = _get(merged, key)
+        if value is None or _get(table, key) is not None:
+            continue
+        if value == _get(defaults, key):
+            parent = merged
+            for k in key[:-1]:
+                parent[k] = parent = dict(parent[k])
+            del parent[key[-1]]
+        elif key[-1] != "label":  # a label (or sensor id) does not depend on the side
+            name = ".".join(key)
+            raise ConfigError(f"sets [arm] side = \"{new}\", but '{name}' in {given[key]} is "
+                              f"for the {old} arm; give '{name}' for the {new} arm here too, "
+                              f"or leave it out of {given[key]}", path)
 
 
 _BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
