@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 from _helpers import ENV, one_error_line
 from click.testing import CliRunner
@@ -98,3 +99,35 @@ def test_a_study_mounting_meant_for_the_other_arm_is_an_error_naming_both_files(
     assert cfg.sensors.upper_arm.position == (0.01, -0.15, -0.045)  # spelled out in the study
     assert cfg.sensors.upper_arm.mounting == ((0.0, -1.0, 0.0), (-1.0, 0.0, 0.0),
                                               (0.0, 0.0, -1.0))  # gave way to the left's
+
+
+def test_optical_takes_the_arm_from_sync_config_and_refuses_a_contradiction(tmp_path):
+    """`optical --sync-to REC.h5 --sync-config CONFIG` used to compute the right arm's angles
+    (the --side default) whatever arm CONFIG was for. The side now comes from the config;
+    a --side that contradicts it is an error. Real trial 13 (a right arm) with its config
+    turned to the left: the angles are exactly those of `--side left` (the landmarks are
+    the same; only the side decides the formulas)."""
+    from _helpers import real_arm_dot
+
+    from armtrack.io.c3d import optical_from_c3d
+
+    data = real_arm_dot()
+    c3d = data / "raw" / "OPTO" / "13.shoulderFlexion.c3d"
+    rec = data / "converted" / "13_shoulderFlexion.h5"
+    text = (data / "converted" / "13_shoulderFlexion.toml").read_text()
+    cfg = tmp_path / "left.toml"
+    cfg.write_text(text.replace('side = "right"', 'side = "left"'))
+    out = tmp_path / "o.csv"
+    line = one_error_line(run("optical", c3d, "-o", out, "--sync-to", rec,
+                              "--sync-config", cfg, "--side", "right"))
+    assert f"--side right contradicts --sync-config {cfg} (arm.side = left)" in line
+    assert not out.exists()
+    r = run("optical", c3d, "-o", out, "--sync-to", rec, "--sync-config", cfg)
+    assert r.exit_code == 0, r.output
+    start = float(r.output.split("--start-s ")[1].split()[0])
+    import pandas as pd
+
+    df = pd.read_csv(out)
+    ref = optical_from_c3d(c3d, side="left", start_s=start).angles.angles_deg
+    np.testing.assert_allclose(df.iloc[:, 1:6].to_numpy(), ref, rtol=0, atol=1e-6,
+                               equal_nan=True)  # the CSV's 6 decimals

@@ -21,8 +21,9 @@ _FILE = click.Path(path_type=Path)  # existence is checked by the readers (one-l
               help="Marker labels: [markers] role = \"label\" (IJ, C7, PX, T8, GHJC, EL, EM, "
                    "US, RS) and [clusters] thorax/upper_arm/forearm = [3+ labels] (default: "
                    "the labels of the real-arm-dot files).")
-@click.option("--side", type=click.Choice(["right", "left"]), default="right",
-              show_default=True, help="The arm the landmarks belong to.")
+@click.option("--side", type=click.Choice(["right", "left"]), default=None,
+              help="The arm the landmarks belong to [default: --sync-config's arm.side, "
+                   "else right].")
 @click.option("--start-s", type=float, default=None, metavar="S",
               help="Seconds added to the frame times (frame i at i/rate + S): the optical "
                    "start on the recording's clock (time_s of REC.h5) [default: 0].")
@@ -63,6 +64,15 @@ def command(c3d_path: Path, output: Path, markers_path: Path | None, side: str,
     refuse_overwriting_inputs([output],
                               [c3d_path, markers_path, repair_from, sync_to, sync_config])
     cfg = load_marker_config(markers_path)
+    if sync_config is not None:  # the recording's config names the arm
+        from ..io.configfile import load_config
+
+        conf_side = load_config(sync_config).arm.side
+        if side is not None and side != conf_side:
+            raise UsageError(f"--side {side} contradicts --sync-config {sync_config} "
+                             f"(arm.side = {conf_side}); drop one of them")
+        side = conf_side
+    side = side or "right"
     if sync_to is not None:
         start_s = _synced_start(c3d_path, cfg, sync_to, sync_config, side)
     res = optical_from_c3d(c3d_path, side=side, config=cfg, start_s=start_s or 0.0,
