@@ -131,3 +131,36 @@ def test_optical_takes_the_arm_from_sync_config_and_refuses_a_contradiction(tmp_
     ref = optical_from_c3d(c3d, side="left", start_s=start).angles.angles_deg
     np.testing.assert_allclose(df.iloc[:, 1:6].to_numpy(), ref, rtol=0, atol=1e-6,
                                equal_nan=True)  # the CSV's 6 decimals
+
+
+@pytest.mark.parametrize("side,template", [("left", "default.toml"), ("right", "left.toml")])
+def test_a_config_copied_from_the_other_arm_with_only_its_side_changed_is_refused(
+        tmp_path, side, template):
+    """configs/default.toml with side = "left" (or left.toml with side = "right") spells out
+    the other arm's pronation axis, positions and mountings: with the labels renamed too
+    nothing else would stop it and every angle would be wrong, so it is an error naming the
+    first such key and the value this arm needs. The arm's own file, and one that gives only
+    the side, load."""
+    from armtrack.errors import ConfigError
+    from armtrack.io.configfile import load_config
+
+    other = "right" if side == "left" else "left"
+    text = (ROOT / "configs" / template).read_text()
+    assert f'side = "{other}"' in text
+    bad = tmp_path / "copied.toml"
+    bad.write_text(text.replace(f'side = "{other}"', f'side = "{side}"', 1))
+    with pytest.raises(ConfigError) as exc:
+        load_config(bad)
+    mine = [0.0, -1.0, 0.0] if side == "left" else [0.0, 1.0, 0.0]
+    assert (f"sets [arm] side = \"{side}\", but 'arm.pronation_axis' = "
+            f"{'[0, 1, 0]' if side == 'left' else '[0, -1, 0]'} is the {other} arm's built-in "
+            f"value; the {side} arm's is "
+            f"{mine}") in str(exc.value)
+    only = tmp_path / "only.toml"
+    only.write_text(f'[arm]\nside = "{side}"\n')
+    assert load_config(only).arm.side == side
+    own = ROOT / "configs" / ("left.toml" if side == "left" else "default.toml")
+    assert load_config(own).arm.side == side
+    line = one_error_line(CliRunner().invoke(
+        main, ["info", str(ROOT / "data-samples" / "planar_left.h5"), "-c", str(bad)], env=ENV))
+    assert str(bad) in line and "'arm.pronation_axis'" in line

@@ -30,7 +30,10 @@ def load_config(path: str | os.PathLike | None = None) -> Config:
     """
     if path is None:
         return default_config("right")
-    return config_from_dict(read_config_table(path), source=str(Path(path)))
+    table = read_config_table(path)
+    cfg = config_from_dict(table, source=str(Path(path)))
+    _other_sides_defaults(table, Path(path))
+    return cfg
 
 
 def read_config_table(path: str | os.PathLike,
@@ -87,6 +90,7 @@ def load_config_layers(paths: Sequence[str | os.PathLike]) -> Config:
     for path in paths:
         table = read_config_table(path)
         config_from_dict(table, source=str(Path(path)))
+        _other_sides_defaults(table, Path(path))
         _other_side_keys(merged, table, given, Path(path))
         for key in _SIDED_KEYS:
             if _get(table, key) is not None:
@@ -142,6 +146,42 @@ def _other_side_keys(merged: dict[str, Any], table: dict[str, Any],
             raise ConfigError(f"sets [arm] side = \"{new}\", but '{name}' in {given[key]} is "
                               f"for the {old} arm; give '{name}' for the {new} arm here too, "
                               f"or leave it out of {given[key]}", path)
+
+
+def _other_sides_defaults(table: dict[str, Any], path: Path) -> None:
+    """A file that sets [arm] side and spells out one of the OTHER arm's built-in geometry
+    values (a copy of configs/default.toml with only the side changed) is an error: those
+    values are the mirror of what this arm needs, and the labels alone would not catch it
+    once renamed."""
+    from ..config import default_dict
+
+    side = _side(table)
+    if side not in ("right", "left"):
+        return
+    other = "left" if side == "right" else "right"
+    mine, theirs = default_dict(side), default_dict(other)
+    for key in _SIDED_KEYS:
+        if key[-1] == "label" or key[1].startswith("anatomical"):
+            continue
+        value = _get(table, key)
+        if value is None or _get(mine, key) == _get(theirs, key):
+            continue
+        if _as_float(value) == _as_float(_get(theirs, key)):
+            name = ".".join(key)
+            raise ConfigError(
+                f"sets [arm] side = \"{side}\", but '{name}' = {value} is the {other} arm's "
+                f"built-in value; the {side} arm's is {_get(mine, key)} (configs/"
+                f"{'left' if side == 'left' else 'default'}.toml): leave the key out to take "
+                f"it, or give the {side} arm's own value", path)
+
+
+def _as_float(value: Any) -> Any:
+    """Nested lists of numbers as floats (so 1 and 1.0 compare equal); other values as they
+    are."""
+    if isinstance(value, list):
+        return [_as_float(v) for v in value]
+    return float(value) if isinstance(value, int | float) and not isinstance(value, bool) \
+        else value
 
 
 _BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
