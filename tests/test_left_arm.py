@@ -164,3 +164,16 @@ def test_a_config_copied_from_the_other_arm_with_only_its_side_changed_is_refuse
     line = one_error_line(CliRunner().invoke(
         main, ["info", str(ROOT / "data-samples" / "planar_left.h5"), "-c", str(bad)], env=ENV))
     assert str(bad) in line and "'arm.pronation_axis'" in line
+
+
+def test_info_on_the_other_arms_labels_does_not_suggest_relabelling(tmp_path):
+    """info of a left-arm file under the built-in (right) config: the per-sensor lines point
+    at the problem line (use a left-arm config), not at renaming the labels, which would
+    keep the right arm's geometry."""
+    rec = tmp_path / "rec.h5"  # away from the sample's own NAME.toml
+    rec.write_bytes((SAMPLES / "planar_left.h5").read_bytes())
+    r = run("info", rec)
+    assert r.exit_code == 2
+    assert r.stdout.count("the file's labels are the other arm's (below)") == 2
+    assert "set [sensors." not in r.stdout
+    assert 'use a left-arm config ([arm] side = "left"' in r.stdout
