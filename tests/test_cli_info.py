@@ -126,7 +126,8 @@ def test_bad_files_are_described_not_raised(tmp_path):
     out = res.stdout
     assert f"{text}: cannot be read: not an HDF5 file" in out
     assert f"{trunc}: cannot be read: the HDF5 file is truncated or corrupt" in out
-    assert "no sensor for the upper arm: set [sensors.upper_arm] label" in out
+    # left.h5 has the left arm's labels: its lines point at the config to use, not a relabel
+    assert "no sensor for the upper arm: the file's labels are the other arm's (below)" in out
     # good.h5 is ready, left.h5 is not; the two unreadable files say "cannot be read"
     assert out.count("ready to track") == 2 and out.count("not ready to track") == 1
     # a NAME.toml beside the recording is merged over -c, as batch reads it
