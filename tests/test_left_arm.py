@@ -51,6 +51,12 @@ def test_a_label_of_no_arm_keeps_the_plain_message(tmp_path):
                               "-o", tmp_path / "a.csv"))
     assert "no sensor labelled 'UA'; labels found:" in line
     assert "arm config" not in line
+    rec = tmp_path / "rec.h5"  # info: away from the sample's own NAME.toml
+    rec.write_bytes((SAMPLES / "elbow_flexion_right.h5").read_bytes())
+    r = run("info", rec, "-c", cfg)
+    assert r.exit_code == 2
+    assert ("no sensor for the upper arm: set [sensors.upper_arm] label in the config to one "
+            "of the labels or ids above") in r.stdout
 
 
 def test_a_subject_file_that_turns_the_study_config_to_the_left_arm_gets_its_defaults(tmp_path):
