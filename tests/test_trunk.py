@@ -192,6 +192,18 @@ def test_thorax_config_and_calibration_round_trip(tmp_path, flexion_sim):
     np.testing.assert_array_equal(back.thorax.gyro_bias, cal.thorax.gyro_bias)
 
 
+def _leaning_session(repetitions: int):
+    """A session calibration (still, trunk upright) and a trial that starts with the arm at
+    60 deg flexion and the trunk leaning (20 deg at full elevation): (cal, trial simulation,
+    its recording with the lean, config, start pose (5,) deg)."""
+    still = simulate("still", seed=3, duration_s=5.0)
+    cal = calibrate(with_trunk_lean(still, 0.0), config_with(still, True))
+    trial = simulate("planar", joint="shoulder_flexion", amplitude_deg=60, speed_dps=60,
+                     repetitions=repetitions, seed=4, initial_pose_deg=(60.0, 0, 0, 0, 0))
+    return (cal, trial, with_trunk_lean(trial, 20.0), config_with(trial, True),
+            np.array([60.0, 0, 0, 0, 0]))
+
+
 def test_a_trial_that_starts_leaning_keeps_its_lean_with_a_session_calibration():
     """A session: the calibration's still period with the trunk upright, then a trial that
     starts with the arm raised 60 deg and the trunk already leaning back 5 deg (20 deg lean at
@@ -199,13 +211,7 @@ def test_a_trial_that_starts_leaning_keeps_its_lean_with_a_session_calibration()
     from the lean the sternum shows; "recording" takes the trial's start as upright and puts
     the 5 deg into the shoulder flexion. Measured (paper noise): flexion RMSE 0.21 deg vs
     4.87 deg, worst angle 0.41 deg; bounds 0.5 deg (the paper's noise-only figure) and 3 deg."""
-    still = simulate("still", seed=3, duration_s=5.0)
-    cal = calibrate(with_trunk_lean(still, 0.0), config_with(still, True))
-    trial = simulate("planar", joint="shoulder_flexion", amplitude_deg=60, speed_dps=60,
-                     repetitions=2, seed=4, initial_pose_deg=(60.0, 0, 0, 0, 0))
-    rec = with_trunk_lean(trial, 20.0)
-    cfg = config_with(trial, True)
-    pose = np.array([60.0, 0, 0, 0, 0])
+    cal, trial, rec, cfg, pose = _leaning_session(repetitions=2)
     kept = rmse(track_recording(rec, cfg, cal, initial_pose_deg=pose), trial)
     relevel = cfg.replace(sensors=replace(cfg.sensors, thorax=replace(cfg.sensors.thorax,
                                                                       upright="recording")))
@@ -222,13 +228,7 @@ def test_a_leaning_trunk_tracked_in_small_blocks_gives_the_one_block_result():
     0.16 deg apart on this trial). A session calibration (trunk upright), a trial starting
     with the arm at 60 deg and the trunk leaning: the angles equal the one-block run to
     1e-9 deg (the same arithmetic)."""
-    still = simulate("still", seed=3, duration_s=5.0)
-    cal = calibrate(with_trunk_lean(still, 0.0), config_with(still, True))
-    trial = simulate("planar", joint="shoulder_flexion", amplitude_deg=60, speed_dps=60,
-                     repetitions=1, seed=4, initial_pose_deg=(60.0, 0, 0, 0, 0))
-    rec = with_trunk_lean(trial, 20.0)
-    cfg = config_with(trial, True)
-    pose = np.array([60.0, 0, 0, 0, 0])
+    cal, trial, rec, cfg, pose = _leaning_session(repetitions=1)
     one = track_recording(rec, cfg, cal, initial_pose_deg=pose)
     small = track_recording(rec, cfg, cal, initial_pose_deg=pose, chunk_size=20)
     assert small.stats["trunk_sensor_used"]
