@@ -276,8 +276,8 @@ def plan_jobs(input_dir: str | os.PathLike, output_dir: str | os.PathLike, *,
         name = rec.name[: -len(".h5")]
         layers = [str(Path(config).absolute())] if config is not None else []
         own = rec.with_name(f"{name}.toml")
-        if own.is_file():
-            layers.append(str(own))
+        if own.is_file() and not (layers and Path(layers[0]).resolve() == own.resolve()):
+            layers.append(str(own))  # (a -c that is this NAME.toml itself is read once)
         optical, valid = find_optical(rec, rel, opt)
         try:
             size = rec.stat().st_size

@@ -266,3 +266,15 @@ def test_a_still_start_far_from_the_configured_pose_is_a_warning(tmp_path):
     assert d["ok"] is True and "the forearm sensor's by" in d["still_period"]["warning"]
     res, (d,) = _json(str(rec), "-c", str(sample.with_suffix(".toml")))
     assert d["still_period"]["warning"] is None
+
+
+def test_a_config_that_is_the_recordings_own_toml_is_read_once(tmp_path):
+    """-c naming the NAME.toml beside the recording: one layer, not "X + X"."""
+    from pathlib import Path
+
+    sample = Path(__file__).resolve().parents[1] / "data-samples" / "planar_left"
+    res = _info(f"{sample}.h5", "-c", f"{sample}.toml")
+    assert res.exit_code == 0, res.output
+    assert res.stdout.splitlines()[0].endswith(f"config: {sample}.toml")
+    res, (d,) = _json(f"{sample}.h5", "-c", f"{sample}.toml")
+    assert d["config_files"] == [f"{sample}.toml"]

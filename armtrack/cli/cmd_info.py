@@ -124,6 +124,8 @@ def command(recordings: tuple[Path, ...], config_path: Path | None,
         # as batch reads it: -c, then a NAME.toml beside the recording merged over it
         own = p.with_name(p.name[:-3] + ".toml") if p.name.endswith(".h5") else None
         layers = [x for x in (config_path, own if own and own.is_file() else None) if x]
+        if len(layers) == 2 and layers[0].resolve() == layers[1].resolve():
+            layers = layers[:1]  # -c names the NAME.toml itself: one file, read once
         try:
             cfg = load_config_layers(layers)
         except ConfigError as exc:
