@@ -546,3 +546,26 @@ def test_a_still_period_far_from_the_configured_pose_is_a_warning_of_the_row(tmp
     assert run(inp, "-o", out, "--no-figures", "--no-progress").exit_code == 0
     (row,) = summary(out)["recordings"]
     assert row["status"] == "ok" and "warnings" not in row  # redone (config changed), quiet
+
+
+def test_a_log_reader_that_goes_away_does_not_stop_the_study(tmp_path):
+    """`armtrack batch ... | tee log` with tee killed: before, the first log line's EPIPE
+    ended the run without a summary. Now the log is dropped and the study finishes: both
+    recordings tracked, the summary written, exit 0, nothing on stderr."""
+    src = tmp_path / "study"
+    src.mkdir()
+    for i in range(2):
+        make_recording(src / f"r{i}.h5", 6.0, seed=20 + i)
+    out = tmp_path / "out"
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # nobody reads: the first write fails with EPIPE
+    try:
+        proc = subprocess.run([sys.executable, "-m", "armtrack", "batch", str(src), "-o",
+                               str(out), "--jobs", "1", "--no-figures", "--no-progress"],
+                              stdout=write_end, stderr=subprocess.PIPE, text=True,
+                              env={**os.environ, **ENV}, timeout=300)
+    finally:
+        os.close(write_end)
+    assert (proc.returncode, proc.stderr) == (0, "")
+    assert statuses(out) == {"r0.h5": "ok", "r1.h5": "ok"}
+    assert (out / "r0.angles.csv").is_file() and (out / "r1.angles.csv").is_file()

@@ -5,6 +5,8 @@ See ``docs/batch.md``; the machinery is :mod:`armtrack.batch`.
 
 from __future__ import annotations
 
+import contextlib
+import os
 import sys
 import time
 from datetime import datetime
@@ -53,6 +55,18 @@ def _describe(row: dict[str, Any]) -> str:
     return text
 
 
+def _say(text: str, err: bool = False) -> None:
+    """One log line on stdout (stderr with ``err``). A reader that went away (``batch ... |
+    tee log`` with tee killed) does not stop the study: that stream is sent to the null
+    device from then on and the run goes on to write its summary files."""
+    try:
+        click.echo(text, err=err)
+    except BrokenPipeError:
+        stream = sys.stderr if err else sys.stdout
+        with contextlib.suppress(OSError, ValueError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), stream.fileno())
+
+
 class _Reporter:
     """Progress: a rich bar on a terminal; otherwise (cron) one time-stamped line per event."""
 
@@ -83,7 +97,7 @@ class _Reporter:
         if self._progress is not None:
             self._progress.console.print(text, highlight=False, markup=False)
         else:
-            click.echo(f"{_now()} {text}")
+            _say(f"{_now()} {text}")
 
     def result(self, row: dict[str, Any]) -> None:
         self.done += 1
@@ -97,7 +111,7 @@ class _Reporter:
                 self._progress.console.print(text, highlight=False, markup=False)
             self._progress.update(self._task, advance=1, description=row["recording"][-40:])
         else:
-            click.echo(f"{_now()} {text}")
+            _say(f"{_now()} {text}")
 
     def close(self) -> None:
         if self._progress is not None:
@@ -217,7 +231,7 @@ def command(input_dir: Path, output_dir: Path | None, config_path: Path | None,
     interrupted = False
     try:
         def log(text: str) -> None:
-            click.echo(f"{_now()} {text}", err=terminal)
+            _say(f"{_now()} {text}", err=terminal)
 
         if stale:
             log(f"warning: took over the stale lock of pid {stale.get('pid')} on "
@@ -268,7 +282,7 @@ def command(input_dir: Path, output_dir: Path | None, config_path: Path | None,
         final = (f"batch {'interrupted' if interrupted else 'finished'}: {c['ok']} ok, "
                  f"{c['skipped']} skipped (up to date), {c['failed']} failed, of {c['total']} "
                  f"recording(s), in {time.perf_counter() - t0:.1f} s; summary {csv_path}")
-        click.echo(f"{_now()} {final}")
+        _say(f"{_now()} {final}")
     finally:
         lock.release()
     if interrupted:
