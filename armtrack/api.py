@@ -158,21 +158,21 @@ def track_full(recording: str | os.PathLike | Recording,
         i0 = still_start_of(rec, cfg, still_start_s)
         res = track_recording(rec, cfg, cal, initial_pose_deg=initial_pose_deg,
                               engine=engine, smooth=smooth, progress=progress, still_start=i0)
-    _warn(rec, res, calibrated_here=cal is None)
+    _warn(rec, res)
     return res
 
 
-def _warn(rec: Recording, res: TrackResult, calibrated_here: bool) -> None:
+def _warn(rec: Recording, res: TrackResult) -> None:
     """The CLI's warnings as :class:`~armtrack.errors.ArmtrackWarning`: a still period
-    far from the assumed pose (when calibrated on the recording itself), and samples whose
+    far from the assumed pose (stats' ``still_period_warning``, when calibrated on the
+    recording itself), and samples whose
     angles are predicted because an arm sensor had no reading."""
     import warnings
 
-    from .calibration import large_tilt_note
     from .errors import ArmtrackWarning
 
     where = getattr(rec, "source", None) or "the recording"
-    note = large_tilt_note(res.calibration) if calibrated_here else None
+    note = res.stats.get("still_period_warning")
     if note:
         warnings.warn(f"{where}: {note}", ArmtrackWarning, stacklevel=3)
     n = int(res.stats.get("n_predict_only_samples", 0) or 0)

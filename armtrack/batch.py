@@ -473,12 +473,9 @@ def _track_and_compare(job: Job, cfg, cal, identity: dict[str, Any],
                 raise
             raise with_still_hint(exc, stream, cfg, "--find-still-period") from exc
     warnings = [f"{job.optical}: {n}" if job.optical else n for n in notes]
-    if cal is None:  # calibrated on its own still period: was the arm in the assumed pose?
-        from .calibration import large_tilt_note
-
-        tilt = large_tilt_note(res.calibration)
-        if tilt:
-            warnings.append(f"{job.recording}: {tilt}")
+    tilt = res.sidecar["stats"].get("still_period_warning")
+    if tilt:  # calibrated on its own still period, the arm far from the assumed pose
+        warnings.append(f"{job.recording}: {tilt}")
     mags = magnetometer_status(res.sidecar["stats"])
     acc_bias = accel_bias_status(res.sidecar["stats"])
     rmse = report = None

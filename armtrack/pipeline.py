@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from . import __version__
-from .calibration import Calibration, calibrate, check_units
+from .calibration import Calibration, calibrate, check_units, large_tilt_note
 from .config import Config
 from .errors import CalibrationError, UsageError
 from .io.opal import RecordingStream
@@ -127,6 +127,9 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
         # (and the message, if the recording is shorter) a whole-file call gives
         calibration = calibrate(stream.block(i0, min(n, i0 + max(n_need, 1))), config,
                                 initial_pose_deg)
+    # the arm held far from the assumed pose? (calibrate's warning; a session calibration
+    # was checked when it was made)
+    still_warning = large_tilt_note(calibration) if own else None
     # a first pass over the magnetometers: is the field the same wherever the arm goes?
     # (before the self-calibration, whose scan then uses them exactly where tracking does;
     # the survey reads only the still-period magnitudes, which that does not change)
@@ -189,6 +192,7 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
     stats["sample_period_s"] = stream.dt
     stats["self_calibration"] = self_cal
     stats["accel_bias"] = accel_bias_stats(config, calibration, acc_bias)
+    stats["still_period_warning"] = still_warning
     if back is not None:
         stats["before_still_period"] = back
     if realigned is not None:

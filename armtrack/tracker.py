@@ -34,7 +34,7 @@ from .angles import (
     rotation_angle_deg,
     to_anatomical,
 )
-from .calibration import Calibration, SensorCalibration, calibrate, check_units
+from .calibration import Calibration, SensorCalibration, calibrate, check_units, large_tilt_note
 from .config import ANGLE_COLUMNS, CARRYING_JOINT, GRAVITY, Config
 from .errors import CalibrationError, UsageError
 from .model import ArmModel
@@ -1132,8 +1132,10 @@ def track_recording(recording: Recording, config: Config,
         before = recording
         recording = recording.slice(i0, len(recording))
     own_calibration = calibration is None
+    still_warning = None
     if own_calibration:
         calibration = calibrate(recording, config, initial_pose_deg)
+        still_warning = large_tilt_note(calibration)  # the arm far from the assumed pose?
     else:  # no still period of its own checks |acc|: at least the units
         check_units(recording)
         calibration.check_fits(config, {n: getattr(recording, n).sensor_id
@@ -1183,6 +1185,7 @@ def track_recording(recording: Recording, config: Config,
     stats["sample_period_s"] = recording.dt
     stats["self_calibration"] = self_cal
     stats["accel_bias"] = accel_bias_stats(config, calibration, acc_bias)
+    stats["still_period_warning"] = still_warning
     if realigned is not None:
         stats["realign"] = realigned
     if i0:

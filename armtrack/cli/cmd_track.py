@@ -126,12 +126,9 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
         back = res.sidecar["stats"]["before_still_period"]
         click.echo(f"still period from {t_still:.2f} s: the {back['samples']} samples before "
                    "it were tracked backwards in time from it")
-    if cal is None:  # calibrated on its own still period
-        from ..calibration import large_tilt_note
-
-        note = large_tilt_note(res.calibration)
-        if note:
-            click.echo(f"armtrack: warning: {recording}: {note}", err=True)
+    note = res.sidecar["stats"].get("still_period_warning")
+    if note:
+        click.echo(f"armtrack: warning: {recording}: {note}", err=True)
     sc = res.sidecar["stats"].get("self_calibration")
     if sc is not None:
         if sc["applied"]:
