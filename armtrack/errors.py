@@ -33,6 +33,11 @@ class InputError(ArmtrackError):
     """A recording or CSV cannot be used (missing, truncated, NaN, wrong units...)."""
 
 
+class OtherArmError(InputError):
+    """The recording's sensors carry the other arm's built-in labels: the config is for
+    the wrong arm (the message names the config to use)."""
+
+
 class CalibrationError(ArmtrackError):
     """The still period is not still, too short, or otherwise unusable for calibration."""
 

@@ -15,7 +15,7 @@ from typing import Any
 
 from .calibration import Calibration
 from .config import Config
-from .errors import ArmtrackError, CalibrationError
+from .errors import ArmtrackError, CalibrationError, OtherArmError
 from .io.opal import SensorSummary, open_recording, sensor_summaries
 
 ROLES = ("upper_arm", "forearm", "thorax")
@@ -57,6 +57,7 @@ class RecordingInfo:
     still_warning: str | None = None  # still, but far from the assumed pose (large_tilt_note)
     problem: str | None = None
     calibrated: bool = False
+    other_arm: bool = False  # the sensors carry the other arm's labels (problem says so)
 
     @property
     def ok(self) -> bool:
@@ -127,7 +128,8 @@ def describe_recording(path: str | Path, config: Config,
         stream = open_recording(path, keys["upper_arm"], keys["forearm"],
                                 thorax_label=keys["thorax"])
     except ArmtrackError as exc:
-        return RecordingInfo(**base, problem=exc.message)
+        return RecordingInfo(**base, problem=exc.message,
+                             other_arm=isinstance(exc, OtherArmError))
     with stream:
         head = stream.block(0, min(stream.n, 16))
         info = dict(base, start_s=float(stream.time_s_block(0, 1)[0]),

@@ -51,11 +51,10 @@ def _text(info, duration_s: float, layers: list[str]) -> list[str]:
     lines += ["  " + "  ".join(c.ljust(w) for c, w in zip(r, widths, strict=False)) + "  " + r[6]
               for r in rows]
     # the other arm's labels (the problem line says which config to use): no relabelling hint
-    other_arm = info.problem is not None and "-arm config ([arm] side" in info.problem
     for role in ("upper_arm", "forearm"):
         if info.roles.get(role) is None:
             lines.append(f"  no sensor for the {role.replace('_', ' ')}: " + (
-                "the file's labels are the other arm's (below)" if other_arm else
+                "the file's labels are the other arm's (below)" if info.other_arm else
                 f"set [sensors.{role}] label in the config to one of the labels or ids above"))
     if info.n is not None:
         gaps = info.gaps

@@ -45,7 +45,7 @@ from typing import Any, cast
 import h5py
 import numpy as np
 
-from ..errors import ArmtrackError, InputError, UsageError
+from ..errors import ArmtrackError, InputError, OtherArmError, UsageError
 from ..recording import Gap, Recording, SensorData
 from .atomic import atomic_path
 
@@ -775,7 +775,7 @@ def find_sensor(sensors: Sequence[RawSensor], key: str, *,
         # the file holds the other arm's default label: the config is for the wrong arm, and
         # renaming the label alone would track that arm with this one's mountings and axes
         this = "left" if other[0] == "right" else "right"
-        raise InputError(f"no sensor labelled '{_clean(str(key))}', but there is "
+        raise OtherArmError(f"no sensor labelled '{_clean(str(key))}', but there is "
                          f"'{other[1]}' (labels found: {found}): if the sensors are on the "
                          f"{other[0]} arm, use a {other[0]}-arm config ([arm] side = "
                          f"\"{other[0]}\", as in {_SIDE_CONFIG[other[0]]}); changing only the "
