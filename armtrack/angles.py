@@ -242,3 +242,63 @@ def model_pose_deg(arm, pose_deg: np.ndarray) -> np.ndarray:
     if offsets is None:
         return np.asarray(pose_deg, dtype=float)
     return np.rad2deg(from_anatomical(np.deg2rad(pose_deg)[None], *offsets, arm.side)[0])
+
+
+# The humerothoracic angles of the ISB recommendation (Wu et al. 2005, the Y-X-Y sequence),
+# written beside the contract's five: where the arm points (plane of elevation, elevation)
+# and how the humerus is turned about its own axis. They need no choice between flexion and
+# abduction first, and the elevation has no gimbal lock at all.
+HUMEROTHORACIC_COLUMNS = (
+    "plane_of_elevation_deg",
+    "humeral_elevation_deg",
+    "humeral_axial_rotation_deg",
+)
+
+
+def humerothoracic_deg(shoulder_deg: np.ndarray) -> np.ndarray:
+    """ISB humerothoracic angles (N, 3) deg from the contract's shoulder angles.
+
+    shoulder_deg: (N, 3) deg, shoulder flexion, abduction and internal rotation (the first
+    three contract columns; NaN rows give NaN rows). Either arm: the contract mirrors the left
+    arm so that R_TH of the left arm is the right arm's R_TH of the same three numbers
+    reflected through the sagittal plane, and these angles are read from the right arm's.
+
+    With R_TH = Rz(flexion) Rx(-abduction) Ry(rotation) (the right arm's, thorax frame T:
+    x anterior, y superior, z right) written as Ry(pe) Rx(-e) Ry(ar):
+
+    - plane of elevation pe, (-180, 180] deg: 0 = the arm raised in the frontal plane
+      (abduction), 90 = in the sagittal plane in front (flexion), negative = behind it;
+    - humeral elevation e, [0, 180] deg: the angle between the humerus's long axis and the
+      downward vertical of the thorax (0 hanging, 90 horizontal, 180 overhead), arccos of
+      R_TH[1, 1];
+    - axial rotation ar, (-180, 180] deg: internal rotation positive, as the contract's.
+
+    Near e = 0 (and 180) pe and ar are ill-conditioned: only their sum is defined there, and
+    an error of 1 deg in where the humerus points moves each by about 1 / sin(e) deg (3 deg
+    at e = 20 deg, 6 deg at 10 deg); exactly at 0 pe is written as 0 and ar takes the whole
+    turn about the long axis. The elevation is well defined everywhere. The sequence couples
+    ar to pe as the ISB notes: a pure flexion of 90 deg from the zero pose reads pe = 90,
+    e = 90, ar = -90.
+    """
+    q = np.deg2rad(np.atleast_2d(np.asarray(shoulder_deg, dtype=float)))
+    if q.ndim != 2 or q.shape[1] != 3:
+        raise ValueError(f"shoulder_deg must be (N, 3), got {np.shape(shoulder_deg)}")
+    R, _ = contract_rotations(np.c_[q, np.zeros((q.shape[0], 2))], "right")
+    # R = Ry(pe) Rx(-e) Ry(ar): row 1 = (-sin e sin ar, cos e, sin e cos ar),
+    # column 1 = (-sin e sin pe, cos e, -sin e cos pe)
+    e = np.arccos(np.clip(R[:, 1, 1], -1.0, 1.0))
+    pe = np.arctan2(-R[:, 0, 1], -R[:, 2, 1])
+    ar = np.arctan2(-R[:, 1, 0], R[:, 1, 2])
+    # the arm straight down (or up): R = Ry(pe + ar) (or Ry(pe) Rx(-180) Ry(ar)), so only the
+    # sum is defined; it is written as pe = 0 and ar = the whole turn about y
+    flat = np.hypot(R[:, 1, 0], R[:, 1, 2]) < 1e-9
+    pe[flat] = 0.0
+    ar[flat] = np.arctan2(R[flat, 0, 2], R[flat, 0, 0])  # row 0 of Ry(ar), Rx(180) Ry(ar)
+    return np.rad2deg(np.stack([pe, e, ar], axis=1))
+
+
+def humerothoracic_columns(angles_deg: np.ndarray) -> dict[str, np.ndarray]:
+    """The :data:`HUMEROTHORACIC_COLUMNS` of contract angles (N, 5) deg: name -> (N,) deg
+    (:func:`humerothoracic_deg` of the first three columns), as the angle CSVs write them."""
+    h = humerothoracic_deg(np.asarray(angles_deg, dtype=float).reshape(-1, 5)[:, :3])
+    return {c: h[:, k] for k, c in enumerate(HUMEROTHORACIC_COLUMNS)}

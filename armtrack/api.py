@@ -189,14 +189,16 @@ def track(recording: str | os.PathLike | Recording,
           smooth: bool = False, still_start_s: float | str | None = None):
     """Joint angles of a recording as a pandas DataFrame.
 
-    Columns: time_s (s, the file's clock), the five contract angles (deg) and their
-    one-sigma uncertainties ``<angle>_sd_deg``. ``config`` may be a Config, a TOML path or
-    None (defaults); ``calibration`` a Calibration, a calibration JSON path or None (the
-    recording's own still period); ``initial_pose_deg``: five angles, deg, contract order,
-    the still pose (default: the calibration's / the config's); ``engine``: "compiled" or
-    "pinocchio" (slow reference); ``smooth``: the Rauch-Tung-Striebel smoother behind the
-    filter (``track --smooth``); ``still_start_s``: where the still period starts, seconds on
-    the file's clock or "auto" (``track --still-start-s``; default: the first sample).
+    Columns: time_s (s, the file's clock), the five contract angles (deg), their
+    one-sigma uncertainties ``<angle>_sd_deg`` and the ISB humerothoracic angles (deg,
+    :data:`armtrack.angles.HUMEROTHORACIC_COLUMNS`), as ``track`` writes them. ``config``
+    may be a Config, a TOML path or None (defaults); ``calibration`` a Calibration, a
+    calibration JSON path or None (the recording's own still period); ``initial_pose_deg``:
+    five angles, deg, contract order, the still pose (default: the calibration's / the
+    config's); ``engine``: "compiled" or "pinocchio" (slow reference); ``smooth``: the
+    Rauch-Tung-Striebel smoother behind the filter (``track --smooth``); ``still_start_s``:
+    where the still period starts, seconds on the file's clock or "auto" (``track
+    --still-start-s``; default: the first sample).
     """
     return track_full(recording, config, calibration, initial_pose_deg=initial_pose_deg,
                       engine=engine, smooth=smooth, still_start_s=still_start_s).to_dataframe()

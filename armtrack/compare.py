@@ -28,6 +28,12 @@ The steps, in order (``docs/compare.md`` has the full policy):
    With e = inertial - optical (deg): RMSE = sqrt(mean e^2), Pearson r, peak = max |e|,
    bias = mean e, MAE = mean |e|, n. Per task segment the same metrics over the scored
    samples inside [start_s, end_s).
+7. **Derived angle** (``derived``, report.json's ``"derived"``): where both inputs have the
+   three shoulder angles, the ISB humeral elevation (:func:`armtrack.angles.humerothoracic_deg`:
+   the angle of the humerus from the thorax's downward vertical) of each, from the shoulder
+   angles as step 6 scores them, on the rows where all three are scored. It depends on no
+   Euler sequence, so it tells how well the arm's direction is tracked apart from how it is
+   split into flexion and abduction. Not used by the clock offset.
 """
 
 from __future__ import annotations
@@ -39,6 +45,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .angles import HUMEROTHORACIC_COLUMNS, humerothoracic_deg
 from .config import ANGLE_COLUMNS
 from .errors import InputError, UsageError
 
@@ -53,6 +60,7 @@ R_SPREAD_RATIO = 1.5  # warn about a low r (< R_LOW) where the optical SD is bel
 R_LOW = 0.9  # RMSEs: such an r follows from the error's size alone (see compare())
 TIME_EPS_S = 1e-6  # s, tolerance of time comparisons: the CSVs hold time with %.6f
 METRIC_KEYS = ("rmse", "r", "peak", "bias", "mae", "n")
+ELEVATION = HUMEROTHORACIC_COLUMNS[1]  # the derived angle scored beside the five
 _COARSE_SAMPLES = 4000  # samples per angle in the clock-offset grid search
 _LOCAL_STEPS = 4  # grid steps either side of the coarse peak searched with every sample
 
@@ -161,6 +169,9 @@ class CompareResult:
     error_deg: dict[str, np.ndarray]
     scored: dict[str, np.ndarray]
     warnings: list[str] = field(default_factory=list)
+    # angles derived from the compared ones: the ISB humeral elevation from the three shoulder
+    # angles (both inputs), scored where all three are (empty without them)
+    derived: dict[str, AngleMetrics] = field(default_factory=dict)
 
     @property
     def columns(self) -> list[str]:
@@ -182,6 +193,7 @@ class CompareResult:
             d["n_excluded"] = int(self.n_excluded[c])
             d["n_bridged"] = int(self.n_bridged[c])
             out["angles"][c] = d
+        out["derived"] = {c: m.to_json_dict() for c, m in self.derived.items()}
         out.update(
             {
                 "excluded_gap_fraction": float(self.excluded_gap_fraction),
@@ -613,6 +625,15 @@ def compare(
                 f"{c}: the optical angle moves little against the error (SD {sd_ref:.1f} "
                 f"deg over the scored samples, RMSE {metrics[c].rmse:.1f} deg), so its r "
                 f"({metrics[c].r:.2f}) says little; judge this angle by its RMSE")
+    derived: dict[str, AngleMetrics] = {}
+    sh = [cols.index(c) for c in ANGLE_COLUMNS[:3] if c in cols]
+    if len(sh) == 3:
+        # the humeral elevation (ISB; no gimbal lock, no choice of sequence) of the shoulder
+        # angles as compared (clock offset and any offsets removed), where all three scored
+        m = scored[:, sh].all(axis=1)
+        el_in = humerothoracic_deg(Xc[m][:, sh])[:, 1]
+        el_opt = humerothoracic_deg(Yf[m][:, sh])[:, 1]
+        derived[ELEVATION] = angle_metrics(el_in - el_opt, el_in, el_opt, min_samples)
     if all(mt.n < min_samples for mt in metrics.values()):
         ns = ", ".join(f"{c} {mt.n}" for c, mt in metrics.items())
         raise InputError(
@@ -691,6 +712,7 @@ def compare(
         error_deg={c: E[:, k] for k, c in enumerate(cols)},
         scored={c: scored[:, k] for k, c in enumerate(cols)},
         warnings=warnings,
+        derived=derived,
     )
 
 

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from . import __version__
+from .angles import HUMEROTHORACIC_COLUMNS, humerothoracic_columns
 from .calibration import Calibration, calibrate, check_units, large_tilt_note
 from .config import Config
 from .errors import CalibrationError, UsageError
@@ -158,13 +159,14 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
     tracker = StreamingTracker(config, calibration, stream.dt, initial_pose_deg=initial_pose_deg,
                                still_samples=calibration.n_samples if own else 0, engine=engine,
                                smooth=smooth, field_survey=survey)
-    with AnglesCsvWriter(out, sd=True) as writer:
+    with AnglesCsvWriter(out, sd=True, extra=HUMEROTHORACIC_COLUMNS) as writer:
 
         def emit(angles: np.ndarray, sd: np.ndarray) -> None:
             # the tracker returns the next rows in order (fewer than given while smoothing)
             done = writer.n_rows
             if len(angles):
-                writer.write(stream.time_s_block(done, done + len(angles)), angles, sd)
+                writer.write(stream.time_s_block(done, done + len(angles)), angles, sd,
+                             humerothoracic_columns(angles))
 
         back = None
         if i0:

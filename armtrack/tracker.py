@@ -27,6 +27,7 @@ from .angles import (
     ElbowLandmarks,
     anatomical_of,
     contract_angles,
+    humerothoracic_columns,
     joint_coordinates_for,
     landmark_forearm,
     landmark_model_pose_deg,
@@ -75,7 +76,9 @@ class TrackResult:
     stats: dict[str, Any] = field(default_factory=dict)
 
     def to_dataframe(self):
-        """A pandas DataFrame: ``time_s``, the five angle columns, then their ``*_sd_deg``."""
+        """A pandas DataFrame with the columns of ``track``'s CSV: ``time_s``, the five angle
+        columns, their ``*_sd_deg``, then the ISB humerothoracic angles
+        (:data:`armtrack.angles.HUMEROTHORACIC_COLUMNS`)."""
         import pandas as pd
 
         df = pd.DataFrame({"time_s": self.time_s})
@@ -83,6 +86,8 @@ class TrackResult:
             df[c] = self.angles_deg[:, i]
         for i, c in enumerate(ANGLE_COLUMNS):
             df[c.replace("_deg", "_sd_deg")] = self.sd_deg[:, i]
+        for c, v in humerothoracic_columns(self.angles_deg).items():
+            df[c] = v
         return df
 
 

@@ -9,6 +9,7 @@ import pandas as pd
 import pytest
 
 import armtrack
+from armtrack.angles import HUMEROTHORACIC_COLUMNS, humerothoracic_deg
 from armtrack.config import ANGLE_COLUMNS
 from armtrack.errors import UsageError
 from armtrack.tracker import track_recording
@@ -21,7 +22,11 @@ def test_track_from_paths_returns_the_contract_dataframe():
     df = armtrack.track(f"{SAMPLE}.h5", cfg)
     assert isinstance(df, pd.DataFrame)
     sd = [c.replace("_deg", "_sd_deg") for c in ANGLE_COLUMNS]
-    assert list(df.columns) == ["time_s", *ANGLE_COLUMNS, *sd]
+    assert list(df.columns) == ["time_s", *ANGLE_COLUMNS, *sd, *HUMEROTHORACIC_COLUMNS]
+    # the ISB angles are computed from the frame's own shoulder angles (full precision here)
+    np.testing.assert_allclose(df[list(HUMEROTHORACIC_COLUMNS)].to_numpy(),
+                               humerothoracic_deg(df[list(ANGLE_COLUMNS[:3])].to_numpy()),
+                               rtol=0, atol=1e-12)
     truth = pd.read_csv(f"{SAMPLE}.truth.csv")
     k = df["time_s"] >= 3.0
     err = df.loc[k, list(ANGLE_COLUMNS)].to_numpy() - truth.loc[k, list(ANGLE_COLUMNS)].to_numpy()

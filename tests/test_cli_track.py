@@ -11,7 +11,9 @@ import pandas as pd
 import pytest
 from _recordings import make_recording
 from click.testing import CliRunner
+from scipy.spatial.transform import Rotation
 
+from armtrack.angles import HUMEROTHORACIC_COLUMNS
 from armtrack.cli import main
 from armtrack.config import ANGLE_COLUMNS
 
@@ -39,7 +41,18 @@ def test_track_writes_csv_and_sidecar(tmp_path):
     assert "tracked" in r.output and str(out) in r.output
     df = pd.read_csv(out)
     sd_cols = [c.replace("_deg", "_sd_deg") for c in ANGLE_COLUMNS]
-    assert list(df.columns) == ["time_s", *ANGLE_COLUMNS, *sd_cols]
+    assert list(df.columns) == ["time_s", *ANGLE_COLUMNS, *sd_cols, *HUMEROTHORACIC_COLUMNS]
+    # the ISB columns describe the file's own shoulder rotation: Ry(pe) Rx(-e) Ry(ar) equals
+    # Rz(flexion) Rx(-abduction) Ry(rotation) to the %.6f rounding of the six numbers
+    # (1e-6 deg each, under 1e-7 in a matrix entry; the comparison of the numbers themselves
+    # would not do: this sample's arm hangs within 1 deg of the vertical, where pe and ar
+    # are ill-conditioned and only their sum is defined)
+    # (scipy's intrinsic sequences, independent of armtrack's kinematics)
+    pe, e, ar = df[list(HUMEROTHORACIC_COLUMNS)].to_numpy().T
+    R_isb = Rotation.from_euler("YXY", np.c_[pe, -e, ar], degrees=True).as_matrix()
+    fl, ab, ro = df[list(ANGLE_COLUMNS[:3])].to_numpy().T
+    R_TH = Rotation.from_euler("ZXY", np.c_[fl, -ab, ro], degrees=True).as_matrix()
+    assert np.abs(R_isb - R_TH).max() < 1e-7
     truth = pd.read_csv(f"{SAMPLE}.truth.csv")
     assert len(df) == len(truth)
     np.testing.assert_allclose(df["time_s"], truth["time_s"], atol=1e-6)  # same clock

@@ -18,6 +18,7 @@ from _helpers import ENV, one_error_line, real_arm_dot
 from _rotations import Rx, Ry, Rz
 from click.testing import CliRunner
 
+from armtrack.angles import HUMEROTHORACIC_COLUMNS
 from armtrack.cli import main
 from armtrack.config import ANGLE_COLUMNS
 from armtrack.io.c3d import optical_from_c3d, read_c3d_markers
@@ -370,8 +371,10 @@ def test_cli_writes_angles_with_empty_gap_cells_and_the_time_base(tmp_path):
     assert res.exit_code == 0, res.output
     assert "2 gap frame(s)" in res.stdout
     lines = out.read_text().splitlines()
-    assert lines[0] == ",".join(["time_s", *ANGLE_COLUMNS, "elbow_carrying_deg", "omc_frame"])
-    assert lines[5].split(",")[1:7] == [""] * 6 and lines[5].split(",")[7] == "4"
+    assert lines[0] == ",".join(["time_s", *ANGLE_COLUMNS, "elbow_carrying_deg",
+                                 *HUMEROTHORACIC_COLUMNS, "omc_frame"])
+    # a frame with a landmark missing: every angle of it empty, the ISB ones too
+    assert lines[5].split(",")[1:10] == [""] * 9 and lines[5].split(",")[10] == "4"
     df = read_optical_csv(out)
     # time_s = frame / rate + start_s, written with 6 decimals
     np.testing.assert_allclose(df["time_s"], np.arange(30) / 100.0 - 0.5, rtol=0, atol=5e-7)

@@ -14,7 +14,7 @@ from armtrack.calibration import calibrate
 from armtrack.cli import main
 from armtrack.config import default_config
 from armtrack.io.calibfile import write_calibration
-from armtrack.io.csvfiles import write_angles_csv
+from armtrack.io.csvfiles import write_track_csv
 from armtrack.io.opal import RawSensor, open_recording, read_recording, write_opal
 from armtrack.pipeline import DEFAULT_BLOCK, track_to_files
 from armtrack.tracker import StreamingTracker, track_recording
@@ -43,7 +43,7 @@ def in_memory(path, out, calibration=None):
     cfg = default_config()
     rec = read_recording(path, cfg.sensors.upper_arm.label, cfg.sensors.forearm.label)
     res = track_recording(rec, cfg, calibration)
-    write_angles_csv(out, res.time_s, res.angles_deg, res.sd_deg)
+    write_track_csv(out, res.time_s, res.angles_deg, res.sd_deg)
     return rec, res
 
 
@@ -83,7 +83,7 @@ def test_smoothed_stream_equals_whole_file_run(tmp_path, long_recording):
     cfg = default_config()
     rec = read_recording(long_recording, cfg.sensors.upper_arm.label, cfg.sensors.forearm.label)
     res = track_recording(rec, cfg, smooth=True)
-    write_angles_csv(tmp_path / "ref.csv", res.time_s, res.angles_deg, res.sd_deg)
+    write_track_csv(tmp_path / "ref.csv", res.time_s, res.angles_deg, res.sd_deg)
     with open_recording(long_recording, cfg.sensors.upper_arm.label,
                         cfg.sensors.forearm.label) as stream:
         out = track_to_files(stream, cfg, tmp_path / "rec.angles.csv", smooth=True)

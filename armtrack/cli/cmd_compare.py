@@ -150,6 +150,11 @@ def _print_summary(result: CompareResult) -> None:
     for c, m in result.angles.items():
         table.add_row(angle_label(c), fmt(m.r, 3), fmt(m.rmse), fmt(m.peak), fmt(m.bias),
                       fmt(m.mae), str(m.n))
+    if result.derived:
+        table.add_section()
+    for c, m in result.derived.items():
+        table.add_row(angle_label(c), fmt(m.r, 3), fmt(m.rmse), fmt(m.peak),
+                      fmt(m.bias), fmt(m.mae), str(m.n))
     console.print(table)
     if result.tasks:
         tt = Table(title="RMSE (deg) per task", box=box.ASCII2 if plain else box.SIMPLE_HEAD,

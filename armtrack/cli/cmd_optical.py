@@ -48,8 +48,11 @@ def command(c3d_path: Path, output: Path, markers_path: Path | None, side: str,
     Thorax from IJ, C7, PX, T8 (ISB); humerus from GHJC and the epicondyles; forearm from
     the epicondyles and the styloids, with ISB's forearm zero (palm forward). One row per C3D
     frame: time_s, the five angles (empty where a landmark is missing), elbow_carrying_deg,
-    omc_frame and, with --repair-from, landmarks_repaired. See docs/real-data.md.
+    the ISB humerothoracic angles (plane_of_elevation_deg, humeral_elevation_deg,
+    humeral_axial_rotation_deg), omc_frame and, with --repair-from, landmarks_repaired. See
+    docs/real-data.md.
     """
+    from ..angles import humerothoracic_columns
     from ..io.c3d import load_marker_config, optical_from_c3d
     from ..io.csvfiles import write_optical_csv
 
@@ -79,6 +82,7 @@ def command(c3d_path: Path, output: Path, markers_path: Path | None, side: str,
                            repair_from=repair_from, threshold_mm=repair_threshold_mm)
     a = res.angles
     extra: dict[str, np.ndarray] = {"elbow_carrying_deg": a.carrying_deg,
+                                    **humerothoracic_columns(a.angles_deg),
                                     "omc_frame": res.frames}
     if repair_from is not None:
         extra["landmarks_repaired"] = a.repaired

@@ -11,7 +11,10 @@ Angle CSV (output of ``track``, input of ``compare``)::
     elbow_flexion_deg,forearm_pronation_deg[,<angle>_sd_deg ...][,extra ...]
 
 ``<angle>`` is the angle column without ``_deg`` (``shoulder_flexion_deg`` ->
-``shoulder_flexion_sd_deg``). Time in s, angles in degrees, written with ``%.6f``.
+``shoulder_flexion_sd_deg``). Time in s, angles in degrees, written with ``%.6f``. ``track``
+writes the uncertainties and then the ISB humerothoracic angles
+(:data:`armtrack.angles.HUMEROTHORACIC_COLUMNS`) as extra columns
+(:func:`write_track_csv`).
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 import pandas as pd
 
+from ..angles import humerothoracic_columns
 from ..config import ANGLE_COLUMNS, N_ANGLES
 from ..errors import InputError
 from .atomic import atomic_write
@@ -84,6 +88,18 @@ def write_angles_csv(
     with atomic_write(path, "w", encoding="utf-8", newline="") as fh:
         fh.write(",".join(columns) + "\n")
         np.savetxt(fh, data, fmt=fmts, delimiter=",")
+
+
+def write_track_csv(
+    path: str | os.PathLike,
+    time_s: np.ndarray,
+    angles_deg: np.ndarray,
+    sd_deg: np.ndarray,
+) -> None:
+    """Write tracked angles as ``track`` does: the angles, their ``<angle>_sd_deg`` and the
+    ISB humerothoracic angles of the shoulder columns (the same bytes as ``track``'s block-by-
+    block writer). Shapes and units as :func:`write_angles_csv`."""
+    write_angles_csv(path, time_s, angles_deg, sd_deg, extra=humerothoracic_columns(angles_deg))
 
 
 def write_truth_csv(

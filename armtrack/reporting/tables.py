@@ -105,6 +105,12 @@ def report_markdown(report: Mapping[str, Any], figures: Sequence[str] = ()) -> s
     )
     lines += ["", "Error e = inertial − optical; bias = mean e, peak = max |e|.", ""]
     lines.append(metrics_markdown(report["angles"]))
+    derived = report.get("derived") or {}
+    if derived:
+        lines += ["", "Derived from the three shoulder angles of each input: the humeral "
+                  "elevation (ISB, the humerus's angle from the downward vertical; no Euler "
+                  "sequence, no gimbal lock), on the rows where all three are scored.", "",
+                  metrics_markdown(derived)]
     tasks = report.get("tasks") or []
     if tasks:
         lines += ["", "## Tasks", ""]
