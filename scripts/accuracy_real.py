@@ -57,6 +57,7 @@ RUNS = (("plain", "plain", False, False, False),
          "re-aligned at the start", "landmarks", True, True, False),
         ("functional + trunk + carrying joint + landmark forearm, smoothed, magnetometers on, "
          "re-aligned at the start", "landmarks", True, True, True))
+ELEVATION = "humeral_elevation_deg"  # compare's derived angle (report.json "derived")
 COLS = ("shoulder_flexion_deg", "shoulder_abduction_deg", "shoulder_rotation_deg",
         "elbow_flexion_deg", "forearm_pronation_deg")
 
@@ -104,7 +105,7 @@ def main() -> int:
         "--carrying-from", OUT / "01.optical.csv", "-o", OUT / "carrying.calib.json")
     lines = ["# armtrack on the real trials (ref_ok rows, after --align)", "",
              "| trial | calibration | " + " | ".join(f"{c[:-4]} RMSE (r, peak)" for c in COLS)
-             + " |", "|---|---|" + "---|" * 5]
+             + " | humeral elevation (ISB) RMSE (r, peak) |", "|---|---|" + "---|" * 6]
     for t in (11, 13):
         for kind, calib, trunk, joint, smooth in RUNS:
             # the trial's config: magnetometers off (disturbed lab) or left on, trunk sensor
@@ -124,8 +125,10 @@ def main() -> int:
             rep = OUT / f"{t:02d}.{tag}.report"
             arm("compare", ang, conv / f"{NAME[t]}.optical.csv", "--align", "--skip-s", "0",
                 "--ref-ok", conv / f"{NAME[t]}.optical_extra.csv", "-o", rep, "--no-figures")
-            m = json.loads((rep / "report.json").read_text())["angles"]
-            cells = [f"{m[c]['rmse']:.1f} ({m[c]['r']:.3f}, {m[c]['peak']:.0f})" for c in COLS]
+            report = json.loads((rep / "report.json").read_text())
+            m = {**report["angles"], **report["derived"]}
+            cells = [f"{m[c]['rmse']:.1f} ({m[c]['r']:.3f}, {m[c]['peak']:.0f})"
+                     for c in (*COLS, ELEVATION)]
             lines.append(f"| {t} | {kind} | " + " | ".join(cells) + " |")
             print(lines[-1], flush=True)
     lines += ["", "plain: N-pose biases and tilt, contract axes, the thorax taken as still. "
@@ -260,6 +263,7 @@ def _rigid_cells(t: int, frames, ref, ok, landmark: bool = False) -> str:
     the landmark forearm (:func:`_landmark_sensor_angles`)."""
     import numpy as np
 
+    from armtrack.angles import humerothoracic_deg
     from armtrack.io.c3d import DEFAULT_CLUSTERS
     from armtrack.optical import rigid_cluster_angles, static_reference
 
@@ -269,9 +273,12 @@ def _rigid_cells(t: int, frames, ref, ok, landmark: bool = False) -> str:
     a, r = ang[frames][ok], np.asarray(ref, dtype=float)[ok]
     fin = np.all(np.isfinite(a - r), axis=1)
     a, r = a[fin], r[fin]
+    # the five angles, then the humeral elevation of the shoulder angles (as compare derives it)
+    a = np.c_[a, humerothoracic_deg(a[:, :3])[:, 1]]
+    r = np.c_[r, humerothoracic_deg(r[:, :3])[:, 1]]
     e = a - r
     return " | ".join(f"{np.sqrt(np.mean(e[:, i] ** 2)):.1f} ({e[:, i].mean():+.1f}, "
-                      f"{np.corrcoef(a[:, i], r[:, i])[0, 1]:.3f})" for i in range(5))
+                      f"{np.corrcoef(a[:, i], r[:, i])[0, 1]:.3f})" for i in range(6))
 
 
 def rigid_sensor_table(conv: Path) -> list[str]:
@@ -291,8 +298,8 @@ def rigid_sensor_table(conv: Path) -> list[str]:
            "RMSE (bias, r) in degrees on ref_ok rows of the angles of the N-pose landmarks "
            "carried rigidly by each segment's marker cluster, which sits on its sensor "
            "(`armtrack.optical.rigid_cluster_angles`):", "",
-           "| trial | " + " | ".join(c[:-4].replace("_", " ") for c in COLS) + " |",
-           "|---|" + "---|" * 5]
+           "| trial | " + " | ".join(c[:-4].replace("_", " ") for c in COLS)
+           + " | humeral elevation (ISB) |", "|---|" + "---|" * 6]
     for t in (11, 13):
         ref = pd.read_csv(conv / f"{NAME[t]}.optical.csv")
         extra = pd.read_csv(conv / f"{NAME[t]}.optical_extra.csv")
@@ -321,8 +328,8 @@ def calibration_trials_table(conv: Path) -> list[str]:
            "start from `armtrack optical --sync-to`. Trial 3 is the functional calibration's "
            "input, and both trials the landmark calibration's elbow centre (in-sample on "
            "those rows). Perfect sensors: RMSE (bias, r), as above.", "",
-           "| trial | run | " + " | ".join(c[:-4].replace("_", " ") for c in COLS) + " |",
-           "|---|---|" + "---|" * 5]
+           "| trial | run | " + " | ".join(c[:-4].replace("_", " ") for c in COLS)
+           + " | humeral elevation (ISB) |", "|---|---|" + "---|" * 6]
     tcfg = OUT / "calibration-trials.toml"
     tcfg.write_text((conv / f"{NAME[11]}.toml").read_text().replace(
         "[arm]\n", "[arm]\ncarrying_joint = true\n") + "\n[filter]\nuse_magnetometer = true\n")
@@ -341,11 +348,12 @@ def calibration_trials_table(conv: Path) -> list[str]:
                 *(["--realign-at-start"] * realign))
             arm("compare", OUT / f"{tag}.angles.csv", opt, "--align", "--skip-s", "0",
                 "-o", OUT / f"{tag}.report", "--no-figures")
-            m = json.loads((OUT / f"{tag}.report" / "report.json").read_text())["angles"]
+            report = json.loads((OUT / f"{tag}.report" / "report.json").read_text())
+            m = {**report["angles"], **report["derived"]}
             run = ("landmark forearm, " if calib == "landmarks" else "") + (
                 "smoothed" if smooth else "filter") + (", re-aligned at the start" * realign)
             out.append(f"| {t} | {run} | " + " | ".join(
-                f"{m[c]['rmse']:.1f} ({m[c]['r']:.3f})" for c in COLS) + " |")
+                f"{m[c]['rmse']:.1f} ({m[c]['r']:.3f})" for c in (*COLS, ELEVATION)) + " |")
         st = json.loads((OUT / f"{t:02d}.landmarks-smoothed.angles.json").read_text())["stats"]
         notes.append(f"trial {t}: " + (
             "magnetometers used" if st["magnetometer_used"] else

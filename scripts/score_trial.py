@@ -11,7 +11,8 @@ The trial is tracked with the README's recommended settings (its config with
 ``[arm] carrying_joint = true``, the sternum sensor, the magnetometers as the field survey
 decides, ``--smooth``, the start pose from the optical reference), and, as a second row,
 also re-aligned at its start (``--realign-at-start``); each run is scored with ``compare
---align --skip-s 0 [--ref-ok]``. Prints the table of RMSE (r, peak) per angle; outputs in
+--align --skip-s 0 [--ref-ok]``. Prints the table of RMSE (r, peak) per angle and of the
+humeral elevation ``compare`` derives from the shoulder angles; outputs in
 out/real-trials/<name>/. Needs ../shared/real-arm-dot (or REAL=path) for the session.
 """
 
@@ -51,8 +52,9 @@ def main(argv: list[str]) -> int:
     cfg.write_text(toml.read_text().replace("[arm]\n", "[arm]\ncarrying_joint = true\n", 1))
     lines = [f"# {stem.name}: armtrack against the optical reference "
              f"({'ref_ok rows, ' if extra.is_file() else 'every frame, '}after --align)", "",
-             "| run | " + " | ".join(f"{c[:-4]} RMSE (r, peak)" for c in COLS) + " |",
-             "|---|" + "---|" * 5]
+             "| run | " + " | ".join(f"{c[:-4]} RMSE (r, peak)" for c in COLS)
+             + " | humeral elevation (ISB) RMSE (r, peak) |",
+             "|---|" + "---|" * 6]
     for name, realign in (("recommended (smoothed)", False),
                           ("recommended, re-aligned at the start", True)):
         tag = "realigned" if realign else "smoothed"
@@ -62,9 +64,11 @@ def main(argv: list[str]) -> int:
         rep = out / f"{tag}.report"
         arm("compare", ang, optical, "--align", "--skip-s", "0",
             *(["--ref-ok", extra] if extra.is_file() else []), "-o", rep, "--no-figures")
-        m = json.loads((rep / "report.json").read_text())["angles"]
+        report = json.loads((rep / "report.json").read_text())
+        m = {**report["angles"], **report["derived"]}
         lines.append(f"| {name} | " + " | ".join(
-            f"{m[c]['rmse']:.1f} ({m[c]['r']:.3f}, {m[c]['peak']:.0f})" for c in COLS) + " |")
+            f"{m[c]['rmse']:.1f} ({m[c]['r']:.3f}, {m[c]['peak']:.0f})" if c in m else "–"
+            for c in (*COLS, "humeral_elevation_deg")) + " |")
     (out / "score.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     print(f"\nwrote {out / 'score.md'}")

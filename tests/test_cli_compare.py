@@ -15,6 +15,7 @@ from click.testing import CliRunner
 
 from armtrack import __version__
 from armtrack.cli import main
+from armtrack.compare import ELEVATION
 from armtrack.config import ANGLE_COLUMNS
 from armtrack.io.csvfiles import write_angles_csv
 
@@ -388,7 +389,8 @@ def test_summarize_counts_a_repeated_task_once_per_recording(tmp_path):
     occ = [t["angles"][ANGLE_COLUMNS[0]]["rmse"] for t in rep["tasks"] if t["name"] == "rest"]
     assert len(occ) == 2
     assert rest["rmse_mean"] == pytest.approx(np.mean(occ), abs=1e-6)  # %.6f in the CSV
-    assert list(csv[csv["task"] == "(all)"]["angle"]) == list(ANGLE_COLUMNS)
+    # the five, then the humeral elevation compare derives from the shoulder angles
+    assert list(csv[csv["task"] == "(all)"]["angle"]) == [*ANGLE_COLUMNS, ELEVATION]
 
 
 def test_summarize_warns_when_the_reports_were_made_differently(tmp_path):
@@ -441,7 +443,9 @@ def test_summarize_a_folder_of_reports_and_its_figure(tmp_path):
     assert by_folder.stdout.split("wrote summary")[0] == one_by_one.stdout.split("wrote")[0]
     png = (tmp_path / "s1" / "summary.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
-    assert int.from_bytes(png[16:20], "big") == 1425 and int.from_bytes(png[20:24], "big") == 1200
+    # 1.6 in per angle column + 1.5 in by 8 in at 150 dpi; six columns (the five and the
+    # humeral elevation): 11.1 x 8 in
+    assert int.from_bytes(png[16:20], "big") == 1665 and int.from_bytes(png[20:24], "big") == 1200
     assert "summary.png" in by_folder.stdout
     assert not (tmp_path / "s2" / "summary.png").exists()
     empty = tmp_path / "nothing"

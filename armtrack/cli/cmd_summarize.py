@@ -168,6 +168,8 @@ def _malformed(report: dict[str, Any]) -> str | None:
         return None
 
     p = angles_problem(report["angles"], "angles")
+    if p is None and report.get("derived") is not None:  # absent before armtrack had it
+        p = angles_problem(report["derived"], "derived")
     if p is not None:
         return p
     tasks = report.get("tasks")

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ..io.atomic import atomic_path
-from .tables import angle_label
+from .tables import angle_label, report_angles
 
 if TYPE_CHECKING:  # pragma: no cover
     from ..compare import CompareResult
@@ -119,14 +119,15 @@ def plot_summary(reports: Sequence[Mapping[str, Any]], labels: Sequence[str],
     from ..config import ANGLE_COLUMNS
 
     rank = {c: i for i, c in enumerate(ANGLE_COLUMNS)}
-    cols = sorted(dict.fromkeys(c for rep in reports for c in rep["angles"]),
+    scored = [report_angles(rep) for rep in reports]
+    cols = sorted(dict.fromkeys(c for angles in scored for c in angles),
                   key=lambda c: (rank.get(c, len(rank)), c))
     fig = _new_figure(max(6.0, 1.6 * len(cols) + 1.5), 8.0)
     axes = fig.subplots(len(SUMMARY_FIGURE_METRICS), 1, sharex=True, squeeze=False)[:, 0]
     for ax, (key, name) in zip(axes, SUMMARY_FIGURE_METRICS, strict=True):
         for i, c in enumerate(cols):
-            vals = [(lab, float(v)) for lab, rep in zip(labels, reports, strict=True)
-                    if (v := (rep["angles"].get(c) or {}).get(key)) is not None
+            vals = [(lab, float(v)) for lab, angles in zip(labels, scored, strict=True)
+                    if (v := (angles.get(c) or {}).get(key)) is not None
                     and math.isfinite(float(v))]
             if not vals:
                 continue

@@ -129,6 +129,12 @@ def report_markdown(report: Mapping[str, Any], figures: Sequence[str] = ()) -> s
 # across recordings
 
 
+def report_angles(report: Mapping[str, Any]) -> dict[str, Mapping[str, Any]]:
+    """The angles a report scored: its ``angles`` (the five compared), then its ``derived``
+    ones (the humeral elevation; absent from reports of armtrack before it)."""
+    return {**report["angles"], **(report.get("derived") or {})}
+
+
 def summarize_reports(reports: Sequence[Mapping[str, Any]]) -> pd.DataFrame:
     """Mean and spread of the metrics across recordings, per angle (and per task).
 
@@ -136,7 +142,8 @@ def summarize_reports(reports: Sequence[Mapping[str, Any]]) -> pd.DataFrame:
     ``task`` (:data:`ALL_TASKS` for whole recordings, else the task name), ``angle``,
     ``n_recordings`` (reports with an RMSE for it) and ``<metric>_mean``, ``<metric>_sd``
     for rmse, r, peak, bias, mae (sample SD, ddof = 1; NaN with one recording). Missing
-    (null) metrics are left out of the means. A task that occurs several times in one
+    (null) metrics are left out of the means; the humeral elevation a report derives
+    (:func:`report_angles`) is summarised after the five. A task that occurs several times in one
     report (a repeated annotation) counts once for that recording, with the mean of its
     occurrences. Angles come in the contract's order, the tasks in order of appearance.
     """
@@ -158,7 +165,7 @@ def summarize_reports(reports: Sequence[Mapping[str, Any]]) -> pd.DataFrame:
                     values[key][k].append(float(np.mean(vs)))
 
     for rep in reports:
-        add(ALL_TASKS, [rep["angles"]])
+        add(ALL_TASKS, [report_angles(rep)])
     for rep in reports:
         by_name: dict[str, list[Mapping[str, Mapping[str, Any]]]] = {}
         for t in rep.get("tasks") or []:
@@ -214,10 +221,11 @@ def summary_markdown(summary: pd.DataFrame, labels: Sequence[str] = (),
                                align=["l", "l"] + ["r"] * (1 + len(metric_head))))
     if labels and reports:
         rank = {c: i for i, c in enumerate(ANGLE_COLUMNS)}
-        cols = sorted(dict.fromkeys(c for rep in reports for c in rep["angles"]),
+        cols = sorted(dict.fromkeys(c for rep in reports for c in report_angles(rep)),
                       key=lambda c: (rank.get(c, len(rank)), c))
         lines += ["", "## RMSE (°) per recording", ""]
-        rows = [[f"`{lab}`"] + [fmt((rep["angles"].get(c) or {}).get("rmse")) for c in cols]
+        rows = [[f"`{lab}`"] + [fmt((report_angles(rep).get(c) or {}).get("rmse"))
+                                for c in cols]
                 for lab, rep in zip(labels, reports, strict=True)]
         lines.append(_markdown(["Recording", *[angle_label(c) for c in cols]], rows))
     return "\n".join(lines).rstrip() + "\n"
