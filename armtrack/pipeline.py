@@ -33,6 +33,7 @@ from .calibration import Calibration, calibrate, check_units, large_tilt_note
 from .config import Config
 from .errors import CalibrationError, UsageError
 from .io.opal import RecordingStream
+from .io.sidecar import sidecar_of
 from .selfcal import calibration_for_tracking
 
 DEFAULT_BLOCK = 16384  # samples per block (= track_recording's chunk_size; 2 min at 128 Hz)
@@ -57,9 +58,7 @@ class TrackFiles:
     sidecar: dict[str, Any]
 
 
-def sidecar_path_for(csv_path: str | Path) -> Path:
-    """ANGLES.csv -> ANGLES.json: the suffix replaced (``x.angles.csv`` -> ``x.angles.json``)."""
-    return Path(csv_path).with_suffix(".json")
+sidecar_path_for = sidecar_of  # ANGLES.csv -> ANGLES.json (x.angles.csv -> x.angles.json)
 
 
 def track_to_files(stream: RecordingStream, config: Config, output: str | Path, *,

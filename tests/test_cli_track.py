@@ -226,7 +226,7 @@ def test_smooth_option_equals_the_library_smoother(tmp_path):
     (["track", "x.h5", "--engine", "foo"], "Invalid value for '--engine'"),
     (["nosuch"], "No such command"),
     ([], "armtrack: error: no command given; expected one of batch, calibrate, compare, "
-         "import, info, optical, simulate, summarize, track (see '"),  # not the help page
+         "import, info, optical, plot, simulate, summarize, track (see '"),  # not the help page
     (["import"], "armtrack: error: import: no format given; expected one of csv, xsens-dot "
                  "(see '"),
 ])

@@ -23,8 +23,8 @@ from ..errors import ArmtrackError, OutputError, signal_cause
 # click >= 8.2 raises this for a group given no command (8.1 prints the help, exit 0)
 _NO_ARGS_IS_HELP = getattr(click.exceptions, "NoArgsIsHelpError", ())
 
-_COMMANDS = ("simulate", "info", "calibrate", "track", "compare", "summarize", "batch",
-             "import", "optical")
+_COMMANDS = ("simulate", "info", "calibrate", "track", "plot", "compare", "summarize",
+             "batch", "import", "optical")
 
 
 class _Group(click.Group):

@@ -11,6 +11,7 @@ from ..config import ACCEL_BIAS_MODES, SELF_CALIBRATION_MODES
 from ..errors import CalibrationError, UsageError
 from .common import (
     add_options,
+    check_output_file,
     config_option,
     default_output,
     load_config_option,
@@ -60,19 +61,22 @@ from .common import (
                    "(within the first 5 s with --initial-pose-from OPTICAL.csv, the optical "
                    "pose there; at the first sample with --initial-pose-deg), as orientation "
                    "pipelines align to the optical pose; no rest: the mountings are kept.")
+@click.option("--plot", is_flag=True,
+              help="Also draw the angles against time into ANGLES.png beside the CSV (as "
+                   "'armtrack plot ANGLES.csv' does).")
 @click.option("--progress/--no-progress", default=None,
               help="Progress bar (default: only when stderr is a terminal).")
 def command(recording: Path, config_path: Path | None, calibration_path: Path | None,
             output: Path | None, initial_pose: str | None, initial_pose_from: Path | None,
             still_start: str | None, engine: str, smooth: bool, self_calibration: str | None,
-            accel_bias: str | None, realign: bool, progress: bool | None) -> None:
+            accel_bias: str | None, realign: bool, plot: bool, progress: bool | None) -> None:
     """Track shoulder and elbow angles of RECORDING with the unscented Kalman filter.
 
     Writes the contract's CSV (time_s, five angles in degrees, one-sigma columns
-    <angle>_sd_deg) and a sidecar JSON (config, calibration, version, input identity,
-    run time). The recording is read, filtered and written block by block, so memory does
-    not grow with its length; the CSV appears (renamed from a temporary file) only when
-    complete.
+    <angle>_sd_deg, then the ISB humerothoracic angles) and a sidecar JSON (config,
+    calibration, version, input identity, run time); with --plot also a figure. The
+    recording is read, filtered and written block by block, so memory does not grow with
+    its length; the CSV appears (renamed from a temporary file) only when complete.
     """
     from ..io.calibfile import read_calibration
     from ..io.opal import open_recording
@@ -99,9 +103,12 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
     out = output or default_output(recording, ".angles.csv")
     from ..pipeline import sidecar_path_for
 
-    refuse_overwriting_inputs([out, sidecar_path_for(out)],
+    figure = out.with_suffix(".png") if plot else None
+    refuse_overwriting_inputs([out, sidecar_path_for(out), figure],
                               [recording, config_path, calibration_path,
                                None if str(initial_pose_from) == "gravity" else initial_pose_from])
+    if figure is not None:
+        check_output_file(figure)  # before the work: a figure that cannot be written
     with open_recording(recording, cfg.sensors.upper_arm.label, cfg.sensors.forearm.label,
                         thorax_label=cfg.trunk_label) as stream:
         i0 = still_start_of(stream, cfg, still_spec)
@@ -182,6 +189,11 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
     dur = res.duration_s
     click.echo(f"tracked {res.n_samples} samples ({dur:.1f} s) in {elapsed:.2f} s "
                f"({_speed(dur / max(elapsed, 1e-9))} real time); wrote {out}")
+    if figure is not None:
+        from .cmd_plot import draw
+
+        draw(out, figure)
+        click.echo(f"wrote {figure}")
 
 
 def _optical_pose_at(cfg, initial_pose_from: Path | None):

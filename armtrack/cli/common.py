@@ -244,6 +244,22 @@ def check_output_folder(folder: Path) -> None:
                           str(folder))
 
 
+def check_output_file(out: Path) -> None:
+    """OutputError, before any work, when the output file ``out`` cannot be written there:
+    it is a folder, a folder on its way is a file or a symbolic link to nothing."""
+    from ..errors import OutputError
+
+    if out.is_dir():
+        raise OutputError(f"is a folder; give a file name, e.g. -o {out.name or 'out'}.png",
+                          str(out))
+    link = dangling_link_on_the_way(out.parent)
+    if link is not None:
+        raise OutputError(dangling_link_message(link), str(out))
+    blocker = file_in_the_way(out)
+    if blocker is not None:
+        raise OutputError(f"{blocker} is a file, not a folder; choose another -o", str(out))
+
+
 def default_output(rec: Path, suffix: str) -> Path:
     """REC.h5 -> ./REC<suffix> (in the current directory)."""
     return Path.cwd() / (rec.stem + suffix)

@@ -18,6 +18,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
 from ..io.atomic import atomic_path
 from .tables import angle_label, report_angles
 
@@ -114,7 +116,7 @@ def plot_summary(reports: Sequence[Mapping[str, Any]], labels: Sequence[str],
     line; the worst recording of each angle (largest RMSE) is named under its dot when there
     are several. reports: report.json dicts; labels: (len(reports),) names. Written
     atomically."""
-    import numpy as np
+
 
     from ..config import ANGLE_COLUMNS
 
@@ -151,3 +153,96 @@ def plot_summary(reports: Sequence[Mapping[str, Any]], labels: Sequence[str],
     fig.suptitle(f"Agreement across {len(reports)} recording(s): each dot one recording, "
                  "bar the mean, line ± SD", fontsize=10)
     _save(fig, path)
+
+
+# ---------------------------------------------------------------------------------------
+# one recording's tracked angles (``armtrack plot``, ``track --plot``)
+
+PLOT_BINS = 1500  # time bins of a long recording: each drawn as its min-max envelope
+ANGLE_STYLE = {"color": "tab:blue", "linewidth": 1.0}
+BAND_STYLE = {"color": "tab:blue", "alpha": 0.18, "linewidth": 0.0}
+
+
+def _time_axis(t: np.ndarray) -> tuple[float, str]:
+    """Scale and label of the time axis: seconds up to 10 min, minutes up to 3 h, then hours."""
+    span = float(t[-1] - t[0]) if t.size else 0.0
+    if span <= 600.0:
+        return 1.0, "time (s)"
+    if span <= 3 * 3600.0:
+        return 60.0, "time (min)"
+    return 3600.0, "time (h)"
+
+
+def _envelope(t: np.ndarray, y: np.ndarray, bins: int
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x, lo, hi) of y (N,) over ``bins`` equal runs of samples: bin centre times and the
+    bin's min and max (NaN where the bin holds a NaN, so gaps stay visible)."""
+    starts = np.linspace(0, t.size, bins + 1).astype(int)[:-1]
+    starts = np.unique(starts)
+    lo = np.minimum.reduceat(y, starts)
+    hi = np.maximum.reduceat(y, starts)
+    ends = np.r_[starts[1:], t.size] - 1
+    return 0.5 * (t[starts] + t[ends]), lo, hi
+
+
+def plot_track(time_s: np.ndarray, series: Mapping[str, np.ndarray], path: str | os.PathLike,
+               **kwargs: Any) -> None:
+    """:func:`track_figure` written atomically to ``path`` (PNG)."""
+    _save(track_figure(time_s, series, **kwargs), path)
+
+
+def track_figure(time_s: np.ndarray, series: Mapping[str, np.ndarray], *,
+                 sd_deg: Mapping[str, np.ndarray] | None = None,
+                 still_s: tuple[float, float] | None = None,
+                 predicted_s: Sequence[tuple[float, float]] = (), title: str = "") -> Any:
+    """The matplotlib Figure of one recording's tracked angles, one panel per angle.
+
+    time_s: (N,) s; series: column name -> (N,) deg, drawn top to bottom in the given order
+    (the five contract angles, then e.g. the humeral elevation); sd_deg: column -> (N,) deg,
+    one-sigma, drawn as a band of +-2 sigma where given; still_s: (start, end) s of the
+    calibration still period, shaded grey; predicted_s: (start, end) s of stretches without
+    a sensor reading (the filter predicted them), shaded red. With more than 2 x
+    :data:`PLOT_BINS` samples each panel shows the min-max envelope of every bin instead of
+    the samples (an hour at 128 Hz would be 460 800 points a line), so a peak shorter than a
+    bin is still drawn at its height; the time axis is in s up to 10 min, in min up to 3 h,
+    then in h. 10 in wide, 1.7 in per panel + 1 in, 150 dpi.
+    """
+    t = np.asarray(time_s, dtype=float)
+    scale, xlabel = _time_axis(t)
+    cols = list(series)
+    fig = _new_figure(10.0, 1.7 * len(cols) + 1.0)
+    axes = fig.subplots(len(cols), 1, sharex=True, squeeze=False)[:, 0]
+    many = t.size > 2 * PLOT_BINS
+    for ax, c in zip(axes, cols, strict=True):
+        y = np.asarray(series[c], dtype=float)
+        sd = None if sd_deg is None or c not in sd_deg else np.asarray(sd_deg[c], dtype=float)
+        if still_s is not None:
+            ax.axvspan(still_s[0] / scale, still_s[1] / scale, color="0.9", zorder=0,
+                       label="still period")
+        for k, (a, b) in enumerate(predicted_s):
+            ax.axvspan(a / scale, b / scale, color="tab:red", alpha=0.15, zorder=0,
+                       label="no reading (predicted)" if k == 0 else None)
+        if many:
+            x, lo, hi = _envelope(t, y, PLOT_BINS)
+            if sd is not None:
+                _, blo, _ = _envelope(t, y - 2 * sd, PLOT_BINS)
+                _, _, bhi = _envelope(t, y + 2 * sd, PLOT_BINS)
+                ax.fill_between(x / scale, blo, bhi, zorder=1, label="±2 sd", **BAND_STYLE)
+            ax.fill_between(x / scale, lo, hi, zorder=2, color=ANGLE_STYLE["color"],
+                            linewidth=0.6, edgecolor=ANGLE_STYLE["color"], label="angle")
+        else:
+            if sd is not None:
+                ax.fill_between(t / scale, y - 2 * sd, y + 2 * sd, zorder=1, label="±2 sd",
+                                **BAND_STYLE)
+            ax.plot(t / scale, y, zorder=2, label="angle", **ANGLE_STYLE)
+        ax.set_ylabel("deg")
+        ax.set_title(angle_label(c), fontsize=9, loc="left")
+        ax.grid(True, alpha=0.3)
+    if t.size:
+        axes[-1].set_xlim(t[0] / scale, t[-1] / scale)
+    axes[-1].set_xlabel(xlabel)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=4, fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return fig
