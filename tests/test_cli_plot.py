@@ -166,3 +166,20 @@ def test_figure_content():
     t2 = np.linspace(0, 7200.0, 4000)
     fig2 = track_figure(t2, {PLOTTED[0]: np.zeros(t2.size)})
     assert fig2.axes[-1].get_xlabel() == "time (min)"
+
+
+def test_plot_several_csvs_draws_each_and_reports_the_bad_one(tracked, tmp_path):
+    d, _ = tracked
+    for name in ("a", "b"):
+        shutil.copy(d / "rec.angles.csv", tmp_path / f"{name}.angles.csv")
+    (tmp_path / "c.angles.csv").write_text("time_s\n")  # empty: not an angle CSV
+    r = run("plot", *(tmp_path / f"{n}.angles.csv" for n in "abc"))
+    assert r.exit_code == 2
+    assert r.stdout.splitlines() == [f"wrote {tmp_path / 'a.angles.png'}",
+                                     f"wrote {tmp_path / 'b.angles.png'}"]
+    err = r.stderr.splitlines()
+    assert len(err) == 2 and str(tmp_path / "c.angles.csv") in err[0]
+    assert err[1] == "armtrack: error: 1 of 3 angle CSVs not drawn (above)"
+    assert not (tmp_path / "c.angles.png").exists()
+    r = run("plot", tmp_path / "a.angles.csv", tmp_path / "b.angles.csv", "-o", tmp_path / "x.png")
+    assert r.exit_code == 2 and "-o names one figure, but 2 CSVs were given" in one_error_line(r)

@@ -8,34 +8,52 @@ from typing import Any
 
 import click
 
-from ..errors import UsageError
+from ..errors import ArmtrackError, InputError, UsageError
 from .common import check_output_file
 
 _FILE = click.Path(dir_okay=True, path_type=Path)  # existence is checked by the reader
 
 
 @click.command(context_settings={"help_option_names": ["-h", "--help"]})
-@click.argument("angles_csv", type=_FILE, metavar="ANGLES.csv")
+@click.argument("angles_csvs", nargs=-1, required=True, type=_FILE, metavar="ANGLES.csv...")
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
               metavar="FIG.png",
-              help="Where to write the figure [default: ANGLES.png beside ANGLES.csv].")
+              help="Where to write the figure of a single ANGLES.csv [default: ANGLES.png "
+                   "beside each ANGLES.csv].")
 @click.option("--from", "start_s", type=float, default=None, metavar="S",
               help="Plot from this time, s on the CSV's clock (time_s) [default: the start].")
 @click.option("--to", "end_s", type=float, default=None, metavar="S",
               help="Plot up to this time, s on the CSV's clock [default: the end].")
-def command(angles_csv: Path, output: Path | None, start_s: float | None,
+def command(angles_csvs: tuple[Path, ...], output: Path | None, start_s: float | None,
             end_s: float | None) -> None:
-    """Draw the joint angles of ANGLES.csv (from `armtrack track`) against time.
+    """Draw the joint angles of each ANGLES.csv (from `armtrack track`) against time.
 
     One panel per angle: the five, then the humeral elevation where the CSV has it, with
     the +-2 sd band of the filter's uncertainty where it has the _sd_deg columns. Read from
     the sidecar ANGLES.json where it is beside the CSV: the calibration still period (shaded
     grey) and the stretches without a sensor reading, which the filter predicted (shaded
-    red). A long recording is drawn as each time bin's range. Written atomically.
+    red). A long recording is drawn as each time bin's range. Written atomically. Several
+    CSVs (a study's, `plot OUT/**/*.angles.csv`): each beside itself; one that cannot be
+    drawn gets its error line, the others are drawn, and the exit code is 2.
     """
-    out = output if output is not None else angles_csv.with_suffix(".png")
-    draw(angles_csv, out, start_s, end_s)
-    click.echo(f"wrote {out}")
+    if output is not None and len(angles_csvs) > 1:
+        raise UsageError(f"-o names one figure, but {len(angles_csvs)} CSVs were given; drop "
+                         "-o to write each figure beside its CSV")
+    failed = 0
+    for csv in angles_csvs:
+        out = output if output is not None else csv.with_suffix(".png")
+        if len(angles_csvs) == 1:
+            draw(csv, out, start_s, end_s)  # its error is the command's (one line, exit 2)
+        else:
+            try:
+                draw(csv, out, start_s, end_s)
+            except ArmtrackError as exc:
+                failed += 1
+                click.echo(f"armtrack: error: {exc}", err=True)
+                continue
+        click.echo(f"wrote {out}")
+    if failed:
+        raise InputError(f"{failed} of {len(angles_csvs)} angle CSVs not drawn (above)")
 
 
 def draw(angles_csv: Path, out: Path, start_s: float | None = None,
