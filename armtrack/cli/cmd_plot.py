@@ -33,8 +33,8 @@ def command(angles_csvs: tuple[Path, ...], output: Path | None, start_s: float |
     the sidecar ANGLES.json where it is beside the CSV: the calibration still period (shaded
     grey) and the stretches without a sensor reading, which the filter predicted (shaded
     red). A long recording is drawn as each time bin's range. Written atomically. Several
-    CSVs (a study's, `plot OUT/**/*.angles.csv`): each beside itself; one that cannot be
-    drawn gets its error line, the others are drawn, and the exit code is 2.
+    CSVs (a study's: find OUT -name '*.angles.csv' -exec armtrack plot {} +): each beside
+    itself; one that cannot be drawn gets its error line, the others are drawn, exit 2.
     """
     if output is not None and len(angles_csvs) > 1:
         raise UsageError(f"-o names one figure, but {len(angles_csvs)} CSVs were given; drop "
