@@ -294,11 +294,25 @@ def humerothoracic_deg(shoulder_deg: np.ndarray) -> np.ndarray:
     flat = np.hypot(R[:, 1, 0], R[:, 1, 2]) < 1e-9
     pe[flat] = 0.0
     ar[flat] = np.arctan2(R[flat, 0, 2], R[flat, 0, 0])  # row 0 of Ry(ar), Rx(180) Ry(ar)
-    return np.rad2deg(np.stack([pe, e, ar], axis=1))
+    out = np.rad2deg(np.stack([pe, e, ar], axis=1)) + 0.0  # + 0.0: no -0.0
+    out[:, [0, 2]] = np.where(out[:, [0, 2]] <= -180.0, 180.0, out[:, [0, 2]])  # (-180, 180]
+    return out
+
+
+# Below this elevation (and above 180 minus it) the files leave the plane of elevation and
+# the axial rotation empty: there they are not defined to better than 1 / sin(15 deg) = 3.9
+# times the error in where the arm points, and while the arm hangs they are noise.
+HT_MIN_ELEVATION_DEG = 15.0
 
 
 def humerothoracic_columns(angles_deg: np.ndarray) -> dict[str, np.ndarray]:
-    """The :data:`HUMEROTHORACIC_COLUMNS` of contract angles (N, 5) deg: name -> (N,) deg
-    (:func:`humerothoracic_deg` of the first three columns), as the angle CSVs write them."""
+    """The :data:`HUMEROTHORACIC_COLUMNS` of contract angles (N, 5) deg: name -> (N,) deg,
+    as the angle CSVs write them: :func:`humerothoracic_deg` of the first three columns,
+    with the plane of elevation and the axial rotation NaN (an empty cell) where the
+    elevation is within :data:`HT_MIN_ELEVATION_DEG` of 0 or 180 deg."""
     h = humerothoracic_deg(np.asarray(angles_deg, dtype=float).reshape(-1, 5)[:, :3])
+    e = h[:, 1]
+    near_vertical = (e < HT_MIN_ELEVATION_DEG) | (e > 180.0 - HT_MIN_ELEVATION_DEG)
+    h[near_vertical, 0] = np.nan
+    h[near_vertical, 2] = np.nan
     return {c: h[:, k] for k, c in enumerate(HUMEROTHORACIC_COLUMNS)}

@@ -324,7 +324,11 @@ def _fingerprint(job: Job, input_sha256: str, config_sha256: str) -> dict[str, A
         except OSError as exc:
             raise InputError(f"cannot read the file ({exc.strerror or exc})", path) from None
 
-    return {"armtrack_version": __version__, "input_sha256": input_sha256,
+    from .io.csvfiles import TRACK_OUTPUT_FORMAT
+
+    # the output format too: an output of an armtrack whose CSV had other columns is redone
+    return {"armtrack_version": __version__, "output_format": TRACK_OUTPUT_FORMAT,
+            "input_sha256": input_sha256,
             "config_sha256": config_sha256, "optical_sha256": sha(job.optical),
             "optical_valid_sha256": sha(job.optical_valid),
             "calibration_sha256": sha(job.calibration),

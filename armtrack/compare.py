@@ -28,12 +28,14 @@ The steps, in order (``docs/compare.md`` has the full policy):
    With e = inertial - optical (deg): RMSE = sqrt(mean e^2), Pearson r, peak = max |e|,
    bias = mean e, MAE = mean |e|, n. Per task segment the same metrics over the scored
    samples inside [start_s, end_s).
-7. **Derived angle** (``derived``, report.json's ``"derived"``): where both inputs have the
-   three shoulder angles, the ISB humeral elevation (:func:`armtrack.angles.humerothoracic_deg`:
-   the angle of the humerus from the thorax's downward vertical) of each, from the shoulder
-   angles as step 6 scores them, on the rows where all three are scored. It depends on no
-   Euler sequence, so it tells how well the arm's direction is tracked apart from how it is
-   split into flexion and abduction. Not used by the clock offset.
+7. **Derived angle** (``derived``, report.json's ``"derived"``): where both inputs have
+   shoulder flexion and abduction, the ISB humeral elevation
+   (:func:`armtrack.angles.humerothoracic_deg`: the angle of the humerus from the thorax's
+   downward vertical, arccos(cos(flexion) cos(abduction)); the rotation does not enter) of
+   each, from the shoulder angles as step 6 scores them, on the rows where both are
+   scored. It depends on no Euler sequence, so it tells how well the arm's direction is
+   tracked apart from how it is split into flexion and abduction. Not used by the clock
+   offset.
 """
 
 from __future__ import annotations
@@ -169,8 +171,8 @@ class CompareResult:
     error_deg: dict[str, np.ndarray]
     scored: dict[str, np.ndarray]
     warnings: list[str] = field(default_factory=list)
-    # angles derived from the compared ones: the ISB humeral elevation from the three shoulder
-    # angles (both inputs), scored where all three are (empty without them)
+    # angles derived from the compared ones: the ISB humeral elevation from shoulder flexion
+    # and abduction (both inputs), scored where both are (empty without them)
     derived: dict[str, AngleMetrics] = field(default_factory=dict)
 
     @property
@@ -626,13 +628,17 @@ def compare(
                 f"deg over the scored samples, RMSE {metrics[c].rmse:.1f} deg), so its r "
                 f"({metrics[c].r:.2f}) says little; judge this angle by its RMSE")
     derived: dict[str, AngleMetrics] = {}
-    sh = [cols.index(c) for c in ANGLE_COLUMNS[:3] if c in cols]
-    if len(sh) == 3:
+    sh = [cols.index(c) for c in ANGLE_COLUMNS[:2] if c in cols]
+    if len(sh) == 2:
         # the humeral elevation (ISB; no gimbal lock, no choice of sequence) of the shoulder
-        # angles as compared (clock offset and any offsets removed), where all three scored
+        # angles as compared (clock offset and any offsets removed), where both scored: it
+        # needs flexion and abduction only (cos e = cos(flexion) cos(abduction), either arm)
         m = scored[:, sh].all(axis=1)
-        el_in = humerothoracic_deg(Xc[m][:, sh])[:, 1]
-        el_opt = humerothoracic_deg(Yf[m][:, sh])[:, 1]
+
+        def elevation(A: np.ndarray) -> np.ndarray:
+            return humerothoracic_deg(np.c_[A[m][:, sh], np.zeros(int(m.sum()))])[:, 1]
+
+        el_in, el_opt = elevation(Xc), elevation(Yf)
         derived[ELEVATION] = angle_metrics(el_in - el_opt, el_in, el_opt, min_samples)
     if all(mt.n < min_samples for mt in metrics.values()):
         ns = ", ".join(f"{c} {mt.n}" for c, mt in metrics.items())

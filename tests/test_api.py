@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 
 import armtrack
-from armtrack.angles import HUMEROTHORACIC_COLUMNS, humerothoracic_deg
+from armtrack.angles import HUMEROTHORACIC_COLUMNS, humerothoracic_columns
 from armtrack.config import ANGLE_COLUMNS
 from armtrack.errors import UsageError
 from armtrack.tracker import track_recording
@@ -23,10 +23,11 @@ def test_track_from_paths_returns_the_contract_dataframe():
     assert isinstance(df, pd.DataFrame)
     sd = [c.replace("_deg", "_sd_deg") for c in ANGLE_COLUMNS]
     assert list(df.columns) == ["time_s", *ANGLE_COLUMNS, *sd, *HUMEROTHORACIC_COLUMNS]
-    # the ISB angles are computed from the frame's own shoulder angles (full precision here)
-    np.testing.assert_allclose(df[list(HUMEROTHORACIC_COLUMNS)].to_numpy(),
-                               humerothoracic_deg(df[list(ANGLE_COLUMNS[:3])].to_numpy()),
-                               rtol=0, atol=1e-12)
+    # the ISB angles are those of the frame's own shoulder angles, as the CSV writes them
+    # (full precision here; empty plane and axial rotation near the vertical)
+    want = humerothoracic_columns(df[list(ANGLE_COLUMNS)].to_numpy())
+    for c in HUMEROTHORACIC_COLUMNS:
+        np.testing.assert_array_equal(df[c].to_numpy(), want[c])
     truth = pd.read_csv(f"{SAMPLE}.truth.csv")
     k = df["time_s"] >= 3.0
     err = df.loc[k, list(ANGLE_COLUMNS)].to_numpy() - truth.loc[k, list(ANGLE_COLUMNS)].to_numpy()

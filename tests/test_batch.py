@@ -26,6 +26,7 @@ from armtrack.cli import main
 from armtrack.config import ANGLE_COLUMNS
 from armtrack.errors import ConfigError
 from armtrack.io.configfile import load_config_layers
+from armtrack.io.csvfiles import TRACK_OUTPUT_FORMAT
 
 ENV = {"NO_COLOR": "1", "COLUMNS": "120"}
 STAMP = r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d[+-]\d\d:\d\d"  # the log lines' time stamps
@@ -473,6 +474,28 @@ def test_a_missing_report_file_or_a_gone_optical_csv_redoes_the_recording(tmp_pa
 
 def _disk_full(fd):
     raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))  # as a full disk's fsync does
+
+
+def test_outputs_of_an_earlier_output_format_are_redone(tmp_path):
+    """A manifest of an armtrack whose CSV had other columns (no ISB humerothoracic angles,
+    no "derived" elevation in the report) is not up to date, though the version string is
+    the same: the recording is tracked again and gets the columns."""
+    src = tmp_path / "study"
+    src.mkdir()
+    make_recording(src / "a.h5", 10.0, seed=1, optical=True)
+    out = tmp_path / "out"
+    assert run(src, "-o", out, "--no-figures").exit_code == 0
+    manifest = out / "a.manifest.json"
+    m = json.loads(manifest.read_text())
+    assert m["output_format"] == TRACK_OUTPUT_FORMAT == 2
+    del m["output_format"]  # as an earlier armtrack wrote it
+    manifest.write_text(json.dumps(m))
+    assert run(src, "-o", out, "--no-figures").exit_code == 0
+    assert statuses(out) == {"a.h5": "ok"}
+    assert json.loads(manifest.read_text())["output_format"] == 2
+    assert "humeral_elevation_deg" in (out / "a.angles.csv").read_text().splitlines()[0]
+    assert run(src, "-o", out, "--no-figures").exit_code == 0
+    assert statuses(out) == {"a.h5": "skipped"}
 
 
 def test_a_full_output_disk_is_a_one_line_error_not_an_internal_one(tmp_path, monkeypatch):

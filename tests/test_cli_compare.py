@@ -405,16 +405,21 @@ def test_summarize_warns_when_the_reports_were_made_differently(tmp_path):
         dirs.append(d)
     old = json.loads((dirs[1] / "report.json").read_text())
     del old["armtrack_version"]
+    del old["derived"]  # and before the humeral elevation
     (dirs[1] / "report.json").write_text(json.dumps(old))
     res = run("summarize", *dirs)
     assert res.exit_code == 0 and "| Angle | Recordings |" in res.stdout
+    assert "| Humeral elevation | 2 |" in res.stdout
     tail = "their metrics are averaged as they are; make them with the same settings for a " \
            "fair summary"
     assert res.stderr.splitlines() == [
         f"armtrack: warning: the reports differ in remove_offset (false in {dirs[0]}, "
         f"{dirs[1]}; true in {dirs[2]}): {tail}",
         f"armtrack: warning: the reports differ in armtrack_version (\"{__version__}\" in "
-        f"{dirs[0]}, {dirs[2]}; not recorded in {dirs[1]}): {tail}"]
+        f"{dirs[0]}, {dirs[2]}; not recorded in {dirs[1]}): {tail}",
+        f"armtrack: warning: 1 of 3 reports have no humeral elevation (made by an armtrack "
+        f"before it: {dirs[1]}): its row counts only the others; compare them again to "
+        "include it"]
     assert run("summarize", *dirs[:1]).stderr == ""  # alike: no warning
 
 

@@ -11,7 +11,6 @@ import pandas as pd
 import pytest
 from _recordings import make_recording
 from click.testing import CliRunner
-from scipy.spatial.transform import Rotation
 
 from armtrack.angles import HUMEROTHORACIC_COLUMNS
 from armtrack.cli import main
@@ -42,17 +41,16 @@ def test_track_writes_csv_and_sidecar(tmp_path):
     df = pd.read_csv(out)
     sd_cols = [c.replace("_deg", "_sd_deg") for c in ANGLE_COLUMNS]
     assert list(df.columns) == ["time_s", *ANGLE_COLUMNS, *sd_cols, *HUMEROTHORACIC_COLUMNS]
-    # the ISB columns describe the file's own shoulder rotation: Ry(pe) Rx(-e) Ry(ar) equals
-    # Rz(flexion) Rx(-abduction) Ry(rotation) to the %.6f rounding of the six numbers
-    # (1e-6 deg each, under 1e-7 in a matrix entry; the comparison of the numbers themselves
-    # would not do: this sample's arm hangs within 1 deg of the vertical, where pe and ar
-    # are ill-conditioned and only their sum is defined)
-    # (scipy's intrinsic sequences, independent of armtrack's kinematics)
-    pe, e, ar = df[list(HUMEROTHORACIC_COLUMNS)].to_numpy().T
-    R_isb = Rotation.from_euler("YXY", np.c_[pe, -e, ar], degrees=True).as_matrix()
-    fl, ab, ro = df[list(ANGLE_COLUMNS[:3])].to_numpy().T
-    R_TH = Rotation.from_euler("ZXY", np.c_[fl, -ab, ro], degrees=True).as_matrix()
-    assert np.abs(R_isb - R_TH).max() < 1e-7
+    # the ISB columns: the elevation is the humerus's angle from the vertical,
+    # arccos(cos(flexion) cos(abduction)), to the %.6f rounding of the three numbers (1e-6
+    # deg, 3e-6 allowed); this sample's arm hangs within 15 deg of the vertical throughout, so
+    # the plane of elevation and the axial rotation are left empty (the touch-nose sample
+    # of tests/test_cli_plot.py checks them where the arm is raised)
+    fl, ab = np.deg2rad(df[list(ANGLE_COLUMNS[:2])].to_numpy()).T
+    elevation = np.rad2deg(np.arccos(np.cos(fl) * np.cos(ab)))
+    np.testing.assert_allclose(df["humeral_elevation_deg"], elevation, rtol=0, atol=3e-6)
+    assert df["humeral_elevation_deg"].max() < 15.0
+    assert df[["plane_of_elevation_deg", "humeral_axial_rotation_deg"]].isna().all().all()
     truth = pd.read_csv(f"{SAMPLE}.truth.csv")
     assert len(df) == len(truth)
     np.testing.assert_allclose(df["time_s"], truth["time_s"], atol=1e-6)  # same clock

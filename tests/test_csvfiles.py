@@ -10,6 +10,7 @@ from armtrack.config import ANGLE_COLUMNS
 from armtrack.errors import InputError
 from armtrack.io.csvfiles import (
     SD_COLUMNS,
+    iter_angles_csv,
     read_angles_csv,
     read_flag_csv,
     read_optical_csv,
@@ -191,3 +192,47 @@ def test_reader_returns_plain_float_frame(tmp_path):
     df = read_angles_csv(p)
     assert isinstance(df, pd.DataFrame)
     assert all(df[c].dtype == np.float64 for c in df.columns)
+
+
+# --------------------------------------------------------------------------- chunked reading
+
+
+def test_iter_angles_csv_equals_one_read_and_keeps_only_the_columns_asked(tmp_path):
+    t, a = _data(50, seed=3)
+    p = tmp_path / "a.csv"
+    write_angles_csv(p, t, a, np.abs(a) / 10)
+    whole = read_angles_csv(p)
+    want = [ANGLE_COLUMNS[1], SD_COLUMNS[3]]
+    chunks = list(iter_angles_csv(p, want, chunk_rows=7))
+    assert [len(c) for c in chunks] == [7] * 7 + [1]
+    joined = pd.concat(chunks)
+    assert list(joined.columns) == ["time_s", *want]
+    for c in ["time_s", *want]:  # the same floats as the whole-file reader
+        np.testing.assert_array_equal(joined[c].to_numpy(), whole[c].to_numpy())
+
+
+def test_iter_angles_csv_names_the_files_row_across_chunks(tmp_path):
+    t, a = _data(30, seed=4)
+    p = tmp_path / "a.csv"
+    write_angles_csv(p, t, a)
+    lines = p.read_text().splitlines()
+    bad = lines.copy()
+    cells = bad[23].split(",")  # data row 23, in the fourth chunk of 7
+    cells[2] = "oops"
+    bad[23] = ",".join(cells)
+    _write(p, "\n".join(bad) + "\n")
+    msg = _error(lambda q: list(iter_angles_csv(q, ANGLE_COLUMNS, chunk_rows=7)), p)
+    assert "column 'shoulder_abduction_deg', data row 23: 'oops' is not a number" in msg
+    # time going back at a chunk's first row (data row 15 = row 1 of the third chunk)
+    back = lines.copy()
+    cells = back[15].split(",")
+    cells[0] = "0.0"
+    back[15] = ",".join(cells)
+    _write(p, "\n".join(back) + "\n")
+    msg = _error(lambda q: list(iter_angles_csv(q, (), chunk_rows=7)), p)
+    assert "time_s is not strictly increasing: data row 15 has 0.000000 s after" in msg
+    # a column that is not there, a header only
+    msg = _error(lambda q: list(iter_angles_csv(q, ["nosuch_deg"])), p)
+    assert "has no column nosuch_deg" in msg
+    _write(p, lines[0] + "\n")
+    assert "no data rows" in _error(lambda q: list(iter_angles_csv(q, ())), p)

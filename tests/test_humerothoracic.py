@@ -68,6 +68,22 @@ def test_nan_rows_and_shapes():
     assert list(got) == list(HUMEROTHORACIC_COLUMNS)
     assert all(np.isnan(v[0]) for v in got.values())
     assert got["humeral_elevation_deg"][1] == pytest.approx(30.0, abs=1e-12)
+    # (-180, 180], and no -0.0: the arm raised medially in the frontal plane reads +180
+    assert humerothoracic_deg([[0, -30, 0]])[0, 0] == 180.0
+    assert str(humerothoracic_deg([[0, 90, 0]])[0, 0]) == "0.0"
+
+
+def test_the_files_leave_the_plane_and_axial_rotation_empty_near_the_vertical():
+    # within 15 deg of hanging or overhead only pe + ar is defined (1 / sin(15) = 3.9 times
+    # the error of the arm's direction): the CSV columns are NaN there, the elevation kept
+    q = np.array([[0, 14.9, 0], [0, 15.1, 0], [170, 0, 0], [160, 0, 0], [5, 5, 40]])
+    got = humerothoracic_columns(np.c_[q, np.zeros((5, 2))])
+    full = humerothoracic_deg(q)
+    empty = np.array([True, False, True, False, True])
+    for k, c in ((0, "plane_of_elevation_deg"), (2, "humeral_axial_rotation_deg")):
+        assert (np.isnan(got[c]) == empty).all()
+        np.testing.assert_array_equal(got[c][~empty], full[~empty, k])
+    np.testing.assert_array_equal(got["humeral_elevation_deg"], full[:, 1])
     with pytest.raises(ValueError, match=r"\(N, 3\)"):
         humerothoracic_deg(np.zeros((4, 5)))
 
@@ -104,13 +120,16 @@ def test_compare_scores_the_humeral_elevation():
     assert res2.to_json_dict()["derived"][ELEVATION]["rmse"] == pytest.approx(3.0, abs=1e-9)
 
 
-def test_compare_scores_elevation_only_where_all_three_shoulder_angles_are():
+def test_compare_scores_elevation_where_flexion_and_abduction_are():
     t, opt = _frames()
     ref = pd.DataFrame({"time_s": t, **{c: opt[:, k] for k, c in enumerate(ANGLE_COLUMNS)}})
     gappy = ref.copy()
-    gappy.loc[100:199, "shoulder_rotation_deg"] = np.nan  # 100 frames: beyond any bridging
+    gappy.loc[100:199, "shoulder_abduction_deg"] = np.nan  # 100 frames: beyond any bridging
+    gappy.loc[300:399, "shoulder_rotation_deg"] = np.nan  # the elevation does not need it
     res = compare(ref, gappy, skip_s=0.0)
     assert res.derived[ELEVATION].n == len(t) - 100
-    # a reference without the shoulder's rotation has no elevation to score
+    # a reference without rotation still has an elevation; one without abduction has none
     res = compare(ref, ref.drop(columns=["shoulder_rotation_deg"]), skip_s=0.0)
+    assert res.derived[ELEVATION].rmse == pytest.approx(0.0, abs=1e-9)
+    res = compare(ref, ref.drop(columns=["shoulder_abduction_deg"]), skip_s=0.0)
     assert res.derived == {} and res.to_json_dict()["derived"] == {}

@@ -125,6 +125,12 @@ def mixed_settings(reports: list[dict[str, Any]], labels: list[str]) -> list[str
             lines.append(f"the reports differ in {key} ({'; '.join(parts)}): their metrics "
                          "are averaged as they are; make them with the same settings for a "
                          "fair summary")
+    old = [label for rep, label in zip(reports, labels, strict=True) if "derived" not in rep]
+    if old and len(old) < len(reports):
+        lines.append(f"{len(old)} of {len(reports)} reports have no humeral elevation (made by "
+                     f"an armtrack before it: {', '.join(old[:3])}"
+                     + (f" and {len(old) - 3} more" if len(old) > 3 else "")
+                     + "): its row counts only the others; compare them again to include it")
     return lines
 
 

@@ -104,6 +104,9 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
     from ..pipeline import sidecar_path_for
 
     figure = out.with_suffix(".png") if plot else None
+    if figure is not None and figure.resolve() == Path(out).resolve():
+        raise UsageError(f"-o {out}: with --plot the figure goes to the same name with .png; "
+                         "give the angles a name ending in .csv")
     refuse_overwriting_inputs([out, sidecar_path_for(out), figure],
                               [recording, config_path, calibration_path,
                                None if str(initial_pose_from) == "gravity" else initial_pose_from])
@@ -192,7 +195,7 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
     if figure is not None:
         from .cmd_plot import draw
 
-        draw(out, figure)
+        draw(out, figure, named=False)
         click.echo(f"wrote {figure}")
 
 

@@ -19,8 +19,10 @@ writes the uncertainties and then the ISB humerothoracic angles
 
 from __future__ import annotations
 
+import contextlib
 import os
-from collections.abc import Mapping, Sequence
+import re
+from collections.abc import Iterator, Mapping, Sequence
 
 import numpy as np
 import pandas as pd
@@ -30,6 +32,10 @@ from ..config import ANGLE_COLUMNS, N_ANGLES
 from ..errors import InputError
 from .atomic import atomic_write
 
+# what ``track`` writes, for "is this output up to date" (``batch``): 1 = time, the five
+# angles and their sd; 2 = also the ISB humerothoracic angles (and compare's derived
+# elevation). Raise it whenever the outputs' columns change.
+TRACK_OUTPUT_FORMAT = 2
 TIME_COLUMN = "time_s"
 ANGLES_HEADER = (TIME_COLUMN, *ANGLE_COLUMNS)
 SD_COLUMNS = tuple(c[: -len("_deg")] + "_sd_deg" for c in ANGLE_COLUMNS)
@@ -251,10 +257,75 @@ def read_segments_csv(path: str | os.PathLike) -> list[tuple[float, float, str]]
     return out
 
 
-def _read_table(path: str | os.PathLike) -> pd.DataFrame:
-    """The CSV as strings (no NaN inference), header names stripped. One-line errors."""
+def angles_csv_columns(path: str | os.PathLike) -> list[str]:
+    """The header of a joint-angle CSV (names stripped), checked as :func:`read_angles_csv`
+    checks it; only the first line is read."""
+    with _csv_errors(path):
+        head = pd.read_csv(path, dtype=str, keep_default_na=False, encoding="utf-8-sig",
+                           nrows=0)
+    found = [str(c).strip() for c in head.columns]
+    if tuple(found[: len(ANGLES_HEADER)]) != ANGLES_HEADER:
+        raise InputError(
+            f"wrong header for a joint-angle CSV: expected the first columns to be "
+            f"{','.join(ANGLES_HEADER)}; found {_show_columns(found)}",
+            path,
+        )
+    return found
+
+
+def iter_angles_csv(path: str | os.PathLike, columns: Sequence[str],
+                    chunk_rows: int = 50_000) -> Iterator[pd.DataFrame]:
+    """A joint-angle CSV read ``chunk_rows`` rows at a time, keeping only ``time_s`` and
+    the named ``columns`` (they must be in its header, :func:`angles_csv_columns`), so that
+    memory holds one chunk whatever the file's length. Each chunk: a DataFrame of float64
+    columns, cells parsed as :func:`read_angles_csv` parses the angles (empty or ``nan`` =
+    NaN, anything else not a number = :class:`InputError` naming the column and the data
+    row); ``time_s`` finite and strictly increasing across chunks. A file without data rows
+    is an InputError."""
+    found = angles_csv_columns(path)
+    missing = [c for c in columns if c not in found]
+    if missing:
+        raise InputError(f"has no column {', '.join(missing)}", path)
+    keep = [TIME_COLUMN, *[c for c in columns if c != TIME_COLUMN]]
+    row0 = 0
+    last_t = None
+    with _csv_errors(path):
+        reader = pd.read_csv(path, dtype=str, keep_default_na=False, encoding="utf-8-sig",
+                             usecols=lambda c: str(c).strip() in keep, chunksize=chunk_rows)
+        for chunk in reader:
+            if chunk.empty:  # a header without rows
+                continue
+            chunk.columns = [str(c).strip() for c in chunk.columns]
+            out = pd.DataFrame(index=chunk.index)
+            for c in keep:
+                try:
+                    out[c] = _numeric_column(chunk[c], c, path)
+                except InputError as exc:  # the row number counts from the file's start
+                    raise InputError(_renumber(exc.message, row0), path) from None
+            t = out[TIME_COLUMN].to_numpy()
+            try:
+                _check_time(t if last_t is None else np.r_[last_t, t], path)
+            except InputError as exc:
+                raise InputError(_renumber(exc.message, row0 - (last_t is not None)),
+                                 path) from None
+            last_t = float(t[-1])
+            row0 += len(out)
+            yield out[keep]
+    if row0 == 0:
+        raise InputError(f"no data rows (header: {_show_columns(found)})", path)
+
+
+def _renumber(message: str, offset: int) -> str:
+    """A reader's "data row N" message with N counted from the file's first data row."""
+    return re.sub(r"data row (\d+)", lambda m: f"data row {int(m.group(1)) + offset}",
+                  message)
+
+
+@contextlib.contextmanager
+def _csv_errors(path: str | os.PathLike) -> Iterator[None]:
+    """pandas' reading errors as one-line :class:`InputError` naming ``path``."""
     try:
-        df = pd.read_csv(path, dtype=str, keep_default_na=False, encoding="utf-8-sig")
+        yield
     except FileNotFoundError:
         raise InputError("file not found", path) from None
     except IsADirectoryError:
@@ -268,6 +339,12 @@ def _read_table(path: str | os.PathLike) -> pd.DataFrame:
     except pd.errors.ParserError as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else "parse error"
         raise InputError(f"not a valid CSV: {first}", path) from None
+
+
+def _read_table(path: str | os.PathLike) -> pd.DataFrame:
+    """The CSV as strings (no NaN inference), header names stripped. One-line errors."""
+    with _csv_errors(path):
+        df = pd.read_csv(path, dtype=str, keep_default_na=False, encoding="utf-8-sig")
     df.columns = [str(c).strip() for c in df.columns]
     if df.empty:
         raise InputError(

@@ -163,9 +163,9 @@ ANGLE_STYLE = {"color": "tab:blue", "linewidth": 1.0}
 BAND_STYLE = {"color": "tab:blue", "alpha": 0.18, "linewidth": 0.0}
 
 
-def _time_axis(t: np.ndarray) -> tuple[float, str]:
+def _time_axis(t0: float, t1: float) -> tuple[float, str]:
     """Scale and label of the time axis: seconds up to 10 min, minutes up to 3 h, then hours."""
-    span = float(t[-1] - t[0]) if t.size else 0.0
+    span = t1 - t0
     if span <= 600.0:
         return 1.0, "time (s)"
     if span <= 3 * 3600.0:
@@ -173,73 +173,123 @@ def _time_axis(t: np.ndarray) -> tuple[float, str]:
     return 3600.0, "time (h)"
 
 
+class Envelopes:
+    """Per-bin extremes of a series read in pieces, for a figure whose memory does not grow
+    with the recording (``armtrack plot`` reads a day-long CSV chunk by chunk).
+
+    n_rows: rows in all (known beforehand); bins: how many equal runs of rows. Each
+    :meth:`add` gives the next rows: time (n,) s and column -> (n,) values; the bins keep
+    their first and last time and each column's min and max (NaN if a NaN fell in the bin,
+    so gaps stay visible). With n_rows <= 2 x bins every row is its own bin (the samples).
+    """
+
+    def __init__(self, n_rows: int, bins: int = PLOT_BINS):
+        self.n = int(n_rows)
+        nb = self.n if self.n <= 2 * bins else bins
+        self.edges = np.unique(np.linspace(0, self.n, nb + 1).astype(np.int64))
+        m = self.edges.size - 1
+        self.t_first = np.full(m, np.nan)
+        self.t_last = np.full(m, np.nan)
+        self.lo: dict[str, np.ndarray] = {}
+        self.hi: dict[str, np.ndarray] = {}
+        self.rows = 0
+
+    @property
+    def binned(self) -> bool:
+        return self.edges.size - 1 < self.n
+
+    def add(self, time_s: np.ndarray, values: Mapping[str, np.ndarray]) -> None:
+        t = np.asarray(time_s, dtype=float)
+        k = t.size
+        if k == 0:
+            return
+        r0, r1 = self.rows, self.rows + k
+        if r1 > self.n:
+            raise ValueError(f"more rows than the {self.n} announced")
+        # the bins these rows fall in, and where each bin's run starts within them
+        b0 = int(np.searchsorted(self.edges, r0, side="right")) - 1
+        inner = self.edges[(self.edges > r0) & (self.edges < r1)] - r0
+        starts = np.r_[0, inner].astype(np.int64)
+        ids = np.arange(b0, b0 + starts.size)
+        ends = np.r_[starts[1:], k] - 1
+        first = np.isnan(self.t_first[ids])
+        self.t_first[ids] = np.where(first, t[starts], self.t_first[ids])
+        self.t_last[ids] = t[ends]
+        for c, v in values.items():
+            v = np.asarray(v, dtype=float)
+            lo = self.lo.setdefault(c, np.full(self.t_first.size, np.inf))
+            hi = self.hi.setdefault(c, np.full(self.t_first.size, -np.inf))
+            # NaN propagates through reduceat and np.minimum: a gap stays NaN
+            lo[ids] = np.minimum(lo[ids], np.minimum.reduceat(v, starts))
+            hi[ids] = np.maximum(hi[ids], np.maximum.reduceat(v, starts))
+        self.rows = r1
+
+    def x(self) -> np.ndarray:
+        """(M,) s, each bin's centre (a row's own time when every row is a bin)."""
+        return 0.5 * (self.t_first + self.t_last)
+
+
 def _envelope(t: np.ndarray, y: np.ndarray, bins: int
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(x, lo, hi) of y (N,) over ``bins`` equal runs of samples: bin centre times and the
-    bin's min and max (NaN where the bin holds a NaN, so gaps stay visible)."""
-    starts = np.linspace(0, t.size, bins + 1).astype(int)[:-1]
-    starts = np.unique(starts)
-    lo = np.minimum.reduceat(y, starts)
-    hi = np.maximum.reduceat(y, starts)
-    ends = np.r_[starts[1:], t.size] - 1
-    return 0.5 * (t[starts] + t[ends]), lo, hi
+    """(x, lo, hi) of y (N,) over ``bins`` equal runs of samples (:class:`Envelopes`)."""
+    env = Envelopes(t.size, bins)
+    env.add(t, {"y": y})
+    return env.x(), env.lo["y"], env.hi["y"]
 
 
-def plot_track(time_s: np.ndarray, series: Mapping[str, np.ndarray], path: str | os.PathLike,
+def plot_track(env: Envelopes, columns: Sequence[str], path: str | os.PathLike,
                **kwargs: Any) -> None:
     """:func:`track_figure` written atomically to ``path`` (PNG)."""
-    _save(track_figure(time_s, series, **kwargs), path)
+    _save(track_figure(env, columns, **kwargs), path)
 
 
-def track_figure(time_s: np.ndarray, series: Mapping[str, np.ndarray], *,
-                 sd_deg: Mapping[str, np.ndarray] | None = None,
+def track_figure(env: Envelopes, columns: Sequence[str], *, band: Sequence[str] = (),
                  still_s: tuple[float, float] | None = None,
                  predicted_s: Sequence[tuple[float, float]] = (), title: str = "") -> Any:
-    """The matplotlib Figure of one recording's tracked angles, one panel per angle.
+    """The matplotlib Figure of one recording's tracked angles, one panel per column.
 
-    time_s: (N,) s; series: column name -> (N,) deg, drawn top to bottom in the given order
-    (the five contract angles, then e.g. the humeral elevation); sd_deg: column -> (N,) deg,
-    one-sigma, drawn as a band of +-2 sigma where given; still_s: (start, end) s of the
-    calibration still period, shaded grey; predicted_s: (start, end) s of stretches without
-    a sensor reading (the filter predicted them), shaded red. With more than 2 x
-    :data:`PLOT_BINS` samples each panel shows the min-max envelope of every bin instead of
-    the samples (an hour at 128 Hz would be 460 800 points a line), so a peak shorter than a
-    bin is still drawn at its height; the time axis is in s up to 10 min, in min up to 3 h,
-    then in h. 10 in wide, 1.7 in per panel + 1 in, 150 dpi.
+    env: the rows' :class:`Envelopes` with, for each name in ``columns`` (deg, drawn top to
+    bottom: the five contract angles, then e.g. the humeral elevation), its values under
+    that name and, for those in ``band``, the angle -/+ 2 sd under ``<name>-`` and
+    ``<name>+`` (drawn as a shaded band); still_s: (start, end) s of the calibration still
+    period, shaded grey; predicted_s: (start, end) s of stretches without a sensor reading
+    (the filter predicted them), shaded red. A binned env (more than 2 x its bins rows)
+    shows the min-max envelope of every bin instead of the samples (an hour at 128 Hz would
+    be 460 800 points a line), so a peak shorter than a bin is still drawn at its height;
+    the time axis is in s up to 10 min, in min up to 3 h, then in h. 10 in wide, 1.7 in per
+    panel + 1 in, 150 dpi. Shadings outside the plotted time are left out (and from the
+    legend).
     """
-    t = np.asarray(time_s, dtype=float)
-    scale, xlabel = _time_axis(t)
-    cols = list(series)
-    fig = _new_figure(10.0, 1.7 * len(cols) + 1.0)
-    axes = fig.subplots(len(cols), 1, sharex=True, squeeze=False)[:, 0]
-    many = t.size > 2 * PLOT_BINS
-    for ax, c in zip(axes, cols, strict=True):
-        y = np.asarray(series[c], dtype=float)
-        sd = None if sd_deg is None or c not in sd_deg else np.asarray(sd_deg[c], dtype=float)
-        if still_s is not None:
-            ax.axvspan(still_s[0] / scale, still_s[1] / scale, color="0.9", zorder=0,
+    x = env.x()
+    t0, t1 = (float(x[0]), float(x[-1])) if x.size else (0.0, 1.0)
+    if env.binned and x.size:
+        t0, t1 = float(env.t_first[0]), float(env.t_last[-1])
+    scale, xlabel = _time_axis(t0, t1)
+    fig = _new_figure(10.0, 1.7 * len(columns) + 1.0)
+    axes = fig.subplots(len(columns), 1, sharex=True, squeeze=False)[:, 0]
+    spans = [(a, b) for a, b in predicted_s if b >= t0 and a <= t1]
+    still = still_s if still_s is not None and still_s[1] >= t0 and still_s[0] <= t1 else None
+    for ax, c in zip(axes, columns, strict=True):
+        if still is not None:
+            ax.axvspan(still[0] / scale, still[1] / scale, color="0.9", zorder=0,
                        label="still period")
-        for k, (a, b) in enumerate(predicted_s):
+        for k, (a, b) in enumerate(spans):
             ax.axvspan(a / scale, b / scale, color="tab:red", alpha=0.15, zorder=0,
                        label="no reading (predicted)" if k == 0 else None)
-        if many:
-            x, lo, hi = _envelope(t, y, PLOT_BINS)
-            if sd is not None:
-                _, blo, _ = _envelope(t, y - 2 * sd, PLOT_BINS)
-                _, _, bhi = _envelope(t, y + 2 * sd, PLOT_BINS)
-                ax.fill_between(x / scale, blo, bhi, zorder=1, label="±2 sd", **BAND_STYLE)
-            ax.fill_between(x / scale, lo, hi, zorder=2, color=ANGLE_STYLE["color"],
-                            linewidth=0.6, edgecolor=ANGLE_STYLE["color"], label="angle")
+        if c in band:
+            ax.fill_between(x / scale, env.lo[c + "-"], env.hi[c + "+"], zorder=1,
+                            label="±2 sd", **BAND_STYLE)
+        if env.binned:
+            ax.fill_between(x / scale, env.lo[c], env.hi[c], zorder=2,
+                            color=ANGLE_STYLE["color"], linewidth=0.6,
+                            edgecolor=ANGLE_STYLE["color"], label="angle")
         else:
-            if sd is not None:
-                ax.fill_between(t / scale, y - 2 * sd, y + 2 * sd, zorder=1, label="±2 sd",
-                                **BAND_STYLE)
-            ax.plot(t / scale, y, zorder=2, label="angle", **ANGLE_STYLE)
+            ax.plot(x / scale, env.lo[c], zorder=2, label="angle", **ANGLE_STYLE)
         ax.set_ylabel("deg")
-        ax.set_title(angle_label(c), fontsize=9, loc="left")
+        ax.set_title(angle_label(c) + ("" if c in band or not band else " (no sd band)"),
+                     fontsize=9, loc="left")
         ax.grid(True, alpha=0.3)
-    if t.size:
-        axes[-1].set_xlim(t[0] / scale, t[-1] / scale)
+    axes[-1].set_xlim(t0 / scale, t1 / scale)
     axes[-1].set_xlabel(xlabel)
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside lower center", ncol=4, fontsize=8)

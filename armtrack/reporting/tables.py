@@ -107,9 +107,9 @@ def report_markdown(report: Mapping[str, Any], figures: Sequence[str] = ()) -> s
     lines.append(metrics_markdown(report["angles"]))
     derived = report.get("derived") or {}
     if derived:
-        lines += ["", "Derived from the three shoulder angles of each input: the humeral "
-                  "elevation (ISB, the humerus's angle from the downward vertical; no Euler "
-                  "sequence, no gimbal lock), on the rows where all three are scored.", "",
+        lines += ["", "Derived from the shoulder flexion and abduction of each input: the "
+                  "humeral elevation (ISB, the humerus's angle from the downward vertical; no "
+                  "Euler sequence, no gimbal lock), on the rows where both are scored.", "",
                   metrics_markdown(derived)]
     tasks = report.get("tasks") or []
     if tasks:
