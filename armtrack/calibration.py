@@ -284,17 +284,26 @@ MIN_STILL_SAMPLES = 10  # the fewest samples a still period's mean and spread ar
 LARGE_TILT_DEG = 30.0
 
 
-def large_tilt_note(cal: Calibration) -> str | None:
+def large_tilt_note(cal: Calibration, given: str | None = None) -> str | None:
     """A warning (one line) when the still period's tilt correction of an arm sensor exceeds
     LARGE_TILT_DEG, or None. The calibration takes any difference between the measured
     and the predicted gravity for mounting tilt; that is right for a sensor strapped off its
-    configured mounting, wrong when the arm was not in the pose the calibration assumed."""
+    configured mounting, wrong when the arm was not in the pose the calibration assumed.
+    given: the name of the calibration file when the recording is tracked with one made
+    elsewhere (``--calibration``): the warning ``calibrate`` gave then is repeated, since
+    tracking with it gives angles tens of degrees off."""
     big = [(n.replace("_", " "), cal.sensor(n).tilt_correction_deg) for n in SENSOR_NAMES
            if cal.sensor(n).tilt_correction_deg > LARGE_TILT_DEG]
     if not big:
         return None
     what = " and ".join(f"the {n} sensor's by {t:.0f} deg" for n, t in big)
     pose = ", ".join(f"{v:g}" for v in np.round(cal.initial_pose_deg, 1))
+    if given is not None:
+        return (f"the calibration {given} turned {what} (more than {LARGE_TILT_DEG:g} deg) "
+                f"to fit its still period in the pose [{pose}] deg: made with another config "
+                "(its -c) than this one, or in another pose? The angles will be off by as "
+                "much; make it again with this recording's config and the pose held "
+                "(calibrate -c CONFIG --initial-pose-...)")
     return (f"the still period's gravity differs from what the pose [{pose}] deg predicts: "
             f"{what}; the calibration takes this for mounting tilt, right only if the sensor "
             "is strapped that far off its configured mounting. If the arm was held in another "

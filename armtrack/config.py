@@ -356,6 +356,33 @@ def _number(d: dict, key: str, path: str, source: str, *, positive: bool = False
     return v
 
 
+# plausible segment lengths and sensor offsets, m: a value outside is most often one in cm
+# (30 for 0.30) or mm, which would track without an error and give angles tens of degrees off
+LENGTH_RANGE_M = (0.05, 1.0)
+MAX_POSITION_M = 0.5
+
+
+def _length(d: dict, key: str, path: str, source: str) -> float:
+    v = _number(d, key, path, source, positive=True)
+    lo, hi = LENGTH_RANGE_M
+    if not lo <= v <= hi:
+        hint = (f" ({v / 100:g} m if it is in cm?)" if 5 <= v <= 100 else
+                f" ({v / 1000:g} m if it is in mm?)" if 100 < v <= 1000 else "")
+        raise ConfigError(f"'{path}.{key}' = {v:g} is not a plausible segment length: "
+                          f"lengths are in metres, {lo:g}-{hi:g}{hint}", source)
+    return v
+
+
+def _position(value: Any, key_path: str, source: str) -> tuple[float, float, float]:
+    p = _vector(value, 3, key_path, source)
+    big = max(abs(c) for c in p)
+    if big > MAX_POSITION_M:
+        raise ConfigError(f"'{key_path}' = {list(p)} is not a plausible sensor position: "
+                          f"positions are in metres from the joint centre, each coordinate "
+                          f"within +-{MAX_POSITION_M:g} (cm or mm given?)", source)
+    return p
+
+
 def _boolean(d: dict, key: str, path: str, source: str) -> bool:
     v = d[key]
     if not isinstance(v, bool):
@@ -419,8 +446,8 @@ def config_from_dict(user: dict[str, Any] | None = None, source: str = "<default
     a = d["arm"]
     arm_cfg = ArmConfig(
         side=side,
-        upper_arm_length=_number(a, "upper_arm_length", "arm", source, positive=True),
-        forearm_length=_number(a, "forearm_length", "arm", source, positive=True),
+        upper_arm_length=_length(a, "upper_arm_length", "arm", source),
+        forearm_length=_length(a, "forearm_length", "arm", source),
         elbow_axis=_unit(a["elbow_axis"], "arm.elbow_axis", source),
         pronation_axis=_unit(a["pronation_axis"], "arm.pronation_axis", source),
         carrying_angle_deg=_number(a, "carrying_angle_deg", "arm", source,
@@ -438,7 +465,7 @@ def config_from_dict(user: dict[str, Any] | None = None, source: str = "<default
                               source)
         sensors[name] = SensorConfig(
             label=s["label"],
-            position=_vector(s["position"], 3, f"{path}.position", source),
+            position=_position(s["position"], f"{path}.position", source),
             mounting=_rotation(s["mounting"], f"{path}.mounting", source),
         )
     t = d["sensors"]["thorax"]

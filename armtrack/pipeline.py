@@ -127,9 +127,10 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
         # (and the message, if the recording is shorter) a whole-file call gives
         calibration = calibrate(stream.block(i0, min(n, i0 + max(n_need, 1))), config,
                                 initial_pose_deg)
-    # the arm held far from the assumed pose? (calibrate's warning; a session calibration
-    # was checked when it was made)
-    still_warning = large_tilt_note(calibration) if own else None
+    # the arm held far from the assumed pose? (calibrate's warning; for a session
+    # calibration, the one calibrate gave when it was made, repeated)
+    still_warning = large_tilt_note(calibration, None if own else
+                                    (calibration_source or "given"))
     # a first pass over the magnetometers: is the field the same wherever the arm goes?
     # (before the self-calibration, whose scan then uses them exactly where tracking does;
     # the survey reads only the still-period magnitudes, which that does not change)

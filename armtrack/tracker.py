@@ -1145,6 +1145,7 @@ def track_recording(recording: Recording, config: Config,
         check_units(recording)
         calibration.check_fits(config, {n: getattr(recording, n).sensor_id
                                         for n in ("upper_arm", "forearm")}, recording.source)
+        still_warning = large_tilt_note(calibration, "given")  # calibrate's, repeated
     M = recording.mag_matrix()
     # the survey reads only the still-period field magnitudes, which the long-axis
     # self-calibration does not change: it is taken first so that the scan uses the

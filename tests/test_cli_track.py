@@ -58,7 +58,12 @@ def test_track_writes_csv_and_sidecar(tmp_path):
     err = df.loc[k, list(ANGLE_COLUMNS)].to_numpy() - truth.loc[k, list(ANGLE_COLUMNS)].to_numpy()
     # noise-only sample without magnetometer: <= 0.8 deg (see test_tracker for why)
     assert np.sqrt((err ** 2).mean(axis=0)).max() < 0.8
-    side = json.loads(out.with_suffix(".json").read_text())
+    def refuse(name):  # strict JSON: NaN / Infinity are not JSON (JSON.parse, jq refuse them)
+        raise ValueError(f"non-standard JSON constant {name}")
+
+    side = json.loads(out.with_suffix(".json").read_text(), parse_constant=refuse)
+    # what is not known is null (this sample has one rest: no accelerometer-bias spread)
+    assert side["stats"]["accel_bias"]["upper_arm"]["sd_m_s2"] == [None, None, None]
     assert side["armtrack_version"] == "0.1.0"
     assert side["input"]["sha256"] == __import__("hashlib").sha256(
         Path(f"{SAMPLE}.h5").read_bytes()).hexdigest()
@@ -423,5 +428,18 @@ def test_a_still_period_far_from_the_given_pose_is_warned_about(tmp_path):
     r = run("track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", tmp_path / "a.csv",
             "--initial-pose-deg", "0,0,0,90,0")
     assert r.exit_code == 0 and "still period's gravity" in r.stderr
+    # tracking with that calibration file (--calibration) repeats it, naming the file: the
+    # angles would be ~90 deg off where the forearm turns (a user who missed calibrate's
+    # warning, or made the calibration without the recording's -c)
+    r = run("track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "--calibration", cal,
+            "-o", tmp_path / "b.csv")
+    assert r.exit_code == 0, r.output
+    lines = [ln for ln in r.stderr.splitlines() if "turned" in ln]
+    assert len(lines) == 1, r.stderr
+    assert f"the calibration {cal} turned the forearm sensor's by {tilt:.0f} deg" in lines[0]
+    assert "made with another config (its -c) than this one, or in another pose?" in lines[0]
     r = run("calibrate", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", cal)
     assert r.exit_code == 0 and "still period's gravity" not in r.stderr
+    r = run("track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "--calibration", cal,
+            "-o", tmp_path / "d.csv")  # (c.csv's sidecar would be c.json, the calibration)
+    assert r.exit_code == 0 and "turned" not in r.stderr

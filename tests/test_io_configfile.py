@@ -109,6 +109,26 @@ def test_length_not_positive(tmp_path, key, value):
     assert str(path) in one_line(exc)
 
 
+@pytest.mark.parametrize("text, message", [
+    # a length in cm or mm tracks without an error otherwise, tens of degrees off (30 m: flexion
+    # 30 deg RMSE on the touch-nose sample); the message says which unit it looks like
+    ("[arm]\nupper_arm_length = 30\n",
+     "'arm.upper_arm_length' = 30 is not a plausible segment length: lengths are in metres, "
+     "0.05-1 (0.3 m if it is in cm?)"),
+    ("[arm]\nforearm_length = 260\n", "(0.26 m if it is in mm?)"),
+    ("[arm]\nforearm_length = 0.01\n", "'arm.forearm_length' = 0.01 is not a plausible"),
+    ("[sensors.forearm]\nposition = [0.0, -15.0, 4.5]\n",
+     "'sensors.forearm.position' = [0.0, -15.0, 4.5] is not a plausible sensor position: "
+     "positions are in metres from the joint centre, each coordinate within +-0.5 (cm or mm "
+     "given?)"),
+])
+def test_lengths_and_positions_in_other_units_are_refused(tmp_path, text, message):
+    path = write(tmp_path, text)
+    with pytest.raises(ConfigError) as exc:
+        load_config(path)
+    assert message in one_line(exc) and str(path) in one_line(exc)
+
+
 @pytest.mark.parametrize("matrix, why", [
     ("[[1, 0, 0], [0, 1, 0], [0, 0, -1]]", r"det = -1"),  # a reflection: orthogonal, det -1
     ("[[1, 0.1, 0], [0, 1, 0], [0, 0, 1]]", r"\|R R\^T - I\| = 0\.1"),  # not orthogonal

@@ -137,8 +137,11 @@ def command(recordings: tuple[Path, ...], config_path: Path | None,
         infos.append(describe_recording(p, cfg, cal))
         used.append((cfg, [str(x) for x in layers]))
     if as_json:
-        click.echo(json.dumps([dict(i.to_dict(), config_files=u[1])
-                               for i, u in zip(infos, used, strict=True)], indent=2))
+        from ..io.atomic import strict_json
+
+        click.echo(json.dumps(strict_json([dict(i.to_dict(), config_files=u[1])
+                                           for i, u in zip(infos, used, strict=True)]),
+                              indent=2, allow_nan=False))
     else:
         for k, (info, (cfg, layers)) in enumerate(zip(infos, used, strict=True)):
             if k:

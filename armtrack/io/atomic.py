@@ -8,6 +8,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import json
+import math
 import os
 import tempfile
 from collections.abc import Iterator
@@ -89,10 +90,26 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
 
 
 def write_json(path: str | os.PathLike, obj: Any) -> None:
-    """Write ``obj`` as indented JSON, atomically."""
+    """Write ``obj`` as indented, strict JSON, atomically: a NaN or infinite number is
+    written as null (JSON has no NaN; ``JSON.parse``, jq and most readers refuse it)."""
     with atomic_write(path, "w", encoding="utf-8") as fh:
-        json.dump(obj, fh, indent=2, sort_keys=False, default=_json_default)
+        json.dump(strict_json(obj), fh, indent=2, sort_keys=False, allow_nan=False)
         fh.write("\n")
+
+
+def strict_json(obj: Any) -> Any:
+    """``obj`` with numpy values as Python ones, paths as strings and every NaN or infinite
+    float as None, recursively (dicts, lists, tuples): what :func:`json.dumps` writes as
+    strict JSON with ``allow_nan=False``."""
+    if isinstance(obj, dict):
+        return {k: strict_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [strict_json(v) for v in obj]
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, (str, int, bool)) or obj is None:
+        return obj
+    return strict_json(_json_default(obj))
 
 
 def _json_default(o: Any) -> Any:
@@ -100,7 +117,7 @@ def _json_default(o: Any) -> Any:
 
     if isinstance(o, np.ndarray):
         return o.tolist()
-    if isinstance(o, (np.floating, np.integer)):
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
         return o.item()
     if isinstance(o, Path):
         return str(o)
