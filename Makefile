@@ -43,6 +43,7 @@ accuracy-real: $(STAMP)
 
 # any converted trial of the real-arm-dot session, scored as accuracy-real scores 11 and 13:
 # make score-trial TRIAL=../shared/real-arm-dot/converted/13_shoulderFlexion
+# (both read the session from ../shared/real-arm-dot; elsewhere add REAL=/path/to/real-arm-dot)
 score-trial: $(STAMP)
 	$(BIN)/python scripts/score_trial.py $(TRIAL)
 

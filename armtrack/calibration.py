@@ -350,6 +350,8 @@ def calibrate(recording: Recording, config: Config,
             "([calibration] duration_s); record a longer still period or lower duration_s",
             recording.source)
     win = slice(i0, i0 + n_need)
+    # a file in g or deg/s: say so, rather than that its still period is not still
+    check_units(recording.slice(i0, i0 + n_need))
     from .angles import joint_coordinates_for
 
     model = ArmModel(config)

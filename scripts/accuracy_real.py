@@ -22,6 +22,15 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 REAL = Path(os.environ.get("REAL", ROOT.parent / "shared" / "real-arm-dot"))
+
+
+def require_real() -> None:
+    """Exit 2 with one line when the session's folder is not there (a clone elsewhere)."""
+    if not (REAL / "raw").is_dir() or not (REAL / "converted").is_dir():
+        print(f"{Path(sys.argv[0]).name}: the real-arm-dot session is not at {REAL} (it "
+              "needs raw/ and converted/); give its folder: make ... REAL=/path/to/"
+              "real-arm-dot", file=sys.stderr)
+        raise SystemExit(2)
 OUT = ROOT / "out" / "real"
 STAMP = {1: "154846", 3: "155153", 6: "155427", 11: "155835", 13: "160121"}
 C3D = {1: "1.N_cali.c3d", 3: "3.eProCali.c3d", 6: "6.eFlexCali.c3d",
@@ -90,6 +99,7 @@ def session_calibration(out: Path = OUT, trials: tuple[int, ...] = ()) -> Path:
 
 
 def main() -> int:
+    require_real()
     conv = REAL / "converted"
     session_calibration(OUT, trials=(11, 13))
     for t in (11, 13):

@@ -24,7 +24,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from accuracy_real import COLS, ROOT, arm, session_calibration  # noqa: E402
+from accuracy_real import COLS, ROOT, arm, require_real, session_calibration  # noqa: E402
 
 
 def main(argv: list[str]) -> int:
@@ -44,6 +44,7 @@ def main(argv: list[str]) -> int:
     session = ROOT / "out" / "real-session"
     calib = session / "landmarks.calib.json"
     if not calib.is_file():
+        require_real()
         print(f"building the session calibration in {session} (once)", flush=True)
         session_calibration(session)
     out = ROOT / "out" / "real-trials" / stem.name

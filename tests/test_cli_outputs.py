@@ -92,15 +92,17 @@ def test_compare_refuses_an_output_below_a_file_before_printing(work, tmp_path):
 
 
 def test_import_into_a_folder_is_refused_and_leaves_no_temporary(tmp_path):
-    """The rename onto a folder fails: the message names the -o path, no .tmp remains."""
+    """An -o that is a folder is refused before anything is read (click's check of the
+    option): the message names the -o path, nothing is written, no .tmp remains."""
     from _helpers import real_arm_dot
 
     (tmp_path / "odir").mkdir()
     files = sorted((real_arm_dot() / "raw" / "IMU").glob("*_155835.csv.gz"))
     r = run("import", "xsens-dot", *files, "-o", tmp_path / "odir")
     line = one_error_line(r)
-    # what is wrong, not the OS's "Is a directory" / "Device or resource busy" (for -o .)
-    assert line == f"armtrack: error: {tmp_path / 'odir'}: is a folder; give -o a file name"
+    # what is wrong, not the OS's "Device or resource busy" of a rename (for -o .)
+    assert line == (f"armtrack: error: import xsens-dot: Invalid value for '-o' / '--output': "
+                    f"File '{tmp_path / 'odir'}' is a directory.")
     assert list((tmp_path / "odir").iterdir()) == []
     assert [p.name for p in tmp_path.iterdir()] == ["odir"]
 
@@ -140,3 +142,21 @@ def test_an_output_below_a_dangling_symlink_says_so(work, cmd, out):
     assert line.endswith(f"{work / 'link'} is a symbolic link to {work / 'gone'}, which does "
                          "not exist; create that folder or choose another -o")
     assert not (work / "gone").exists()
+
+
+@pytest.mark.parametrize("command", [
+    ["track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml"],
+    ["calibrate", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml"],
+    ["plot", ROOT / "data-samples" / "README.md"],  # refused before the input is read
+    ["optical", "markers.c3d"],
+    ["import", "xsens-dot", "a.csv"],
+])
+def test_an_output_with_a_trailing_slash_is_refused_not_written_as_a_file(tmp_path, command):
+    # 'newdir/' names a folder, but pathlib drops the slash: before, track wrote a CSV named
+    # 'newdir' (and 'newdir.json') in the current folder
+    out = f"{tmp_path / 'newdir'}/"
+    r = run(*command, "-o", out)
+    assert r.exit_code == 2
+    assert f"'{out}' ends with '/', which names a folder; -o names the file to write" \
+        in one_error_line(r)
+    assert list(tmp_path.iterdir()) == []

@@ -238,8 +238,10 @@ def test_figure_content():
                                                         (900.0, 901.0)], title="x")
     axes = fig.axes
     assert [a.get_title(loc="left") for a in axes] == [
-        "Shoulder flexion", "Shoulder abduction", "Shoulder rotation", "Elbow flexion",
-        "Forearm pronation", "Humeral elevation (no sd band)"]
+        "Shoulder flexion (+ arm raised forward)", "Shoulder abduction (+ arm raised sideways)",
+        "Shoulder rotation (+ internal)", "Elbow flexion (0 straight, + flexed)",
+        "Forearm pronation (+ palm turning down)",
+        "Humeral elevation (0 hanging, 90 horizontal; no sd band)"]
     assert axes[-1].get_xlabel() == "time (s)"
     # the still period and the two predicted stretches inside the plotted time are shaded on
     # every panel (the one at 900 s lies beyond its 58.6 s)

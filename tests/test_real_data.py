@@ -119,3 +119,29 @@ def test_the_landmark_forearm_on_the_real_sample():
         # (the initial pose read through the landmarks) differs (measured differences
         # 0.015, 0.003, 0.041 deg)
         assert abs(lm[c] - plain[c]) <= 0.1
+
+
+def test_gravity_pose_with_a_session_calibration_keeps_its_heading(tmp_path):
+    # tracked with a session calibration, the start pose from gravity leaves what gravity
+    # cannot tell (here the heading of the arm about the vertical, mostly shoulder rotation)
+    # at the calibration's pose (the N-pose: rotation 43.7 deg), not at the config's zero
+    # pose: the optical start shows 33.0 deg; the config's zero put it at 0.0, 33 deg off
+    # (shoulder rotation RMSE 29 deg over trial 11), the calibration's gives 41.5 (2.4 deg
+    # over trial 11, smoothed)
+    import json
+
+    from click.testing import CliRunner
+
+    from armtrack.cli import main
+
+    out = tmp_path / "g.angles.csv"
+    r = CliRunner().invoke(main, [
+        "track", f"{STEM}.h5", "-c", f"{STEM}.toml",
+        "--calibration", str(D / "real_session_landmarks.calib.json"), "--initial-pose-from",
+        "gravity", "-o", str(out),
+        "--no-progress"], env={"NO_COLOR": "1", "COLUMNS": "120"})
+    assert r.exit_code == 0, r.output
+    assert "left at the default pose (the calibration's pose)" in r.stderr
+    pose = json.loads(out.with_suffix(".json").read_text())["initial_pose_deg"]
+    optical_start_rotation = 33.0  # deg, the optical mean over the trial's first 0.25 s
+    assert abs(pose[2] - optical_start_rotation) < 10.0  # measured 8.5

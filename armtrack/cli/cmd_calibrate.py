@@ -10,6 +10,7 @@ import numpy as np
 from .. import __version__
 from ..errors import CalibrationError, UsageError
 from .common import (
+    OutputFile,
     add_options,
     config_option,
     default_output,
@@ -26,7 +27,7 @@ from .common import (
 @click.command()
 @click.argument("recording", type=click.Path(dir_okay=False, path_type=Path))
 @config_option
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
+@click.option("-o", "--output", type=OutputFile(), default=None,
               help="Calibration JSON to write (default: ./REC.calib.json).")
 @add_options(pose_options)
 @still_start_option

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import os
 from pathlib import Path
 
 import click
@@ -142,6 +143,8 @@ def _print_summary(result: CompareResult) -> None:
 
     console = Console(highlight=False, soft_wrap=True)
     plain = not console.is_terminal
+    if plain and "COLUMNS" not in os.environ:  # a pipe or a file: no 80-column wrapping of
+        console.width = 120                    # the angle names ("Shoulder / flexion")
     table = Table(title="inertial vs optical (e = inertial - optical)",
                   box=box.ASCII2 if plain else box.SIMPLE_HEAD, title_justify="left")
     table.add_column("angle")

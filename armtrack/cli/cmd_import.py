@@ -12,7 +12,7 @@ from pathlib import Path
 import click
 
 from ..errors import UsageError
-from .common import add_options
+from .common import OutputFile, add_options
 
 _FILE = click.Path(path_type=Path)  # existence is checked by the readers (one-line errors)
 _CTX = {"help_option_names": ["-h", "--help"]}
@@ -81,7 +81,7 @@ def command() -> None:
 
 _common = [
     click.argument("files", nargs=-1, required=True, type=_FILE, metavar="CSV..."),
-    click.option("-o", "--output", "output", required=True, type=_FILE, metavar="REC.h5",
+    click.option("-o", "--output", "output", required=True, type=OutputFile(), metavar="REC.h5",
                  help="The Opal-style v5 recording to write (atomically)."),
     click.option("--label", "labels", multiple=True, metavar="FILE=LABEL",
                  help="Body-location label of a sensor (Opal 'Label 0', matched by the config's "

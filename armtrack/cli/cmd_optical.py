@@ -8,14 +8,15 @@ import click
 import numpy as np
 
 from ..errors import UsageError
-from .common import refuse_overwriting_inputs
+from .common import OutputFile, refuse_overwriting_inputs
 
 _FILE = click.Path(path_type=Path)  # existence is checked by the readers (one-line errors)
 
 
 @click.command(context_settings={"help_option_names": ["-h", "--help"]})
 @click.argument("c3d_path", type=_FILE, metavar="MARKERS.c3d")
-@click.option("-o", "--output", "output", required=True, type=_FILE, metavar="OPTICAL.csv",
+@click.option("-o", "--output", "output", required=True, type=OutputFile(),
+              metavar="OPTICAL.csv",
               help="The optical reference CSV to write (atomically).")
 @click.option("--markers", "markers_path", type=_FILE, default=None, metavar="CONFIG.toml",
               help="Marker labels: [markers] role = \"label\" (IJ, C7, PX, T8, GHJC, EL, EM, "

@@ -10,7 +10,7 @@ import click
 import numpy as np
 
 from ..errors import ArmtrackError, InputError, UsageError
-from .common import check_output_file
+from .common import OutputFile, check_output_file
 
 _FILE = click.Path(dir_okay=True, path_type=Path)  # existence is checked by the reader
 
@@ -23,7 +23,7 @@ ELEVATION = PLOTTED[-1]
 
 @click.command(context_settings={"help_option_names": ["-h", "--help"]})
 @click.argument("angles_csvs", nargs=-1, required=True, type=_FILE, metavar="ANGLES.csv...")
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
+@click.option("-o", "--output", type=OutputFile(), default=None,
               metavar="FIG.png",
               help="Where to write the figure of a single ANGLES.csv [default: ANGLES.png "
                    "beside each ANGLES.csv].")

@@ -10,6 +10,7 @@ import click
 from ..config import ACCEL_BIAS_MODES, SELF_CALIBRATION_MODES
 from ..errors import CalibrationError, UsageError
 from .common import (
+    OutputFile,
     add_options,
     check_output_file,
     config_option,
@@ -32,7 +33,7 @@ from .common import (
               path_type=Path), default=None,
               help="Calibration JSON from 'armtrack calibrate' (default: calibrate on this "
                    "recording's own still period).")
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
+@click.option("-o", "--output", type=OutputFile(), default=None,
               help="Angles CSV to write (default: ./REC.angles.csv); a sidecar JSON is "
                    "written beside it with the .json suffix.")
 @add_options(pose_options)
@@ -117,6 +118,7 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
         i0 = still_start_of(stream, cfg, still_spec)
         t_still = float(stream.time_s_block(i0, i0 + 1)[0])
         pose = resolve_pose(cfg, initial_pose, initial_pose_from, t_still, still=cal is None,
+                            calibration=cal,
                             first=lambda: stream.block(i0, min(stream.n, i0 + 512)))
         head = stream.block(0, min(stream.n, 16))  # which sensors the file gives a field
         has_mag = [getattr(head, n).mag is not None for n in ("upper_arm", "forearm")]

@@ -88,13 +88,17 @@ def parse_pose(text: str) -> np.ndarray:
 
 
 def resolve_pose(config: Config, initial_pose: str | None, initial_pose_from: Path | None,
-                 t0: float, still: bool = True, first=None) -> np.ndarray | None:
+                 t0: float, still: bool = True, first=None,
+                 calibration=None) -> np.ndarray | None:
     """The pose the user asked for, or None (= the config's / the calibration's).
 
     still: the recording starts with its still period (the optical mean is taken over it);
     False (tracking with another recording's calibration: the trial may move at once): the
     optical mean over its first FIRST_POSE_S seconds. first: a callable returning a
-    Recording of the first seconds (for 'gravity').
+    Recording of the first seconds (for 'gravity'). calibration: the session calibration
+    the recording is tracked with, if any: 'gravity' leaves what gravity cannot tell at its
+    pose (the session's static trial, as a plain --calibration run starts from), not at the
+    config's zero pose.
     """
     if initial_pose and initial_pose_from:
         raise UsageError("give either --initial-pose-deg or --initial-pose-from, not both")
@@ -117,7 +121,10 @@ def resolve_pose(config: Config, initial_pose: str | None, initial_pose_from: Pa
         from ..angles import reported_pose_deg
         from ..calibration import estimate_pose_from_gravity
 
-        pose, note = estimate_pose_from_gravity(first(), config)
+        default = None if calibration is None else np.asarray(calibration.initial_pose_deg)
+        pose, note = estimate_pose_from_gravity(first(), config, default)
+        if calibration is not None:
+            note += " (the calibration's pose)"
         # the model's frames -> the reported ones, as every given pose is read (calibrate and
         # track turn it back; before, [arm] anatomical_* was applied to it a second time)
         pose = reported_pose_deg(config.arm, pose)
@@ -242,6 +249,21 @@ def check_output_folder(folder: Path) -> None:
     if here is not None and not os.access(here, os.W_OK | os.X_OK):
         raise OutputError(f"cannot write in {here} (no permission); choose another -o",
                           str(folder))
+
+
+class OutputFile(click.Path):
+    """An -o that names a file (a Path). One written with a trailing '/' names a folder:
+    refused as click refuses a bad value (one line, exit 2), since the slash would be
+    dropped and a file written under the folder's name."""
+
+    def __init__(self) -> None:
+        super().__init__(dir_okay=False, path_type=Path)
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, str) and value.endswith(("/", os.sep)):
+            self.fail(f"{value!r} ends with '/', which names a folder; -o names the file "
+                      f"to write (its folder is created), e.g. {value}NAME", param, ctx)
+        return super().convert(value, param, ctx)
 
 
 def check_output_file(out: Path) -> None:

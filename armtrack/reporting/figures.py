@@ -160,7 +160,14 @@ def plot_summary(reports: Sequence[Mapping[str, Any]], labels: Sequence[str],
 
 PLOT_BINS = 1500  # time bins of a long recording: each drawn as its min-max envelope
 ANGLE_STYLE = {"color": "tab:blue", "linewidth": 1.0}
-BAND_STYLE = {"color": "tab:blue", "alpha": 0.18, "linewidth": 0.0}
+BAND_STYLE = {"color": "tab:blue", "alpha": 0.3, "linewidth": 0.0}
+# what a positive value means (CONTRACT.md section 1, either arm), in each panel's title
+POSITIVE = {"shoulder_flexion_deg": "+ arm raised forward",
+            "shoulder_abduction_deg": "+ arm raised sideways",
+            "shoulder_rotation_deg": "+ internal",
+            "elbow_flexion_deg": "0 straight, + flexed",
+            "forearm_pronation_deg": "+ palm turning down",
+            "humeral_elevation_deg": "0 hanging, 90 horizontal"}
 
 
 def _time_axis(t0: float, t1: float) -> tuple[float, str]:
@@ -286,7 +293,9 @@ def track_figure(env: Envelopes, columns: Sequence[str], *, band: Sequence[str] 
         else:
             ax.plot(x / scale, env.lo[c], zorder=2, label="angle", **ANGLE_STYLE)
         ax.set_ylabel("deg")
-        ax.set_title(angle_label(c) + ("" if c in band or not band else " (no sd band)"),
+        what = [POSITIVE[c]] if c in POSITIVE else []
+        what += [] if c in band or not band else ["no sd band"]
+        ax.set_title(angle_label(c) + (f" ({'; '.join(what)})" if what else ""),
                      fontsize=9, loc="left")
         ax.grid(True, alpha=0.3)
     axes[-1].set_xlim(t0 / scale, t1 / scale)
