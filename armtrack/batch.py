@@ -102,7 +102,9 @@ class Job:
     find_still: each recording's still period is the first one anywhere in it
     (``track --still-start-s auto``), not necessarily at its start; realign: with a
     calibration, each recording's mounting tilts re-aligned on its first 0.25 s at rest, in
-    the optical pose there (``track --realign-at-start``).
+    the optical pose there (``track --realign-at-start``); smooth: ``track --smooth``;
+    align, skip_s: the report's ``compare --align`` and ``--skip-s`` (default: the still
+    period's length, 0 s with a calibration).
     """
 
     key: str
@@ -119,6 +121,17 @@ class Job:
     pose_from_optical: bool = False  # start pose: the optical CSV's first samples
     find_still: bool = False  # the still period: the first one anywhere (--still-start-s auto)
     realign: bool = False  # with a calibration: re-align the tilts at the start (track's)
+    smooth: bool = False  # the Rauch-Tung-Striebel smoother behind the filter (track --smooth)
+    align: bool = False  # the report: estimate the clock offset (compare --align)
+    skip_s: float | None = None  # the report: s not scored (None: the still period, or 0
+    # with a calibration: such recordings have no still period of their own)
+
+    @property
+    def report_skip_s(self) -> float | None:
+        """compare's --skip-s for this job (None: the config's still-period length)."""
+        if self.skip_s is not None:
+            return self.skip_s
+        return 0.0 if self.calibration else None
 
     @property
     def angles_csv(self) -> Path:
@@ -260,7 +273,8 @@ def plan_jobs(input_dir: str | os.PathLike, output_dir: str | os.PathLike, *,
               figures: bool = True, argv: Sequence[str] = (),
               calibration: str | os.PathLike | None = None,
               pose_from_optical: bool = False, find_still: bool = False,
-              realign: bool = False) -> list[Job]:
+              realign: bool = False, smooth: bool = False, align: bool = False,
+              skip_s: float | None = None) -> list[Job]:
     """One :class:`Job` per recording below ``input_dir`` (see :func:`discover`).
 
     config: the study's TOML; a ``NAME.toml`` beside a recording is merged over it for that
@@ -291,7 +305,7 @@ def plan_jobs(input_dir: str | os.PathLike, output_dir: str | os.PathLike, *,
                         calibration=(str(Path(calibration).absolute()) if calibration
                                      else None),
                         pose_from_optical=pose_from_optical, find_still=find_still,
-                        realign=realign))
+                        realign=realign, smooth=smooth, align=align, skip_s=skip_s))
     return jobs
 
 
@@ -335,7 +349,11 @@ def _fingerprint(job: Job, input_sha256: str, config_sha256: str) -> dict[str, A
             "options": {"figures": job.figures if job.optical else None,
                         "pose_from_optical": job.pose_from_optical,
                         **({"find_still": True} if job.find_still else {}),
-                        **({"realign": True} if job.realign else {})}}
+                        **({"realign": True} if job.realign else {}),
+                        **({"smooth": True} if job.smooth else {}),
+                        **({"align": True} if job.align and job.optical else {}),
+                        **({"skip_s": job.report_skip_s}
+                           if job.report_skip_s is not None and job.optical else {})}}
 
 
 def read_manifest(path: str | os.PathLike) -> dict[str, Any] | None:
@@ -468,7 +486,7 @@ def _track_and_compare(job: Job, cfg, cal, identity: dict[str, Any],
             res = track_to_files(stream, cfg, stage.angles_csv, command="batch",
                                  started=t_start, argv=job.argv, calibration=cal,
                                  calibration_source=job.calibration, initial_pose_deg=pose,
-                                 still_start=i0, realign=realign,
+                                 still_start=i0, realign=realign, smooth=job.smooth,
                                  realign_pose_at=optical_pose_at(
                                      Path(job.optical), cfg.calibration.initial_pose_deg)
                                  if realign else None)
@@ -538,7 +556,10 @@ def _compare(job: Job, cfg, stage: _Staging) -> dict[str, float | None]:
     if job.optical_valid is not None:
         valid = read_flag_csv(job.optical_valid, OPTICAL_VALID_COLUMN,
                               optical["time_s"].to_numpy())
-    result = compare(inertial, optical, skip_s=cfg.calibration.duration_s, optical_valid=valid,
+    skip = job.report_skip_s
+    result = compare(inertial, optical,
+                     skip_s=cfg.calibration.duration_s if skip is None else skip,
+                     align=job.align, optical_valid=valid,
                      sources={"angles": str(job.angles_csv), "optical": job.optical})
     write_report(result, stage.report_dir, figures=job.figures)
     return {c: (None if not math.isfinite(m.rmse) else float(m.rmse))

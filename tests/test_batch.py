@@ -360,7 +360,8 @@ def test_summary_angle_names_match_the_contract():
 def test_session_calibration_and_optical_start_pose(tmp_path):
     """A real trial that moves at once fails on its own still period; with the session
     calibration and the optical start pose it is tracked (elbow RMSE against the optical
-    reference 4.9 deg here, without --align); a changed calibration file redoes it."""
+    reference 3.8 deg here, without --align, scored from its start: --skip-s 0 is the
+    default with a calibration); a changed calibration file redoes it."""
     import json
     import shutil
 
@@ -379,7 +380,7 @@ def test_session_calibration_and_optical_start_pose(tmp_path):
     assert r.exit_code == 0, r.output + r.stderr
     rows = json.loads((out / "batch-summary.json").read_text())["recordings"]
     assert rows[0]["status"] == "ok"
-    assert rows[0]["rmse_deg"]["elbow_flexion_deg"] < 6.0  # measured 4.9
+    assert rows[0]["rmse_deg"]["elbow_flexion_deg"] < 4.5  # measured 3.8
     r = run(inp, "-o", out, "--jobs", "1", "--no-figures", "--no-progress",
             "--calibration", cal, "--initial-pose-from-optical")
     assert json.loads((out / "batch-summary.json").read_text())["recordings"][0]["status"] \
@@ -391,6 +392,50 @@ def test_session_calibration_and_optical_start_pose(tmp_path):
             "--calibration", cal, "--initial-pose-from-optical")
     assert json.loads((out / "batch-summary.json").read_text())["recordings"][0]["status"] \
         == "ok"
+
+
+def test_batch_runs_the_recommended_real_data_settings_as_track_and_compare_do(tmp_path):
+    """--smooth, --align and the report's --skip-s (0 by default with --calibration: such
+    trials have no still period of their own): the batch's angles and report are those of
+    `track --smooth` and `compare --align --skip-s 0 --ref-ok` run by hand (the README's
+    recommended settings), to the last digit."""
+    import shutil
+
+    from click.testing import CliRunner
+
+    samples = Path(__file__).resolve().parents[1] / "data-samples"
+    inp = tmp_path / "in"
+    inp.mkdir()
+    for suffix in (".h5", ".toml", ".optical.csv", ".optical_extra.csv"):
+        shutil.copy(samples / f"real_elbow_flexion{suffix}", inp / f"real_elbow_flexion{suffix}")
+    cal = samples / "real_session_landmarks.calib.json"
+    out = tmp_path / "out"
+    r = run(inp, "-o", out, "--jobs", "1", "--no-figures", "--no-progress", "--calibration",
+            cal, "--initial-pose-from-optical", "--smooth", "--align")
+    assert r.exit_code == 0, r.output + r.stderr
+    stem = inp / "real_elbow_flexion"
+    by_hand = tmp_path / "hand.angles.csv"
+    cli = CliRunner()
+    r = cli.invoke(main, ["track", f"{stem}.h5", "-c", f"{stem}.toml", "--calibration",
+                          str(cal), "--initial-pose-from", f"{stem}.optical.csv", "--smooth",
+                          "-o", str(by_hand), "--no-progress"], env=ENV)
+    assert r.exit_code == 0, r.output
+    assert (out / "real_elbow_flexion.angles.csv").read_bytes() == by_hand.read_bytes()
+    r = cli.invoke(main, ["compare", str(by_hand), f"{stem}.optical.csv", "--align",
+                          "--skip-s", "0", "--ref-ok", f"{stem}.optical_extra.csv", "-o",
+                          str(tmp_path / "hand.report"), "--no-figures"], env=ENV)
+    assert r.exit_code == 0, r.output
+    mine = json.loads((out / "real_elbow_flexion.report" / "report.json").read_text())
+    hand = json.loads((tmp_path / "hand.report" / "report.json").read_text())
+    assert mine["settings"] == hand["settings"]
+    assert mine["settings"]["skip_s"] == 0.0 and mine["settings"]["align"] is True
+    assert mine["angles"] == hand["angles"] and mine["derived"] == hand["derived"]
+    side = json.loads((out / "real_elbow_flexion.angles.json").read_text())
+    assert side["stats"]["smoothed"] is True
+    # the options are part of what the outputs depend on: without --smooth, redone
+    r = run(inp, "-o", out, "--jobs", "1", "--no-figures", "--no-progress", "--calibration",
+            cal, "--initial-pose-from-optical", "--align")
+    assert statuses(out) == {"real_elbow_flexion.h5": "ok"}
 
 
 def test_an_optical_start_pose_fallback_is_a_warning_of_the_row(tmp_path):

@@ -88,6 +88,27 @@ def test_cli_imports_a_real_trial_and_reports_the_clock_origin(tmp_path):
 
 
 @needs_data
+def test_a_file_cut_short_is_imported_with_a_warning(tmp_path):
+    # the upper-arm export of trial 11 cut after 400 data lines (a download that stopped at a
+    # line's end: every line whole, so nothing to refuse; 399 samples at 120 Hz, 3.3 s): the
+    # import says the sensors end 9.4 s apart, instead of silently giving a 3.3 s recording
+    files = raw_files(11)
+    ua = next(f for f in files if "RUA" in f.name)
+    lines = gzip.decompress(ua.read_bytes()).decode().splitlines(keepends=True)
+    cut = tmp_path / ua.name
+    cut.write_bytes(gzip.compress("".join(lines[:400]).encode()))
+    res = run("import", "xsens-dot", *[cut if f == ua else f for f in files], "-o",
+              tmp_path / "t.h5")
+    assert res.exit_code == 0, res.output
+    warning = [ln for ln in res.stderr.splitlines() if "warning" in ln]
+    assert len(warning) == 1
+    assert "the sensors end 9.4 s apart" in warning[0] and "a file cut short" in warning[0]
+    # the whole files: no warning
+    res = run("import", "xsens-dot", *files, "-o", tmp_path / "u.h5")
+    assert res.exit_code == 0 and "warning" not in res.stderr
+
+
+@needs_data
 def test_other_session_trials_import(tmp_path):
     """Trials 3 and 6 have no converted file; they must import and keep 120 Hz stamps."""
     for stamp in ("155153", "155427"):

@@ -160,6 +160,16 @@ def _sigterm_as_interrupt():
               help="With --calibration and --initial-pose-from-optical: re-align each "
                    "recording's mounting tilts on its first 0.25 s at rest, in the optical pose "
                    "there ('track --realign-at-start').")
+@click.option("--smooth", is_flag=True,
+              help="Track each recording with the smoother behind the filter ('track "
+                   "--smooth'; offline, more accurate, ~2x the time).")
+@click.option("--align", is_flag=True,
+              help="Reports: estimate each recording's clock offset to its optical CSV "
+                   "('compare --align').")
+@click.option("--skip-s", "skip_s", type=click.FloatRange(min=0.0), default=None,
+              help="Reports: seconds from each recording's start not scored ('compare "
+                   "--skip-s') [default: [calibration] duration_s, the still period; 0 with "
+                   "--calibration].")
 @click.option("--no-figures", is_flag=True,
               help="Compare reports without the PNG figures (faster).")
 @click.option("--progress/--no-progress", default=None,
@@ -167,7 +177,8 @@ def _sigterm_as_interrupt():
 def command(input_dir: Path, output_dir: Path | None, config_path: Path | None,
             jobs: int | None, optical_dir: Path | None, force: bool, scheduler: str | None,
             calibration_path: Path | None, initial_pose_from_optical: bool,
-            find_still: bool, realign: bool, no_figures: bool, progress: bool | None) -> None:
+            find_still: bool, realign: bool, smooth: bool, align: bool,
+            skip_s: float | None, no_figures: bool, progress: bool | None) -> None:
     """Track every *.h5 recording below INPUT_DIR into OUTPUT_DIR, safe to rerun (cron).
 
     Per recording: NAME.angles.csv, NAME.angles.json and, where an optical CSV of the same
@@ -245,7 +256,8 @@ def command(input_dir: Path, output_dir: Path | None, config_path: Path | None,
                                    figures=not no_figures, argv=sys.argv,
                                    calibration=calibration_path,
                                    pose_from_optical=initial_pose_from_optical,
-                                   find_still=find_still, realign=realign)
+                                   find_still=find_still, realign=realign,
+                                   smooth=smooth, align=align, skip_s=skip_s)
         where = f"Dask scheduler {scheduler}" if scheduler else f"{n_jobs} worker process(es)"
         log(f"armtrack batch {__version__}: {len(job_list)} recording(s) in {input_dir} -> "
             f"{output_dir}, {where}")
@@ -274,6 +286,7 @@ def command(input_dir: Path, output_dir: Path | None, config_path: Path | None,
                 "calibration": str(calibration_path) if calibration_path else None,
                 "initial_pose_from_optical": initial_pose_from_optical,
                 "find_still_period": find_still, "realign_at_start": realign,
+                "smooth": smooth, "align": align, "skip_s": skip_s,
                 "jobs": None if scheduler else n_jobs, "scheduler": scheduler,
                 "started": started, "finished": _now(),
                 "wall_time_s": time.perf_counter() - t0, "interrupted": interrupted}

@@ -119,7 +119,16 @@ def xsens_dot(files: tuple[Path, ...], output: Path, labels: tuple[str, ...],
     when = datetime.fromtimestamp(res.start_us / 1e6, UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
     click.echo(f"clock origin: SampleTimeFine {res.origin_stf_us / 1e6:.6f} s (sensor "
                f"{res.origin_id}) = {when}, time_s 0; Sample Rate {res.fs:g} Hz")
+    _span_warning(res.sensors, output)
     click.echo(f"wrote {output}")
+
+
+def _span_warning(sensors, output: Path) -> None:
+    from ..io.opal import span_mismatch_note
+
+    note = span_mismatch_note(sensors)
+    if note:
+        click.echo(f"armtrack: warning: {output}: {note}", err=True)
 
 
 @command.command("csv", cls=_OneLineCommand, context_settings=_CTX)
@@ -160,4 +169,5 @@ def csv(files: tuple[Path, ...], output: Path, labels: tuple[str, ...], start_ut
         click.echo(f"  {s.sensor_id}  {s.label!r}: {s.time_us.size} samples, "
                    f"{_rel(int(s.time_us[0]), origin)}-{_rel(int(s.time_us[-1]), origin)} s, "
                    f"{s.fs:g} Hz")
+    _span_warning(sensors, output)
     click.echo(f"wrote {output}")

@@ -110,6 +110,30 @@ class RawSensor:
     mag: np.ndarray | None = None
 
 
+SPAN_MISMATCH_S = 1.0  # sensors of one recording starting or ending further apart: warned
+
+
+def span_mismatch_note(sensors: Sequence[RawSensor]) -> str | None:
+    """One line when the sensors of one recording start or end more than SPAN_MISMATCH_S
+    apart (a file cut short, a sensor stopped or started late), or None. They are tracked
+    where all arm sensors have readings, so the rest of the longer ones is not used."""
+    if len(sensors) < 2:
+        return None
+    firsts = [int(s.time_us[0]) for s in sensors]
+    lasts = [int(s.time_us[-1]) for s in sensors]
+    origin = min(firsts)
+    d_first = (max(firsts) - min(firsts)) / 1e6
+    d_last = (max(lasts) - min(lasts)) / 1e6
+    if max(d_first, d_last) <= SPAN_MISMATCH_S:
+        return None
+    spans = ", ".join(f"{s.sensor_id} {(a - origin) / 1e6:.2f}-{(b - origin) / 1e6:.2f} s"
+                      for s, a, b in zip(sensors, firsts, lasts, strict=True))
+    what = "end" if d_last >= d_first else "start"
+    return (f"the sensors {what} {max(d_first, d_last):.1f} s apart ({spans}): a file cut "
+            "short, or a sensor stopped or started late? Only the time all arm sensors "
+            "share is tracked")
+
+
 class _Problem(Exception):
     """A content problem of one sensor: stored, raised only if that sensor is used."""
 
