@@ -14,7 +14,7 @@ import pytest
 
 from armtrack.calibration import calibrate, rotation_between
 from armtrack.config import config_from_dict, default_config
-from armtrack.errors import CalibrationError
+from armtrack.errors import CalibrationError, InputError
 from armtrack.recording import Recording, SensorData
 from armtrack.simulate import simulate
 from armtrack.simulate.sensors import SensorErrors
@@ -193,7 +193,9 @@ def test_accelerometer_in_g_is_refused():
     rec = sim.recording()
     ua = dataclasses.replace(rec.upper_arm, acc=rec.upper_arm.acc / 9.80665)
     rec = dataclasses.replace(rec, upper_arm=ua)
-    with pytest.raises(CalibrationError, match=r"\|acc\| = 1\.00 m/s\^2.*units"):
+    # the units check comes first: the file is in g, not "a still period that moved"
+    with pytest.raises(InputError, match=r"median \|acc\| of 1\.00, expected about 9\.81 "
+                       r"m/s\^2: the file seems to be in g; convert it to m/s\^2"):
         calibrate(rec, default_config())
 
 
