@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import os
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import numpy as np
 
@@ -78,6 +79,40 @@ def _as_still_start(value) -> float | str | None:
                      f"'auto', got {value!r}")
 
 
+def _pose_from(source, rec: Recording, config: Config, i0: int, calibration,
+               pose_deg) -> np.ndarray | None:
+    """``initial_pose_from`` (as the CLI's --initial-pose-from): an optical CSV's mean pose
+    over the still period (its first 0.25 s with a calibration from elsewhere), or "gravity"
+    (what the accelerometers tell; the rest at the calibration's pose, else the config's),
+    in the reported frames; None when not given. Notes become ArmtrackWarnings."""
+    if source is None:
+        return None
+    if pose_deg is not None:
+        raise UsageError("give either initial_pose_deg or initial_pose_from, not both")
+    import warnings
+
+    from .errors import ArmtrackWarning
+
+    if isinstance(source, str) and source == "gravity":
+        from .angles import reported_pose_deg
+        from .calibration import estimate_pose_from_gravity
+
+        default = None if calibration is None else np.asarray(calibration.initial_pose_deg)
+        pose, _ = estimate_pose_from_gravity(rec.slice(i0, min(len(rec), i0 + 512)), config,
+                                             default)
+        return reported_pose_deg(config.arm, pose)
+    _path_like(source, "initial_pose_from (an optical CSV path or 'gravity')")
+    from .io.optical_pose import FIRST_POSE_S, pose_from_optical
+
+    notes: list[str] = []
+    window = config.calibration.duration_s if calibration is None else FIRST_POSE_S
+    pose = pose_from_optical(Path(source), float(rec.time_s[i0]), window,
+                             np.asarray(config.calibration.initial_pose_deg), notes)
+    for n in notes:
+        warnings.warn(f"{source}: {n}", ArmtrackWarning, stacklevel=4)
+    return pose
+
+
 def _as_recording(rec: str | os.PathLike | Recording, config: Config) -> Recording:
     if isinstance(rec, Recording):
         return rec
@@ -111,11 +146,14 @@ def _as_calibration(cal: Calibration | str | os.PathLike | None) -> Calibration 
 def calibrate(recording: str | os.PathLike | Recording,
               config: Config | str | os.PathLike | None = None,
               initial_pose_deg: np.ndarray | None = None, *,
-              still_start_s: float | str | None = None) -> Calibration:
+              still_start_s: float | str | None = None,
+              initial_pose_from: str | os.PathLike | None = None) -> Calibration:
     """Gyro biases and mounting tilt from the recording's still period (``[calibration]
     duration_s`` seconds from its first sample, or from ``still_start_s``: seconds on the
     file's clock or "auto", as ``calibrate --still-start-s``), held in ``initial_pose_deg``
-    (five angles, deg, contract order; default: the config's). Raises armtrack's own errors
+    (five angles, deg, contract order; default: the config's) or the pose
+    ``initial_pose_from`` gives (an optical CSV's mean over the still period, or "gravity",
+    as ``calibrate --initial-pose-from``). Raises armtrack's own errors
     (:class:`~armtrack.errors.ArmtrackError`) for bad input."""
     from .pipeline import still_start_of
 
@@ -124,6 +162,8 @@ def calibrate(recording: str | os.PathLike | Recording,
     rec = _as_recording(recording, cfg)
     with _plain_interrupts():
         i0 = still_start_of(rec, cfg, _as_still_start(still_start_s))
+        pose = _pose_from(initial_pose_from, rec, cfg, i0, None, pose) \
+            if initial_pose_from is not None else pose
         cal = _calibrate(rec.slice(i0, len(rec)) if i0 else rec, cfg, pose)
     from .calibration import large_tilt_note
 
@@ -143,7 +183,9 @@ def track_full(recording: str | os.PathLike | Recording,
                calibration: Calibration | str | os.PathLike | None = None, *,
                initial_pose_deg: np.ndarray | None = None, engine: str = "compiled",
                smooth: bool = False, still_start_s: float | str | None = None,
-               progress: Callable[[int, int], None] | None = None) -> TrackResult:
+               progress: Callable[[int, int], None] | None = None,
+               initial_pose_from: str | os.PathLike | None = None,
+               realign_at_start: bool = False) -> TrackResult:
     """Like :func:`track` but returns the full :class:`TrackResult` (calibration, stats)."""
     from .pipeline import still_start_of
 
@@ -154,10 +196,27 @@ def track_full(recording: str | os.PathLike | Recording,
     cfg = _as_config(config)
     rec = _as_recording(recording, cfg)
     cal = _as_calibration(calibration)
+    if realign_at_start and cal is None:
+        raise UsageError("realign_at_start needs a calibration from another recording: the "
+                         "recording's own still period aligns the tilts")
+    optical = (initial_pose_from is not None
+               and not (isinstance(initial_pose_from, str) and initial_pose_from == "gravity"))
+    if realign_at_start and not (optical or initial_pose_deg is not None):
+        raise UsageError("realign_at_start needs the start pose measured: initial_pose_from="
+                         "OPTICAL.csv (or initial_pose_deg)")
     with _plain_interrupts():
         i0 = still_start_of(rec, cfg, still_start_s)
+        if initial_pose_from is not None:
+            initial_pose_deg = _pose_from(initial_pose_from, rec, cfg, i0, cal,
+                                          initial_pose_deg)
+        pose_at = None
+        if realign_at_start and optical:
+            from .io.optical_pose import optical_pose_at
+
+            pose_at = optical_pose_at(Path(initial_pose_from), cfg.calibration.initial_pose_deg)
         res = track_recording(rec, cfg, cal, initial_pose_deg=initial_pose_deg,
-                              engine=engine, smooth=smooth, progress=progress, still_start=i0)
+                              engine=engine, smooth=smooth, progress=progress, still_start=i0,
+                              realign=realign_at_start, realign_pose_at=pose_at)
     _warn(rec, res)
     return res
 
@@ -186,7 +245,9 @@ def track(recording: str | os.PathLike | Recording,
           config: Config | str | os.PathLike | None = None,
           calibration: Calibration | str | os.PathLike | None = None, *,
           initial_pose_deg: np.ndarray | None = None, engine: str = "compiled",
-          smooth: bool = False, still_start_s: float | str | None = None):
+          smooth: bool = False, still_start_s: float | str | None = None,
+          initial_pose_from: str | os.PathLike | None = None,
+          realign_at_start: bool = False):
     """Joint angles of a recording as a pandas DataFrame.
 
     Columns: time_s (s, the file's clock), the five contract angles (deg), their
@@ -198,7 +259,13 @@ def track(recording: str | os.PathLike | Recording,
     config's); ``engine``: "compiled" or "pinocchio" (slow reference); ``smooth``: the
     Rauch-Tung-Striebel smoother behind the filter (``track --smooth``); ``still_start_s``:
     where the still period starts, seconds on the file's clock or "auto" (``track
-    --still-start-s``; default: the first sample).
+    --still-start-s``; default: the first sample); ``initial_pose_from``: an optical CSV
+    (its mean pose over the still period, or over its first 0.25 s with a calibration from
+    elsewhere) or "gravity" (``track --initial-pose-from``); ``realign_at_start``: with a
+    calibration and an optical start pose, re-align the mountings' tilts on the first rest
+    (``track --realign-at-start``).
     """
     return track_full(recording, config, calibration, initial_pose_deg=initial_pose_deg,
-                      engine=engine, smooth=smooth, still_start_s=still_start_s).to_dataframe()
+                      engine=engine, smooth=smooth, still_start_s=still_start_s,
+                      initial_pose_from=initial_pose_from,
+                      realign_at_start=realign_at_start).to_dataframe()

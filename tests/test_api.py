@@ -152,3 +152,45 @@ def test_the_api_warns_where_the_cli_does():
     gappy = dataclasses.replace(rec, forearm=SensorData(s.label, s.sensor_id, acc, gyro, s.mag))
     with pytest.warns(ArmtrackWarning, match=r"64 sample\(s\) \(0\.50 s\) without a reading"):
         armtrack.track(gappy, cfg)
+
+
+@pytest.mark.parametrize("extra", [[], ["--realign-at-start"]])
+def test_the_api_takes_the_start_pose_from_an_optical_csv_as_the_cli_does(tmp_path, extra):
+    # the README's recommended settings for a lab trial, from a notebook: the same angles as
+    # `track --calibration ... --initial-pose-from OPTICAL.csv --smooth [--realign-at-start]`
+    # (the CSV's %.6f rounding: 5e-7 deg; 1e-6 allowed)
+    from click.testing import CliRunner
+
+    from armtrack.cli import main
+
+    stem = SAMPLE.parent / "real_elbow_flexion"
+    cal = SAMPLE.parent / "real_session_landmarks.calib.json"
+    df = armtrack.track(f"{stem}.h5", f"{stem}.toml", cal,
+                        initial_pose_from=f"{stem}.optical.csv", smooth=True,
+                        realign_at_start=bool(extra))
+    out = tmp_path / "a.csv"
+    r = CliRunner().invoke(main, ["track", f"{stem}.h5", "-c", f"{stem}.toml", "--calibration",
+                                  str(cal), "--initial-pose-from", f"{stem}.optical.csv",
+                                  "--smooth", "-o", str(out), "--no-progress", *extra],
+                           env={"NO_COLOR": "1", "COLUMNS": "120"})
+    assert r.exit_code == 0, r.output
+    cli = pd.read_csv(out)
+    np.testing.assert_allclose(df[list(ANGLE_COLUMNS)].to_numpy(),
+                               cli[list(ANGLE_COLUMNS)].to_numpy(), rtol=0, atol=1e-6)
+
+
+def test_the_api_start_pose_options_are_checked():
+    stem = SAMPLE.parent / "real_elbow_flexion"
+    with pytest.raises(UsageError, match="either initial_pose_deg or initial_pose_from"):
+        armtrack.track(f"{stem}.h5", f"{stem}.toml", initial_pose_deg=[0, 0, 0, 0, 0],
+                       initial_pose_from=f"{stem}.optical.csv")
+    with pytest.raises(UsageError, match="realign_at_start needs a calibration"):
+        armtrack.track(f"{stem}.h5", f"{stem}.toml", realign_at_start=True)
+    with pytest.raises(UsageError, match="realign_at_start needs the start pose measured"):
+        armtrack.track(f"{stem}.h5", f"{stem}.toml",
+                       SAMPLE.parent / "real_session_landmarks.calib.json",
+                       initial_pose_from="gravity", realign_at_start=True)
+    # calibrate on a pose from gravity, as `calibrate --initial-pose-from gravity`: the elbow
+    # sample holds its arm straight down (elbow within 5 deg of 0)
+    cal = armtrack.calibrate(f"{SAMPLE}.h5", f"{SAMPLE}.toml", initial_pose_from="gravity")
+    assert abs(cal.initial_pose_deg[3]) < 5.0  # the elbow sample starts straight
