@@ -1,6 +1,7 @@
 """`make demo`: the main job on the bundled samples, as a user runs it.
 
-For each recording in data-samples/: `armtrack track` (angles CSV + sidecar JSON), then
+For each recording in data-samples/: `armtrack track --plot` (angles CSV, sidecar JSON and
+the figure of the angles), then
 `armtrack compare` against its optical CSV (report, figures), then `armtrack summarize`
 over the reports compared alike (the simulated samples; the real trial is compared with
 its own options, NAME.compare-args, and keeps its own report). Everything is written
@@ -32,7 +33,8 @@ def main() -> int:
         cfg = rec.with_suffix(".toml")
         optical = SAMPLES / f"{name}.optical.csv"
         angles = OUT / f"{name}.angles.csv"
-        args = ["track", str(rec.relative_to(ROOT)), "-o", str(angles.relative_to(ROOT))]
+        args = ["track", str(rec.relative_to(ROOT)), "-o", str(angles.relative_to(ROOT)),
+                "--plot"]
         if cfg.exists():
             args += ["-c", str(cfg.relative_to(ROOT))]
         extra = SAMPLES / f"{name}.demo-args"

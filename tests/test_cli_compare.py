@@ -457,3 +457,27 @@ def test_summarize_a_folder_of_reports_and_its_figure(tmp_path):
     (empty / "sub").mkdir(parents=True)
     assert "no report.json in this directory or below it" in one_error_line(
         run("summarize", empty))
+
+
+def test_summarize_says_when_the_mean_r_includes_rs_that_say_little(tmp_path):
+    # compare warns, per report, where an angle moves too little against the error for its
+    # r to mean anything; summarize averages r as it is (the paper's way) and says so
+    dirs = []
+    for i in range(3):
+        a, o = write_pair(tmp_path, phi=0.2 * (i + 1), name=f"rec{i}")
+        d = tmp_path / f"report{i}"
+        assert run("compare", a, o, "-o", d, "--no-figures").exit_code == 0
+        dirs.append(d)
+    assert run("summarize", *dirs).stderr == ""
+    for d in dirs[:2]:
+        rep = json.loads((d / "report.json").read_text())
+        rep["warnings"].append(f"{ANGLE_COLUMNS[3]}: the optical angle moves little against "
+                               "the error (SD 0.3 deg ...), so its r (0.10) says little; judge "
+                               "this angle by its RMSE")
+        (d / "report.json").write_text(json.dumps(rep))
+    res = run("summarize", *dirs)
+    assert res.exit_code == 0
+    assert res.stderr.splitlines() == [
+        "armtrack: warning: the mean r includes reports whose r says little, as compare "
+        "warned (the angle moves little against the error there): elbow_flexion_deg in 2 of "
+        "3; judge those angles by their RMSE"]

@@ -107,7 +107,9 @@ _SETTINGS = ("skip_s", "align", "remove_offset", "max_gap_frames", "valid_mask")
 
 def mixed_settings(reports: list[dict[str, Any]], labels: list[str]) -> list[str]:
     """One line per compare setting (and the armtrack version) in which the reports differ,
-    naming which reports have which value (a report without the key: 'not recorded')."""
+    naming which reports have which value (a report without the key: 'not recorded'); one
+    for the angles whose r compare said little about in some reports; one for reports
+    without the humeral elevation."""
     def value(rep: dict[str, Any], key: str) -> str:
         where = rep if key == "armtrack_version" else rep.get("settings")
         v = where.get(key) if isinstance(where, dict) else None
@@ -125,6 +127,19 @@ def mixed_settings(reports: list[dict[str, Any]], labels: list[str]) -> list[str
             lines.append(f"the reports differ in {key} ({'; '.join(parts)}): their metrics "
                          "are averaged as they are; make them with the same settings for a "
                          "fair summary")
+    # an r compare said little about (the angle barely moves against the error) averaged in
+    from ..config import ANGLE_COLUMNS
+
+    counts = []
+    for c in ANGLE_COLUMNS:
+        n = sum(any(isinstance(w, str) and w.startswith(f"{c}: the optical angle moves little")
+                    for w in rep.get("warnings") or []) for rep in reports)
+        if n:
+            counts.append(f"{c} in {n} of {len(reports)}")
+    if counts:
+        lines.append("the mean r includes reports whose r says little, as compare warned (the "
+                     f"angle moves little against the error there): {'; '.join(counts)}; "
+                     "judge those angles by their RMSE")
     old = [label for rep, label in zip(reports, labels, strict=True) if "derived" not in rep]
     if old and len(old) < len(reports):
         lines.append(f"{len(old)} of {len(reports)} reports have no humeral elevation (made by "
