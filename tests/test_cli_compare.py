@@ -481,3 +481,19 @@ def test_summarize_says_when_the_mean_r_includes_rs_that_say_little(tmp_path):
         "armtrack: warning: the mean r includes reports whose r says little, as compare "
         "warned (the angle moves little against the error there): elbow_flexion_deg in 2 of "
         "3; judge those angles by their RMSE"]
+
+
+def test_summary_figure_names_an_outlier_only():
+    # the largest RMSE of an angle is named where it is more than 1.5x the median: 3.0 among
+    # 1.0 and 1.1 is; 1.2 among them is not (before, the top dot was always named)
+    from armtrack.reporting.figures import summary_figure
+
+    def report(rmse):
+        m = {"rmse": rmse, "r": 0.99, "peak": 2 * rmse, "bias": 0.0, "mae": rmse, "n": 100}
+        return {"angles": {ANGLE_COLUMNS[0]: m}}
+
+    names = ["a/rec1", "b/rec2", "c/rec3"]
+    for values, named in (([1.0, 1.1, 3.0], ["rec3"]), ([1.0, 1.1, 1.2], [])):
+        fig = summary_figure([report(v) for v in values], names)
+        texts = [t.get_text() for t in fig.axes[0].texts]
+        assert texts == named

@@ -105,19 +105,26 @@ def plot_overview(result: CompareResult, path: str | os.PathLike) -> None:
 # ---------------------------------------------------------------------------------------
 # across recordings
 
+# summary.png names the recording with the largest RMSE of an angle where it is more than
+# this many times the angle's median RMSE over the recordings (an outlier, not just the top)
+OUTLIER_RATIO = 1.5
 SUMMARY_FIGURE_METRICS = (("rmse", "RMSE (deg)"), ("peak", "peak error (deg)"),
                           ("r", "Pearson r"))
 
 
 def plot_summary(reports: Sequence[Mapping[str, Any]], labels: Sequence[str],
                  path: str | os.PathLike) -> None:
+    """:func:`summary_figure` written atomically to ``path`` (``summary.png``)."""
+    _save(summary_figure(reports, labels), path)
+
+
+def summary_figure(reports: Sequence[Mapping[str, Any]], labels: Sequence[str]) -> Any:
     """``summary.png``: each recording's RMSE, peak error and r per angle, one dot each
     (spread sideways by a fixed pattern, not at random), the mean as a bar and ± SD as a
-    line; the worst recording of each angle (largest RMSE) is named under its dot when there
-    are several. reports: report.json dicts; labels: (len(reports),) names. Written
-    atomically."""
-
-
+    line; the worst recording of each angle (largest RMSE) is named beside its dot when there
+    are three or more and it is an outlier (over OUTLIER_RATIO times the angle's median).
+    reports: report.json dicts; labels: (len(reports),) names. Returns the matplotlib
+    Figure."""
     from ..config import ANGLE_COLUMNS
 
     rank = {c: i for i, c in enumerate(ANGLE_COLUMNS)}
@@ -143,8 +150,8 @@ def plot_summary(reports: Sequence[Mapping[str, Any]], labels: Sequence[str],
                 sd = float(y.std(ddof=1))
                 ax.vlines(i + 0.36, mean - sd, mean + sd, color="black", linewidth=1.2,
                           zorder=4)
-            if key == "rmse" and y.size > 2:
-                k = int(np.argmax(y))
+            k = int(np.argmax(y))
+            if key == "rmse" and y.size > 2 and y[k] > OUTLIER_RATIO * np.median(y):
                 ax.annotate(Path(vals[k][0]).name, (x[k], y[k]), xytext=(3, 3),
                             textcoords="offset points", fontsize=7, color="tab:red")
         ax.set_ylabel(name)
@@ -152,7 +159,7 @@ def plot_summary(reports: Sequence[Mapping[str, Any]], labels: Sequence[str],
     axes[-1].set_xticks(range(len(cols)), [angle_label(c) for c in cols], fontsize=9)
     fig.suptitle(f"Agreement across {len(reports)} recording(s): each dot one recording, "
                  "bar the mean, line ± SD", fontsize=10)
-    _save(fig, path)
+    return fig
 
 
 # ---------------------------------------------------------------------------------------
