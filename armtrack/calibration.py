@@ -284,6 +284,17 @@ MIN_STILL_SAMPLES = 10  # the fewest samples a still period's mean and spread ar
 LARGE_TILT_DEG = 30.0
 
 
+def realigned_away(note: str | None, realigned: dict | None) -> str | None:
+    """``note`` (a given calibration's :func:`large_tilt_note`), or None when the trial's
+    start re-alignment (``--realign-at-start``; its stats dict) turned both arm sensors'
+    tilts anew: then the calibration's tilts are no longer the ones tracked with."""
+    if note is None or not realigned or realigned.get("start_s") is None:
+        return note
+    if all((realigned.get(n) or {}).get("applied") for n in SENSOR_NAMES):
+        return None
+    return note
+
+
 def large_tilt_note(cal: Calibration, given: str | None = None) -> str | None:
     """A warning (one line) when the still period's tilt correction of an arm sensor exceeds
     LARGE_TILT_DEG, or None. The calibration takes any difference between the measured
@@ -301,9 +312,10 @@ def large_tilt_note(cal: Calibration, given: str | None = None) -> str | None:
     if given is not None:
         return (f"the calibration {given} turned {what} (more than {LARGE_TILT_DEG:g} deg) "
                 f"to fit its still period in the pose [{pose}] deg: made with another config "
-                "(its -c) than this one, or in another pose? The angles will be off by as "
-                "much; make it again with this recording's config and the pose held "
-                "(calibrate -c CONFIG --initial-pose-...)")
+                "(its -c) than this one, or in another pose? Then the angles will be off by "
+                "as much; make it again with this recording's config and the pose held "
+                "(calibrate -c CONFIG --initial-pose-...). Right only if the sensors really "
+                "were strapped that far off their configured mountings")
     return (f"the still period's gravity differs from what the pose [{pose}] deg predicts: "
             f"{what}; the calibration takes this for mounting tilt, right only if the sensor "
             "is strapped that far off its configured mounting. If the arm was held in another "

@@ -29,7 +29,13 @@ import numpy as np
 
 from . import __version__
 from .angles import HUMEROTHORACIC_COLUMNS, humerothoracic_columns
-from .calibration import Calibration, calibrate, check_units, large_tilt_note
+from .calibration import (
+    Calibration,
+    calibrate,
+    check_units,
+    large_tilt_note,
+    realigned_away,
+)
 from .config import Config
 from .errors import CalibrationError, UsageError
 from .io.opal import RecordingStream
@@ -194,7 +200,9 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
     stats["sample_period_s"] = stream.dt
     stats["self_calibration"] = self_cal
     stats["accel_bias"] = accel_bias_stats(config, calibration, acc_bias)
-    stats["still_period_warning"] = still_warning
+    # a re-alignment at the start replaced the given calibration's tilts: no warning about them
+    stats["still_period_warning"] = still_warning if own else realigned_away(still_warning,
+                                                                             realigned)
     if back is not None:
         stats["before_still_period"] = back
     if realigned is not None:

@@ -35,7 +35,14 @@ from .angles import (
     rotation_angle_deg,
     to_anatomical,
 )
-from .calibration import Calibration, SensorCalibration, calibrate, check_units, large_tilt_note
+from .calibration import (
+    Calibration,
+    SensorCalibration,
+    calibrate,
+    check_units,
+    large_tilt_note,
+    realigned_away,
+)
 from .config import ANGLE_COLUMNS, CARRYING_JOINT, GRAVITY, Config
 from .errors import CalibrationError, UsageError
 from .model import ArmModel
@@ -1191,7 +1198,9 @@ def track_recording(recording: Recording, config: Config,
     stats["sample_period_s"] = recording.dt
     stats["self_calibration"] = self_cal
     stats["accel_bias"] = accel_bias_stats(config, calibration, acc_bias)
-    stats["still_period_warning"] = still_warning
+    # a re-alignment at the start replaced a given calibration's tilts: no warning about them
+    stats["still_period_warning"] = (still_warning if own_calibration
+                                     else realigned_away(still_warning, realigned))
     if realigned is not None:
         stats["realign"] = realigned
     if i0:

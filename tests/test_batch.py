@@ -274,6 +274,10 @@ def test_dask_cluster_gives_the_same_outputs(tmp_path, study):
     (["{src}", "-o", "{out}", "--jobs", "0"], "--jobs must be at least 1, got 0"),
     (["{src}", "-o", "{out}", "-c", "{src}/bad.toml"], "{src}/bad.toml: unknown key 'arm.size'"),
     (["{src}", "-o", "{src}/r.h5"], "{src}/r.h5 is a file; expected an output folder"),
+    # refused before anything is tracked (before, every recording was tracked and then
+    # failed in its compare step)
+    (["{src}", "-o", "{out}", "--skip-s", "nan"], "--skip-s must be a finite number of "
+                                                  "seconds, got nan"),
 ])
 def test_bad_usage_exits_2_with_one_line(tmp_path, args, message):
     src = tmp_path / "in"

@@ -438,6 +438,11 @@ def test_a_still_period_far_from_the_given_pose_is_warned_about(tmp_path):
     assert len(lines) == 1, r.stderr
     assert f"the calibration {cal} turned the forearm sensor's by {tilt:.0f} deg" in lines[0]
     assert "made with another config (its -c) than this one, or in another pose?" in lines[0]
+    # re-aligned at the trial's start, the tilts tracked with are new ones: no warning
+    r = run("track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "--calibration", cal,
+            "--initial-pose-deg", "0,0,0,0,0", "--realign-at-start", "-o", tmp_path / "e.csv")
+    assert r.exit_code == 0, r.output
+    assert "mountings re-aligned" in r.output and "turned the forearm" not in r.stderr
     r = run("calibrate", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "-o", cal)
     assert r.exit_code == 0 and "still period's gravity" not in r.stderr
     r = run("track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "--calibration", cal,

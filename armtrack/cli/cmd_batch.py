@@ -6,6 +6,7 @@ See ``docs/batch.md``; the machinery is :mod:`armtrack.batch`.
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import sys
 import time
@@ -213,6 +214,8 @@ def command(input_dir: Path, output_dir: Path | None, config_path: Path | None,
         from ..io.calibfile import read_calibration
 
         read_calibration(calibration_path)  # likewise a bad session calibration
+    if skip_s is not None and not math.isfinite(skip_s):
+        raise UsageError(f"--skip-s must be a finite number of seconds, got {skip_s}")
     if realign and calibration_path is None:
         raise UsageError("--realign-at-start needs --calibration (a session calibration): "
                          "without it each recording's own still period aligns the tilts")
