@@ -361,6 +361,17 @@ def test_summary_angle_names_match_the_contract():
     assert batch._ANGLES == ANGLE_COLUMNS  # armtrack.batch avoids importing numpy
 
 
+def copy_real_sample(inp: Path) -> Path:
+    """The bundled real trial with its config, optical CSV and ref_ok flags, in ``inp``."""
+    import shutil
+
+    samples = Path(__file__).resolve().parents[1] / "data-samples"
+    inp.mkdir()
+    for suffix in (".h5", ".toml", ".optical.csv", ".optical_extra.csv"):
+        shutil.copy(samples / f"real_elbow_flexion{suffix}", inp / f"real_elbow_flexion{suffix}")
+    return inp
+
+
 def test_session_calibration_and_optical_start_pose(tmp_path):
     """A real trial that moves at once fails on its own still period; with the session
     calibration and the optical start pose it is tracked (elbow RMSE against the optical
@@ -370,10 +381,7 @@ def test_session_calibration_and_optical_start_pose(tmp_path):
     import shutil
 
     samples = Path(__file__).resolve().parents[1] / "data-samples"
-    inp = tmp_path / "in"
-    inp.mkdir()
-    for suffix in (".h5", ".toml", ".optical.csv", ".optical_extra.csv"):
-        shutil.copy(samples / f"real_elbow_flexion{suffix}", inp / f"real_elbow_flexion{suffix}")
+    inp = copy_real_sample(tmp_path / "in")
     cal = tmp_path / "session.json"
     shutil.copy(samples / "real_session.calib.json", cal)
     out = tmp_path / "out"
@@ -403,15 +411,10 @@ def test_batch_runs_the_recommended_real_data_settings_as_track_and_compare_do(t
     trials have no still period of their own): the batch's angles and report are those of
     `track --smooth` and `compare --align --skip-s 0 --ref-ok` run by hand (the README's
     recommended settings), to the last digit."""
-    import shutil
-
     from click.testing import CliRunner
 
     samples = Path(__file__).resolve().parents[1] / "data-samples"
-    inp = tmp_path / "in"
-    inp.mkdir()
-    for suffix in (".h5", ".toml", ".optical.csv", ".optical_extra.csv"):
-        shutil.copy(samples / f"real_elbow_flexion{suffix}", inp / f"real_elbow_flexion{suffix}")
+    inp = copy_real_sample(tmp_path / "in")
     cal = samples / "real_session_landmarks.calib.json"
     out = tmp_path / "out"
     r = run(inp, "-o", out, "--jobs", "1", "--no-figures", "--no-progress", "--calibration",

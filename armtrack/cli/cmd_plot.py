@@ -9,6 +9,8 @@ from typing import Any
 import click
 import numpy as np
 
+from ..angles import HUMEROTHORACIC_COLUMNS
+from ..config import ANGLE_COLUMNS
 from ..errors import ArmtrackError, InputError, UsageError
 from .common import OutputFile, check_output_file
 
@@ -16,9 +18,8 @@ _FILE = click.Path(dir_okay=True, path_type=Path)  # existence is checked by the
 
 # the contract's five and the humeral elevation, in this order (the plane of elevation and
 # axial rotation are left out: not defined while the arm hangs)
-PLOTTED = ("shoulder_flexion_deg", "shoulder_abduction_deg", "shoulder_rotation_deg",
-           "elbow_flexion_deg", "forearm_pronation_deg", "humeral_elevation_deg")
-ELEVATION = PLOTTED[-1]
+ELEVATION = HUMEROTHORACIC_COLUMNS[1]
+PLOTTED = (*ANGLE_COLUMNS, ELEVATION)
 
 
 @click.command(context_settings={"help_option_names": ["-h", "--help"]})
