@@ -74,6 +74,7 @@ _THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS",
                 "NUMBA_NUM_THREADS")
 _ANGLES = ("shoulder_flexion_deg", "shoulder_abduction_deg", "shoulder_rotation_deg",
            "elbow_flexion_deg", "forearm_pronation_deg")  # = config.ANGLE_COLUMNS (no numpy)
+_ELEVATION = "humeral_elevation_deg"  # = compare.ELEVATION, summarised after the five
 
 
 def default_jobs() -> int:
@@ -390,7 +391,8 @@ def run_job(job: Job) -> dict[str, Any]:
     Returns its summary row: recording, status ("ok", "skipped" = up to date, "failed"),
     error (one line), duration_s (of the recording), n_samples, run_time_s (s spent in this
     run), magnetometers (:func:`magnetometer_status`), accel_bias
-    (:func:`accel_bias_status`), rmse_deg ({angle: deg} where compared), angles_csv, report.
+    (:func:`accel_bias_status`), rmse_deg ({angle: deg} where compared: the five, then the
+    humeral elevation compare derives), angles_csv, report.
     """
     t0 = time.perf_counter()
     try:
@@ -436,7 +438,7 @@ def _process(job: Job) -> dict[str, Any]:
                     n_samples=manifest.get("n_samples"),
                     magnetometers=manifest.get("magnetometers"),
                     accel_bias=manifest.get("accel_bias"),
-                    rmse_deg=manifest.get("rmse_deg"),
+                    rmse_deg=_with_elevation(manifest.get("rmse_deg"), manifest.get("report")),
                     report=manifest.get("report"))
     # from here on the old outputs no longer describe a finished result
     with contextlib.suppress(FileNotFoundError):
@@ -541,10 +543,24 @@ def accel_bias_status(stats: dict[str, Any]) -> str:
     return ", ".join(used) if used else "none"
 
 
+def _with_elevation(rmse: dict[str, Any] | None, report: str | None) -> dict[str, Any] | None:
+    """A skipped recording's RMSEs; where its manifest has the five only (written before
+    the batch summary had the humeral elevation), the elevation its report.json derived,
+    if that report has it."""
+    if not rmse or _ELEVATION in rmse or not report:
+        return rmse
+    try:
+        with open(report, encoding="utf-8") as f:
+            m = json.load(f)["derived"][_ELEVATION]["rmse"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return rmse  # no elevation in it (an older report) or unreadable: the five only
+    return {**rmse, _ELEVATION: float(m) if isinstance(m, (int, float)) else None}
+
+
 def _compare(job: Job, cfg, stage: _Staging) -> dict[str, float | None]:
     """The compare report of the staged angles with the optical CSV, written to the staged
     report folder (sources named as they will be: the final angles CSV); {angle: RMSE deg
-    or None}."""
+    or None}: the five, then the humeral elevation."""
     from .compare import compare
     from .io.csvfiles import read_angles_csv, read_flag_csv, read_optical_csv
     from .reporting.report import write_report
@@ -563,7 +579,7 @@ def _compare(job: Job, cfg, stage: _Staging) -> dict[str, float | None]:
                      sources={"angles": str(job.angles_csv), "optical": job.optical})
     write_report(result, stage.report_dir, figures=job.figures)
     return {c: (None if not math.isfinite(m.rmse) else float(m.rmse))
-            for c, m in result.angles.items()}
+            for c, m in {**result.angles, **result.derived}.items()}
 
 
 # --------------------------------------------------------------------------- running
@@ -886,7 +902,8 @@ def clean_stale_temporaries(folder: str | os.PathLike) -> list[Path]:
 
 
 SUMMARY_COLUMNS = ("recording", "status", "error", "duration_s", "n_samples", "run_time_s",
-                   "magnetometers", "accel_bias", *(f"rmse_{a}" for a in _ANGLES), "angles_csv",
+                   "magnetometers", "accel_bias", *(f"rmse_{a}" for a in (*_ANGLES, _ELEVATION)),
+                   "angles_csv",
                    "report")
 
 
@@ -930,7 +947,7 @@ def write_summary(output_dir: str | os.PathLike, rows: Sequence[dict[str, Any]],
                     _cell(r.get("duration_s"), "{:.3f}"), _cell(r.get("n_samples")),
                     _cell(r.get("run_time_s"), "{:.3f}"), _cell(r.get("magnetometers")),
                     _cell(r.get("accel_bias")),
-                    *(_cell(rmse.get(a)) for a in _ANGLES),
+                    *(_cell(rmse.get(a)) for a in (*_ANGLES, _ELEVATION)),
                     _cell(r.get("angles_csv")),
                     _cell(r.get("report"))])
     with atomic_write(out / SUMMARY_CSV, "w", encoding="utf-8", newline="") as fh:

@@ -27,7 +27,7 @@ The steps, in order (``docs/compare.md`` has the full policy):
    overlap of both recordings and not before ``t0 + skip_s``, and that are not excluded.
    With e = inertial - optical (deg): RMSE = sqrt(mean e^2), Pearson r, peak = max |e|,
    bias = mean e, MAE = mean |e|, n. Per task segment the same metrics over the scored
-   samples inside [start_s, end_s).
+   samples inside [start_s, end_s) (the derived angle of step 7 too).
 7. **Derived angle** (``derived``, report.json's ``"derived"``): where both inputs have
    shoulder flexion and abduction, the ISB humeral elevation
    (:func:`armtrack.angles.humerothoracic_deg`: the angle of the humerus from the thorax's
@@ -109,6 +109,8 @@ class TaskMetrics:
     start_s: float
     end_s: float
     angles: dict[str, AngleMetrics]
+    # the humeral elevation inside the task, as CompareResult.derived (empty without it)
+    derived: dict[str, AngleMetrics] = field(default_factory=dict)
 
     def to_json_dict(self) -> dict[str, Any]:
         return {
@@ -116,6 +118,7 @@ class TaskMetrics:
             "start_s": float(self.start_s),
             "end_s": float(self.end_s),
             "angles": {c: m.to_json_dict() for c, m in self.angles.items()},
+            "derived": {c: m.to_json_dict() for c, m in self.derived.items()},
         }
 
 
@@ -629,17 +632,24 @@ def compare(
                 f"({metrics[c].r:.2f}) says little; judge this angle by its RMSE")
     derived: dict[str, AngleMetrics] = {}
     sh = [cols.index(c) for c in ANGLE_COLUMNS[:2] if c in cols]
+    el_scored = None
     if len(sh) == 2:
         # the humeral elevation (ISB; no gimbal lock, no choice of sequence) of the shoulder
         # angles as compared (clock offset and any offsets removed), where both scored: it
         # needs flexion and abduction only (cos e = cos(flexion) cos(abduction), either arm)
-        m = scored[:, sh].all(axis=1)
+        el_scored = scored[:, sh].all(axis=1)
 
         def elevation(A: np.ndarray) -> np.ndarray:
-            return humerothoracic_deg(np.c_[A[m][:, sh], np.zeros(int(m.sum()))])[:, 1]
+            """(n_rows,) deg, NaN where either shoulder angle is not scored."""
+            e = np.full(len(A), np.nan)
+            m = el_scored
+            e[m] = humerothoracic_deg(np.c_[A[m][:, sh], np.zeros(int(m.sum()))])[:, 1]
+            return e
 
         el_in, el_opt = elevation(Xc), elevation(Yf)
-        derived[ELEVATION] = angle_metrics(el_in - el_opt, el_in, el_opt, min_samples)
+        m = el_scored
+        derived[ELEVATION] = angle_metrics(el_in[m] - el_opt[m], el_in[m], el_opt[m],
+                                           min_samples)
     if all(mt.n < min_samples for mt in metrics.values()):
         ns = ", ".join(f"{c} {mt.n}" for c, mt in metrics.items())
         raise InputError(
@@ -662,6 +672,11 @@ def compare(
         for k, c in enumerate(cols):
             m = scored[:, k] & inside
             tm[c] = angle_metrics(E[m, k], Xc[m, k], Yf[m, k], min_samples)
+        td = {}
+        if el_scored is not None:
+            m = el_scored & inside
+            td[ELEVATION] = angle_metrics(el_in[m] - el_opt[m], el_in[m], el_opt[m],
+                                          min_samples)
         few = [f"{c} {mt.n}" for c, mt in tm.items() if mt.n < min_samples]
         if not inside.any() and tau.size:
             warnings.append(f"task {name!r} ({start:g}-{end:g} s) lies outside the compared "
@@ -671,7 +686,7 @@ def compare(
             warnings.append(f"task {name!r} ({start:g}-{end:g} s): fewer than {min_samples} "
                             f"scored samples ({', '.join(few)}), metrics not computed")
         tasks.append(TaskMetrics(name=str(name), start_s=float(start), end_s=float(end),
-                                 angles=tm))
+                                 angles=tm, derived=td))
 
     if alignment is not None and alignment.at_edge:
         warnings.append(

@@ -85,7 +85,7 @@ def test_batch_summary_rerun_and_changed_inputs(tmp_path, study):
     assert rows["s01/a.h5"]["n_samples"] == 2560 and rows["s01/a.h5"]["run_time_s"] > 0
     # the compared recording: RMSE per angle against the true angles (60 Hz "optical")
     rmse = rows["s01/a.h5"]["rmse_deg"]
-    assert set(rmse) == set(ANGLE_COLUMNS)
+    assert list(rmse) == [*ANGLE_COLUMNS, "humeral_elevation_deg"]  # the five, then compare's
     assert all(0.03 < v < 1.0 for v in rmse.values()), rmse  # deg; measured 0.11-0.17
     assert rows["s01/b.h5"]["rmse_deg"] is None
     # these files have no magnetometers (tests/test_magnetometer_field.py has the others)
@@ -112,6 +112,8 @@ def test_batch_summary_rerun_and_changed_inputs(tmp_path, study):
     assert [t["status"] for t in table] == ["ok", "ok", "failed", "ok"]
     assert float(table[0]["rmse_elbow_flexion_deg"]) == pytest.approx(
         rmse["elbow_flexion_deg"], rel=1e-5)  # written with 6 significant digits
+    assert float(table[0]["rmse_humeral_elevation_deg"]) == pytest.approx(
+        report["derived"]["humeral_elevation_deg"]["rmse"], rel=1e-5)
     assert table[1]["rmse_elbow_flexion_deg"] == "" and table[2]["error"]
     assert [t["magnetometers"] for t in table] == ["not used", "not used", "", "not used"]
     assert [t["accel_bias"] for t in table] == ["none", "none", "", "none"]
@@ -644,3 +646,21 @@ def test_a_log_reader_that_goes_away_does_not_stop_the_study(tmp_path):
     assert (proc.returncode, proc.stderr) == (0, "")
     assert statuses(out) == {"r0.h5": "ok", "r1.h5": "ok"}
     assert (out / "r0.angles.csv").is_file() and (out / "r1.angles.csv").is_file()
+
+
+def test_a_skipped_recording_of_an_older_manifest_gets_its_elevation_from_its_report(tmp_path):
+    """Manifests written before the summary had the humeral elevation hold the five RMSEs
+    only; a skipped row then takes the elevation from the report.json compare wrote (which
+    has had it since the elevation was scored), and keeps the five where it cannot."""
+    five = dict.fromkeys(ANGLE_COLUMNS, 1.5)
+    report = tmp_path / "report.json"
+    report.write_text(json.dumps({"derived": {"humeral_elevation_deg": {"rmse": 0.75}}}))
+    got = batch._with_elevation(five, str(report))
+    assert got == {**five, "humeral_elevation_deg": 0.75}
+    assert batch._with_elevation(got, "/nonexistent/report.json") == got  # already there
+    assert batch._with_elevation(five, None) == five  # never compared
+    assert batch._with_elevation(five, str(tmp_path / "gone.json")) == five  # unreadable
+    report.write_text(json.dumps({"derived": {}}))  # a report before the elevation
+    assert batch._with_elevation(five, str(report)) == five
+    report.write_text(json.dumps({"derived": {"humeral_elevation_deg": {"rmse": None}}}))
+    assert batch._with_elevation(five, str(report)) == {**five, "humeral_elevation_deg": None}

@@ -137,6 +137,13 @@ def test_segments_give_per_task_metrics(tmp_path):
     assert tasks[0]["angles"][ANGLE_COLUMNS[0]]["n"] == 300  # 5 s at 60 Hz
     assert "### reach (3.00–8.00 s)" in (out / "report.md").read_text()
     assert "RMSE (deg) per task" in res.stdout and "touch nose" in res.stdout
+    # the per-task table ends with the humeral elevation, as the angles' table does
+    per_task = res.stdout.split("RMSE (deg) per task", 1)[1]
+    header = next(x for x in per_task.splitlines() if "task" in x and "from-to" in x)
+    assert header.rstrip(" |").endswith("elevation")  # "Humeral" on the line above
+    row = next(x for x in per_task.splitlines() if "reach" in x)
+    elev = tasks[0]["derived"]["humeral_elevation_deg"]["rmse"]
+    assert row.rstrip(" |").split()[-1] == f"{elev:.2f}"
 
 
 def test_a_task_with_too_few_samples_is_named_in_a_warning(tmp_path):

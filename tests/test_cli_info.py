@@ -138,6 +138,20 @@ def test_bad_files_are_described_not_raised(tmp_path):
     assert list(tmp_path.iterdir()) and not list(tmp_path.glob("*.tmp*"))  # nothing written
 
 
+def test_one_unreadable_file_is_said_once(tmp_path):
+    """With one recording that cannot be read, the error line is the whole output: the
+    report on stdout would only repeat it."""
+    text = tmp_path / "text.h5"
+    text.write_text("not hdf5")
+    res = _info(str(text))
+    assert one_error_line(res) == (f"armtrack: error: {text}: not an HDF5 file (no HDF5 "
+                                   "signature); expected an Opal .h5 recording: check the "
+                                   "file, or convert the data first (armtrack import)")
+    assert res.stdout == ""
+    res, doc = _json(str(text))  # --json still describes it, for scripts
+    assert res.exit_code == 2 and doc[0]["problem"].startswith("not an HDF5 file")
+
+
 def test_a_bad_config_is_one_line_before_any_file(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("[filter]\nprocess_noise = 2\n")

@@ -133,3 +133,36 @@ def test_compare_scores_elevation_where_flexion_and_abduction_are():
     assert res.derived[ELEVATION].rmse == pytest.approx(0.0, abs=1e-9)
     res = compare(ref, ref.drop(columns=["shoulder_abduction_deg"]), skip_s=0.0)
     assert res.derived == {} and res.to_json_dict()["derived"] == {}
+
+
+def test_tasks_score_the_humeral_elevation_too(tmp_path):
+    """Per task, the elevation is scored over the task's rows as over the whole: with the
+    arm in the frontal plane (flexion 0), an abduction error of 2 deg before 5 s and 4 deg
+    after is an elevation error of exactly 2 and 4 deg. report.json, report.md and the
+    summary across reports carry it beside the task's five."""
+    from armtrack.reporting.report import write_report
+    from armtrack.reporting.tables import summarize_reports
+
+    t, opt = _frames()  # 10 s at 60 Hz
+    ref = pd.DataFrame({"time_s": t, **{c: opt[:, k] for k, c in enumerate(ANGLE_COLUMNS)}})
+    ref = ref.assign(shoulder_flexion_deg=0.0)
+    ine = ref.assign(shoulder_abduction_deg=ref["shoulder_abduction_deg"]
+                     + np.where(t < 5.0, 2.0, 4.0))
+    res = compare(ine, ref, skip_s=0.0, segments=[(0.0, 5.0, "early"), (5.0, 10.0, "late")])
+    early, late = res.tasks
+    assert early.derived[ELEVATION].n == 300 and late.derived[ELEVATION].n == 300
+    assert early.derived[ELEVATION].rmse == pytest.approx(2.0, abs=1e-9)
+    assert late.derived[ELEVATION].rmse == pytest.approx(4.0, abs=1e-9)
+    doc = res.to_json_dict()
+    assert doc["tasks"][1]["derived"][ELEVATION]["bias"] == pytest.approx(4.0, abs=1e-9)
+    write_report(res, tmp_path / "rep", figures=False)
+    md = (tmp_path / "rep" / "report.md").read_text()
+    task_part = md.split("## Tasks", 1)[1]
+    assert task_part.count("Humeral elevation") == 2  # one row in each task's table
+    table = summarize_reports([doc, doc])
+    row = table[(table.task == "late") & (table.angle == ELEVATION)].iloc[0]
+    assert row.n_recordings == 2 and row.rmse_mean == pytest.approx(4.0, abs=1e-9)
+    # without abduction in the reference, the tasks have no elevation either
+    res = compare(ine, ref.drop(columns=["shoulder_abduction_deg"]), skip_s=0.0,
+                  segments=[(0.0, 5.0, "early")])
+    assert res.tasks[0].derived == {} and res.to_json_dict()["tasks"][0]["derived"] == {}

@@ -27,7 +27,7 @@ from .common import (
 
 _SHORT = {"shoulder_flexion_deg": "flex", "shoulder_abduction_deg": "abd",
           "shoulder_rotation_deg": "rot", "elbow_flexion_deg": "elbow",
-          "forearm_pronation_deg": "pron"}
+          "forearm_pronation_deg": "pron", "humeral_elevation_deg": "elev"}
 
 
 def _now() -> str:

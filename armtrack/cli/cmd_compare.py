@@ -164,11 +164,13 @@ def _print_summary(result: CompareResult) -> None:
                    title_justify="left")
         tt.add_column("task")
         tt.add_column("from-to (s)", justify="right")
-        for c in result.angles:
+        for c in (*result.angles, *result.derived):
             tt.add_column(angle_label(c), justify="right")
         for t in result.tasks:
             tt.add_row(t.name, f"{t.start_s:.2f}-{t.end_s:.2f}",
-                       *(fmt(m.rmse) for m in t.angles.values()))
+                       *(fmt(m.rmse) for m in t.angles.values()),
+                       *(fmt(t.derived[c].rmse) if c in t.derived else "-"
+                         for c in result.derived))
         console.print(tt)
     if result.alignment is not None:
         a = result.alignment

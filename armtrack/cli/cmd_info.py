@@ -142,7 +142,8 @@ def command(recordings: tuple[Path, ...], config_path: Path | None,
         click.echo(json.dumps(strict_json([dict(i.to_dict(), config_files=u[1])
                                            for i, u in zip(infos, used, strict=True)]),
                               indent=2, allow_nan=False))
-    else:
+    elif not (len(infos) == 1 and not infos[0].sensors):
+        # (one recording that could not be read: the error line below says all there is)
         for k, (info, (cfg, layers)) in enumerate(zip(infos, used, strict=True)):
             if k:
                 click.echo("")

@@ -202,6 +202,8 @@ def _malformed(report: dict[str, Any]) -> str | None:
         if not isinstance(t, dict) or "name" not in t or "angles" not in t:
             return f"'tasks[{i}]' is {t!r}, expected a task with a name and angles"
         p = angles_problem(t["angles"], f"tasks[{i}].angles")
+        if p is None and t.get("derived") is not None:
+            p = angles_problem(t["derived"], f"tasks[{i}].derived")
         if p is not None:
             return p
     return None

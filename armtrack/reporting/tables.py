@@ -116,7 +116,7 @@ def report_markdown(report: Mapping[str, Any], figures: Sequence[str] = ()) -> s
         lines += ["", "## Tasks", ""]
         for t in tasks:
             lines += [f"### {t['name']} ({fmt(t['start_s'], 2)}–{fmt(t['end_s'], 2)} s)", ""]
-            lines += [metrics_markdown(t["angles"]), ""]
+            lines += [metrics_markdown(report_angles(t)), ""]
     for w in report.get("warnings") or []:
         lines += ["", f"> warning: {w}"]
     if figures:
@@ -130,8 +130,9 @@ def report_markdown(report: Mapping[str, Any], figures: Sequence[str] = ()) -> s
 
 
 def report_angles(report: Mapping[str, Any]) -> dict[str, Mapping[str, Any]]:
-    """The angles a report scored: its ``angles`` (the five compared), then its ``derived``
-    ones (the humeral elevation; absent from reports of armtrack before it)."""
+    """The angles a report (or one of its tasks) scored: its ``angles`` (the five
+    compared), then its ``derived`` ones (the humeral elevation; absent from reports of
+    armtrack before it)."""
     return {**report["angles"], **(report.get("derived") or {})}
 
 
@@ -169,7 +170,7 @@ def summarize_reports(reports: Sequence[Mapping[str, Any]]) -> pd.DataFrame:
     for rep in reports:
         by_name: dict[str, list[Mapping[str, Mapping[str, Any]]]] = {}
         for t in rep.get("tasks") or []:
-            by_name.setdefault(str(t["name"]), []).append(t["angles"])
+            by_name.setdefault(str(t["name"]), []).append(report_angles(t))
         for name, tables in by_name.items():
             add(name, tables)
 
