@@ -5,6 +5,7 @@ Notebook use::
     import armtrack
     cfg = armtrack.load_config("configs/default.toml")
     angles = armtrack.track("recording.h5", cfg)      # pandas.DataFrame
+    res = armtrack.track_full("recording.h5", cfg)    # TrackResult: + calibration, stats
 
 Heavy modules (Pinocchio, numba) load on first use, not at import.
 """
@@ -13,7 +14,8 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
-__all__ = ["__version__", "load_config", "track", "calibrate"]
+__all__ = ["__version__", "load_config", "track", "track_full", "calibrate", "Recording",
+           "SensorData"]
 
 
 def __getattr__(name: str):
@@ -21,10 +23,14 @@ def __getattr__(name: str):
         from .io.configfile import load_config
 
         return load_config
-    if name in ("track", "calibrate"):
+    if name in ("track", "track_full", "calibrate"):
         from . import api
 
         return getattr(api, name)
+    if name in ("Recording", "SensorData"):  # in-memory recordings (numpy only)
+        from . import recording
+
+        return getattr(recording, name)
     raise AttributeError(f"module 'armtrack' has no attribute {name!r}")
 
 

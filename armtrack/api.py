@@ -24,6 +24,46 @@ from .recording import Recording
 from .tracker import TrackResult, track_recording
 
 ENGINES = ("compiled", "pinocchio")
+_PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__)) + os.sep
+
+
+def _warn_user(message: str) -> None:
+    """An :class:`~armtrack.errors.ArmtrackWarning` attributed to the first frame outside
+    the armtrack package (the user's call), whichever API function it came through, so that
+    a notebook names its own cell and ``warnings`` filters by module work."""
+    import sys
+    import warnings
+
+    from .errors import ArmtrackWarning
+
+    level, frame = 1, sys._getframe(0)
+    while frame is not None and os.path.abspath(frame.f_code.co_filename).startswith(
+            _PACKAGE_DIR):
+        frame, level = frame.f_back, level + 1
+    warnings.warn(message, ArmtrackWarning, stacklevel=level)
+
+
+@contextlib.contextmanager
+def _still_hint(rec: Recording, config: Config) -> Iterator[None]:
+    """A still period that moves: the error says where the recording's first still period
+    is (or that it has none), as the CLI's does, pointing at still_start_s="auto"."""
+    from .errors import CalibrationError
+
+    try:
+        yield
+    except CalibrationError as exc:
+        from .pipeline import with_still_hint
+
+        raise with_still_hint(exc, rec, config, 'still_start_s="auto"') from None
+
+
+def _pose_notes(config: Config, pose, what: str, calibration) -> None:
+    """Warn about the angles of the start pose outside the range of motion (see
+    :func:`armtrack.config.pose_rom_notes`)."""
+    from .config import pose_rom_notes
+
+    for n in pose_rom_notes(config, pose, what, calibration is not None):
+        _warn_user(n)
 
 
 @contextlib.contextmanager
@@ -68,6 +108,24 @@ def _as_pose(pose) -> np.ndarray | None:
     return a
 
 
+def _as_flag(value, name: str) -> bool:
+    """A True/False option (a string such as "no" would be truthy)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise UsageError(f"{name} must be True or False, got {value!r}")
+    return bool(value)
+
+
+def _check_pose_source(source, pose_deg) -> None:
+    """``initial_pose_from`` before any file is read: None, "gravity" or a path; not with
+    ``initial_pose_deg``."""
+    if source is None:
+        return
+    if pose_deg is not None:
+        raise UsageError("give either initial_pose_deg or initial_pose_from, not both")
+    if not (isinstance(source, str) and source == "gravity"):
+        _path_like(source, "initial_pose_from (an optical CSV path or 'gravity')")
+
+
 def _as_still_start(value) -> float | str | None:
     """``still_start_s``: None, "auto" or finite seconds on the file's clock."""
     if value is None or (isinstance(value, str) and value.strip().lower() == "auto"):
@@ -89,10 +147,6 @@ def _pose_from(source, rec: Recording, config: Config, i0: int, calibration,
         return None
     if pose_deg is not None:
         raise UsageError("give either initial_pose_deg or initial_pose_from, not both")
-    import warnings
-
-    from .errors import ArmtrackWarning
-
     if isinstance(source, str) and source == "gravity":
         from .angles import reported_pose_deg
         from .calibration import estimate_pose_from_gravity
@@ -109,14 +163,19 @@ def _pose_from(source, rec: Recording, config: Config, i0: int, calibration,
     pose = pose_from_optical(Path(source), float(rec.time_s[i0]), window,
                              np.asarray(config.calibration.initial_pose_deg), notes)
     for n in notes:
-        warnings.warn(f"{source}: {n}", ArmtrackWarning, stacklevel=4)
+        _warn_user(f"{source}: {n}")
     return pose
 
 
 def _as_recording(rec: str | os.PathLike | Recording, config: Config) -> Recording:
     if isinstance(rec, Recording):
-        return rec
-    _path_like(rec, "recording")
+        from .recording import checked_recording
+
+        return checked_recording(rec)  # built in Python: checked as a file's would be
+    if not isinstance(rec, (str, os.PathLike)):
+        raise UsageError(f"recording must be a path (str or pathlib.Path) or an armtrack "
+                         f"Recording (armtrack.Recording, built from arrays), got "
+                         f"{type(rec).__name__} {rec!r}"[:300])
     from .io.opal import read_recording
 
     return read_recording(rec, config.sensors.upper_arm.label, config.sensors.forearm.label,
@@ -127,7 +186,11 @@ def _as_config(config: Config | str | os.PathLike | None) -> Config:
     if config is None:
         return default_config()
     if isinstance(config, Config):
-        return config
+        # made in Python (dataclasses.replace on a section skips every check): the values
+        # are checked as a TOML file's would be
+        from .config import checked_config
+
+        return checked_config(config.to_dict(), config.source)
     _path_like(config, "config (a Config, a TOML path or None)")
     from .io.configfile import load_config
 
@@ -157,24 +220,23 @@ def calibrate(recording: str | os.PathLike | Recording,
     (:class:`~armtrack.errors.ArmtrackError`) for bad input."""
     from .pipeline import still_start_of
 
-    cfg = _as_config(config)
     pose = _as_pose(initial_pose_deg)
+    still = _as_still_start(still_start_s)
+    _check_pose_source(initial_pose_from, pose)
+    cfg = _as_config(config)
     rec = _as_recording(recording, cfg)
-    with _plain_interrupts():
-        i0 = still_start_of(rec, cfg, _as_still_start(still_start_s))
+    with _plain_interrupts(), _still_hint(rec, cfg):
+        i0 = still_start_of(rec, cfg, still)
+        given = "initial_pose_deg" if pose is not None else f"initial_pose_from {initial_pose_from}"
         pose = _pose_from(initial_pose_from, rec, cfg, i0, None, pose) \
             if initial_pose_from is not None else pose
+        _pose_notes(cfg, pose, given, None)
         cal = _calibrate(rec.slice(i0, len(rec)) if i0 else rec, cfg, pose)
     from .calibration import large_tilt_note
 
     note = large_tilt_note(cal)
     if note:
-        import warnings
-
-        from .errors import ArmtrackWarning
-
-        warnings.warn(f"{getattr(rec, 'source', None) or 'the recording'}: {note}",
-                      ArmtrackWarning, stacklevel=2)
+        _warn_user(f"{getattr(rec, 'source', None) or 'the recording'}: {note}")
     return cal
 
 
@@ -193,10 +255,13 @@ def track_full(recording: str | os.PathLike | Recording,
         raise UsageError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
     initial_pose_deg = _as_pose(initial_pose_deg)
     still_start_s = _as_still_start(still_start_s)
-    cfg = _as_config(config)
-    rec = _as_recording(recording, cfg)
-    cal = _as_calibration(calibration)
-    if realign_at_start and cal is None:
+    smooth = _as_flag(smooth, "smooth")
+    realign_at_start = _as_flag(realign_at_start, "realign_at_start")
+    _check_pose_source(initial_pose_from, initial_pose_deg)
+    if progress is not None and not callable(progress):
+        raise UsageError(f"progress must be a function progress(done, total) or None, got "
+                         f"{progress!r}")
+    if realign_at_start and calibration is None:
         raise UsageError("realign_at_start needs a calibration from another recording: the "
                          "recording's own still period aligns the tilts")
     optical = (initial_pose_from is not None
@@ -204,11 +269,18 @@ def track_full(recording: str | os.PathLike | Recording,
     if realign_at_start and not (optical or initial_pose_deg is not None):
         raise UsageError("realign_at_start needs the start pose measured: initial_pose_from="
                          "OPTICAL.csv (or initial_pose_deg)")
-    with _plain_interrupts():
+    # every argument checked: now the files
+    cfg = _as_config(config)
+    cal = _as_calibration(calibration)
+    rec = _as_recording(recording, cfg)
+    with _plain_interrupts(), _still_hint(rec, cfg):
         i0 = still_start_of(rec, cfg, still_start_s)
+        given = ("initial_pose_deg" if initial_pose_deg is not None
+                 else f"initial_pose_from {initial_pose_from}")
         if initial_pose_from is not None:
             initial_pose_deg = _pose_from(initial_pose_from, rec, cfg, i0, cal,
                                           initial_pose_deg)
+        _pose_notes(cfg, initial_pose_deg, given, cal)
         pose_at = None
         if realign_at_start and optical:
             from .io.optical_pose import optical_pose_at
@@ -217,28 +289,30 @@ def track_full(recording: str | os.PathLike | Recording,
         res = track_recording(rec, cfg, cal, initial_pose_deg=initial_pose_deg,
                               engine=engine, smooth=smooth, progress=progress, still_start=i0,
                               realign=realign_at_start, realign_pose_at=pose_at)
-    _warn(rec, res)
+    _warn(rec, cfg, res)
     return res
 
 
-def _warn(rec: Recording, res: TrackResult) -> None:
+def _warn(rec: Recording, config: Config, res: TrackResult) -> None:
     """The CLI's warnings as :class:`~armtrack.errors.ArmtrackWarning`: a still period
-    far from the assumed pose (stats' ``still_period_warning``, when calibrated on the
-    recording itself), and samples whose
-    angles are predicted because an arm sensor had no reading."""
-    import warnings
-
-    from .errors import ArmtrackWarning
+    far from the assumed pose (stats' ``still_period_warning``), a magnetometer that gave
+    no field over the still period, and samples whose angles are predicted because an arm
+    sensor had no reading."""
+    from .pipeline import dead_magnetometer_note
 
     where = getattr(rec, "source", None) or "the recording"
     note = res.stats.get("still_period_warning")
     if note:
-        warnings.warn(f"{where}: {note}", ArmtrackWarning, stacklevel=3)
+        _warn_user(f"{where}: {note}")
+    dead = dead_magnetometer_note(config, [rec.upper_arm.mag is not None,
+                                           rec.forearm.mag is not None], res.calibration)
+    if dead:
+        _warn_user(f"{where}: {dead}")
     n = int(res.stats.get("n_predict_only_samples", 0) or 0)
     if n:
-        warnings.warn(f"{where}: {n} sample(s) ({n * rec.dt:.2f} s) without a reading of "
-                      "both arm sensors: the angles there are predicted, not measured (their "
-                      "_sd_deg columns grow)", ArmtrackWarning, stacklevel=3)
+        _warn_user(f"{where}: {n} sample(s) ({n * rec.dt:.2f} s) without a reading of both "
+                   "arm sensors: the angles there are predicted, not measured (their _sd_deg "
+                   "columns grow)")
 
 
 def track(recording: str | os.PathLike | Recording,

@@ -480,6 +480,10 @@ def _track_and_compare(job: Job, cfg, cal, identity: dict[str, Any],
                                      cfg.calibration.duration_s if cal is None
                                      else FIRST_POSE_S,
                                      np.asarray(cfg.calibration.initial_pose_deg), notes)
+        from .config import pose_rom_notes
+
+        # the optical start pose, else the config's
+        rom = pose_rom_notes(cfg, pose, f"{job.optical}: the start pose", cal is not None)
         realign = job.realign and pose is not None
         if job.realign and not realign:
             notes.append("no optical start pose (no optical CSV), so the mountings were not "
@@ -496,7 +500,7 @@ def _track_and_compare(job: Job, cfg, cal, identity: dict[str, Any],
             if job.find_still or cal is not None:
                 raise
             raise with_still_hint(exc, stream, cfg, "--find-still-period") from exc
-    warnings = [f"{job.optical}: {n}" if job.optical else n for n in notes]
+    warnings = [f"{job.optical}: {n}" if job.optical else n for n in notes] + rom
     tilt = res.sidecar["stats"].get("still_period_warning")
     if tilt:  # calibrated on its own still period, the arm far from the assumed pose
         warnings.append(f"{job.recording}: {tilt}")

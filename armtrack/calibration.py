@@ -32,14 +32,24 @@ import numpy as np
 
 from .angles import rotation_angle_deg
 from .config import GRAVITY, MAX_CARRYING_DEG, Config, SensorConfig
-from .errors import CalibrationError, InputError
+from .errors import CalibrationError, InputError, UsageError
 from .model import ArmModel
 from .recording import Recording
 
 SENSOR_NAMES = ("upper_arm", "forearm")
 
 
-@dataclass(frozen=True)
+def _frozen_array(a: Any) -> Any:
+    """A read-only float copy of an array field (None stays None), so that a frozen
+    calibration's arrays cannot be changed in place either."""
+    if a is None:
+        return None
+    out = np.array(a, dtype=float)
+    out.setflags(write=False)
+    return out
+
+
+@dataclass(frozen=True, eq=False)
 class SensorCalibration:
     """Calibration of one IMU.
 
@@ -66,6 +76,19 @@ class SensorCalibration:
     mag_mean: np.ndarray | None = None  # (3,) mean magnetometer reading, sensor frame, file units
     acc_mean: np.ndarray | None = None  # (3,) m/s^2, mean specific force, sensor frame
     acc_bias: np.ndarray | None = None  # (3,) m/s^2, subtracted from the readings, sensor frame
+
+    def __post_init__(self) -> None:
+        for name in ("gyro_bias", "mounting", "gyro_std", "acc_std", "mag_mean", "acc_mean",
+                     "acc_bias"):
+            object.__setattr__(self, name, _frozen_array(getattr(self, name)))
+
+    def __eq__(self, other: object) -> bool:
+        """Equal values (the arrays element by element), as their JSON says."""
+        if not isinstance(other, SensorCalibration):
+            return NotImplemented
+        return self.to_dict() == other.to_dict()
+
+    __hash__ = None  # type: ignore[assignment]  # mutable-looking values: not hashable
 
     def to_dict(self) -> dict[str, Any]:
         d = {
@@ -102,7 +125,7 @@ class SensorCalibration:
         )
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Calibration:
     """Result of :func:`calibrate`: both sensors, the pose used, where it came from.
 
@@ -139,6 +162,14 @@ class Calibration:
     # the calibration was made for (None in files written before they were stored)
     side: str | None = None
     sensor_ids: dict[str, str] | None = None
+
+    def __eq__(self, other: object) -> bool:
+        """Equal values, as their JSON (:meth:`to_dict`) says."""
+        if not isinstance(other, Calibration):
+            return NotImplemented
+        return self.to_dict() == other.to_dict()
+
+    __hash__ = None  # type: ignore[assignment]
 
     def sensor(self, name: str) -> SensorCalibration:
         """The calibration of sensor ``name`` ("upper_arm", "forearm" or "thorax")."""
@@ -341,6 +372,10 @@ def calibrate(recording: Recording, config: Config,
     and R_T_sensor (from gravity) are calibrated too. Raises :class:`CalibrationError` if
     the period is too short or not still.
     """
+    if not isinstance(recording, Recording):
+        raise UsageError(f"recording must be an armtrack Recording (armtrack.io.opal."
+                         f"read_recording reads a file; armtrack.calibrate takes a path), got "
+                         f"{type(recording).__name__}")
     cal = config.calibration
     pose = np.asarray(cal.initial_pose_deg if initial_pose_deg is None else initial_pose_deg,
                       dtype=float).reshape(5)

@@ -309,10 +309,31 @@ class Config:
         return self.sensors.thorax.label if self.filter.trunk_sensor else None
 
     def replace(self, **sections: Any) -> Config:
-        """A copy with whole sections replaced (dataclasses.replace on the top level)."""
-        from dataclasses import replace
+        """A copy with sections replaced, checked as a TOML file's values are.
 
-        return replace(self, **sections)
+        Each of ``arm``, ``sensors``, ``filter``, ``calibration`` may be a whole section
+        (e.g. ``dataclasses.replace(cfg.filter, smooth=...)``) or a dict of the keys to
+        change, as in the TOML file (``cfg.replace(filter={"process_noise_var": 10})``,
+        ``sensors={"forearm": {"position": [0, -0.2, 0.03]}}``). Raises
+        :class:`ConfigError` naming the key, as :func:`config_from_dict` does, also for a
+        changed ``arm.side`` that keeps the other arm's built-in geometry (start from
+        ``default_config(side)`` instead)."""
+        from dataclasses import fields, replace
+
+        names = [f.name for f in fields(self)]
+        unknown = [k for k in sections if k not in names]
+        if unknown:
+            raise ConfigError(f"unknown section(s) {', '.join(map(repr, unknown))} (known: "
+                              f"{', '.join(names)})", self.source)
+        whole = {k: v for k, v in sections.items() if not isinstance(v, dict)}
+        try:
+            d = replace(self, **whole).to_dict()
+        except (TypeError, ValueError) as exc:  # not a section of the right kind
+            raise ConfigError(f"Config.replace: {exc}", self.source) from None
+        for k, v in sections.items():
+            if isinstance(v, dict) and k != "source":
+                d[k] = _merge(d[k], v, k, self.source)
+        return checked_config(d, sections.get("source", self.source), self.arm.side)
 
 
 def _merge(base: dict, user: dict, path: str, source: str) -> dict:
@@ -552,6 +573,80 @@ def _choice(d: dict, key: str, section: str, source: str, choices: tuple[str, ..
         raise ConfigError(f"'{section}.{key}' must be one of "
                           f"{', '.join(repr(c) for c in choices)}, got {v!r}", source)
     return v
+
+
+def pose_rom_notes(config: Config, pose_deg: Any, what: str,
+                   calibration_given: bool = False) -> list[str]:
+    """One line per angle of the start pose outside the config's range of motion (where
+    ``[filter] rom_limits`` is on); empty when all are inside. The filter holds such an
+    angle at the limit, so the tracked start is not the pose given.
+
+    pose_deg: (5,) deg, contract order, the pose given (``what`` names how: an option, a
+    file), or None: then the config's ``[calibration] initial_pose_deg`` (named by the
+    config's source), unless ``calibration_given`` (the pose is then the calibration's,
+    checked where it was made)."""
+    f = config.filter
+    if pose_deg is None:
+        if calibration_given:
+            return []
+        pose_deg, what = (config.calibration.initial_pose_deg,
+                          f"{config.source}: [calibration] initial_pose_deg")
+    if not f.rom_limits:
+        return []
+    return [f"{what}: {c} {v:g} is outside the range of motion [{lo:g}, {hi:g}] deg "
+            "([filter] rom_min_deg / rom_max_deg); the filter holds it at the limit"
+            for c, v, lo, hi in zip(ANGLE_COLUMNS, np.asarray(pose_deg, dtype=float),
+                                    f.rom_min_deg, f.rom_max_deg, strict=True)
+            if not lo <= v <= hi]
+
+
+# keys whose values belong to one arm (the left arm's are the right's mirrored)
+SIDED_KEYS: tuple[tuple[str, ...], ...] = (
+    ("arm", "elbow_axis"), ("arm", "pronation_axis"), ("arm", "anatomical_humerus"),
+    ("arm", "anatomical_forearm"),
+    *(("sensors", s, k) for s in ("upper_arm", "forearm") for k in ("label", "position",
+                                                                     "mounting")))
+
+
+def _get_key(table: Any, key: tuple[str, ...]) -> Any:
+    for k in key:
+        if not isinstance(table, dict) or k not in table:
+            return None
+        table = table[k]
+    return table
+
+
+def _as_floats(value: Any) -> Any:
+    """Nested sequences of numbers as lists of floats (1 and 1.0, tuples and lists compare
+    equal); other values as they are."""
+    if isinstance(value, (list, tuple)):
+        return [_as_floats(v) for v in value]
+    return float(value) if isinstance(value, int | float) and not isinstance(value, bool) \
+        else value
+
+
+def checked_config(d: dict[str, Any], source: str, from_side: str | None = None) -> Config:
+    """``config_from_dict(d, source)``; with ``from_side`` (the side of the config ``d`` was
+    made from), also a ConfigError when ``d`` changes the side but keeps one of that arm's
+    built-in geometry values (its mountings, positions, axes: the mirror of what the new arm
+    needs, which the labels alone would not reveal). For configs built in Python (the API's
+    :meth:`Config.replace`, a Config handed to :func:`armtrack.track`)."""
+    cfg = config_from_dict(d, source)
+    side = cfg.arm.side
+    if from_side is not None and side != from_side:
+        mine, theirs = default_dict(side), default_dict(from_side)
+        for key in SIDED_KEYS:
+            if key[-1] == "label" or key[1].startswith("anatomical"):
+                continue
+            value, own = _as_floats(_get_key(d, key)), _as_floats(_get_key(mine, key))
+            if value != own and value == _as_floats(_get_key(theirs, key)):
+                raise ConfigError(
+                    f"arm.side changed from \"{from_side}\" to \"{side}\", but "
+                    f"'{'.'.join(key)}' is still the {from_side} arm's built-in value: start "
+                    f"from default_config(\"{side}\") (or configs/"
+                    f"{'left' if side == 'left' else 'default'}.toml) and change what you need",
+                    source)
+    return cfg
 
 
 def default_config(side: str = "right") -> Config:

@@ -252,6 +252,21 @@ def still_start_of(source, config: Config, spec: float | str | None) -> int:
                              None if blocks is None else still_blocks(blocks), str(source.source))
 
 
+def dead_magnetometer_note(cfg: Config, has_mag: Sequence[bool], calibration) -> str | None:
+    """A warning (one line, no file name) when ``[filter] use_magnetometer`` is on and an arm
+    sensor's file has a magnetometer that gave no field over the still period (the
+    calibration has no mean field for it: readings all zero, or missing), else None.
+    has_mag: (upper arm, forearm) whether the file holds a magnetometer for it."""
+    dead = [what for what, name, there in (("upper arm", "upper_arm", has_mag[0]),
+                                           ("forearm", "forearm", has_mag[1]))
+            if there and calibration.sensor(name).mag_mean is None]
+    if not (cfg.filter.use_magnetometer and dead):
+        return None
+    return (f"magnetometers not used: the {' and the '.join(dead)} magnetometer gives no field "
+            "over the still period (readings all zero, or missing); the heading rests on the "
+            "gyroscopes alone ([filter] use_magnetometer = false says so and silences this)")
+
+
 def with_still_hint(exc: Exception, source, cfg: Config, option: str) -> Exception:
     """``exc`` if it is not a moving still period; else the same error with where the
     recording's first still period is (or that it has none), and the ``option`` that uses it.

@@ -7,6 +7,7 @@ may build one directly). Time is the first axis of every array.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -65,7 +66,11 @@ class Recording:
 
     def __post_init__(self) -> None:
         if self.dt is None:
-            object.__setattr__(self, "dt", 1.0 / float(self.fs))
+            try:
+                dt = 1.0 / float(self.fs)
+            except (TypeError, ValueError, ZeroDivisionError):
+                dt = math.nan  # no usable fs: checked_recording() says so
+            object.__setattr__(self, "dt", dt)
 
     def __len__(self) -> int:
         return int(self.time_s.shape[0])
@@ -105,3 +110,77 @@ class Recording:
         if self.thorax is None:
             return None
         return np.hstack([self.thorax.gyro, self.thorax.acc]).astype(float)
+
+
+DT_TOLERANCE = 0.01  # relative: dt against the median spacing of time_s
+_PART_NAMES = ("upper_arm", "forearm", "thorax")
+
+
+def checked_recording(rec: Recording) -> Recording:
+    """A Recording built in Python (a notebook, a live reader), checked as a file's would
+    be and with float arrays; raises :class:`~armtrack.errors.InputError` naming what is
+    wrong. The file reader's recordings pass unchanged.
+
+    time_s: (N,) s, finite and increasing, N >= 2; fs, dt: finite and > 0, dt within 1 % of
+    the median step of time_s (so time in ms, or an fs that is not the data's, is refused);
+    each sensor's acc and gyro (N, 3), mag (N, 3) or None, NaN marking missing samples, no
+    inf.
+    """
+    from .errors import InputError
+
+    src = rec.source
+
+    def fail(what: str) -> None:
+        raise InputError(what, src)
+
+    if not isinstance(rec, Recording):
+        fail(f"expected an armtrack Recording, got {type(rec).__name__}")
+    try:
+        t = np.asarray(rec.time_s, dtype=float)
+    except (TypeError, ValueError):
+        fail(f"time_s must be an array of seconds, got {type(rec.time_s).__name__}")
+    if t.ndim != 1 or t.size < 2:
+        fail(f"time_s must be (N,) seconds with N >= 2, got shape {t.shape}")
+    if not np.isfinite(t).all() or not (np.diff(t) > 0).all():
+        fail("time_s must be finite and strictly increasing (seconds)")
+    for name, v in (("fs", rec.fs), ("dt", rec.dt)):
+        ok = isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
+        if not ok or not math.isfinite(float(v)) or float(v) <= 0:
+            fail(f"{name} must be a positive finite number (fs in Hz, dt in s), got {v!r}")
+    step = float(np.median(np.diff(t)))
+    if abs(step - float(rec.dt)) > DT_TOLERANCE * float(rec.dt):
+        fail(f"the sample period dt = {float(rec.dt):.6g} s (fs {float(rec.fs):g} Hz) does not "
+             f"match the spacing of time_s ({step:.6g}, median): give time_s in seconds, and "
+             "fs (or dt) of the data")
+    n = t.size
+    parts = {}
+    for name in _PART_NAMES:
+        s = getattr(rec, name)
+        if s is None:
+            if name != "thorax":
+                fail(f"no {name} sensor")
+            parts[name] = None
+            continue
+        arrays = {}
+        for key in ("acc", "gyro", "mag"):
+            a = getattr(s, key)
+            if a is None:
+                if key != "mag":
+                    fail(f"the {name} sensor has no {key}")
+                arrays[key] = None
+                continue
+            try:
+                a = np.asarray(a, dtype=float)
+            except (TypeError, ValueError):
+                fail(f"the {name} {key} must be an (N, 3) array of numbers")
+            if a.shape != (n, 3):
+                fail(f"the {name} {key} has shape {a.shape}, expected ({n}, 3): one row per "
+                     "time_s sample, time first")
+            if np.isinf(a).any():
+                fail(f"the {name} {key} holds inf at sample {int(np.isinf(a).any(axis=1).argmax())}"
+                     ": mark missing samples with NaN")
+            arrays[key] = a
+        parts[name] = SensorData(s.label, s.sensor_id, arrays["acc"], arrays["gyro"],
+                                 arrays["mag"])
+    return Recording(t, float(rec.fs), parts["upper_arm"], parts["forearm"], float(rec.dt),
+                     rec.source, rec.identity, rec.gaps, rec.annotations, parts["thorax"])

@@ -65,6 +65,7 @@ GAP_GRAVITY_MIN_S = 0.4  # s: after a gap this long the angles restart from grav
 GAP_GRAVITY_S = 0.1  # s: the samples after the gap whose specific force gives that pose
 MOUNT_WALK_VAR = 1e-10  # rad^2/s: mountings are constant; a trace of noise keeps P regular
 STILL_GUARD_S = 0.25  # s: a still period found by "auto" starts this long after the movement
+MAX_DT_S = 1.0  # s: the longest sample period a StreamingTracker accepts (1 Hz; dt in ms is 1000x)
 
 
 @dataclass
@@ -408,6 +409,10 @@ class StreamingTracker:
                  initial_pose_deg: np.ndarray | None = None, still_samples: int = 0,
                  engine: str = "compiled", smooth: bool = False,
                  field_survey: FieldSurvey | None = None):
+        ok = isinstance(dt, (int, float, np.integer, np.floating)) and not isinstance(dt, bool)
+        if not ok or not np.isfinite(dt) or not 0.0 < float(dt) <= MAX_DT_S:
+            raise UsageError(f"dt must be the sample period in seconds (0 < dt <= {MAX_DT_S:g}),"
+                             f" got {dt!r}")
         self.calibration = calibration
         self.config = calibration.apply_to_config(config)
         self.model = ArmModel(self.config)
@@ -546,6 +551,9 @@ class StreamingTracker:
         (the restart reads that long after the gap: those rows are held back for the next
         block, or :meth:`flush`); with it, whatever the smoother has finished.
         """
+        imu, mag, trunk_imu = self._checked_block(imu, mag, trunk_imu)
+        if imu.shape[0] == 0:  # nothing new (a live reader's empty read)
+            return np.empty((0, 5)), np.empty((0, 5))
         if self._pending is not None:
             imu, mag, trunk_imu = _joined(self._pending, (imu, mag, trunk_imu))
             self._pending = None
@@ -556,6 +564,32 @@ class StreamingTracker:
                 return np.empty((0, 5)), np.empty((0, 5))
             imu, mag, trunk_imu = (None if v is None else v[:cut] for v in (imu, mag, trunk_imu))
         return self._process(imu, mag, trunk_imu)
+
+    @staticmethod
+    def _checked_block(imu, mag, trunk_imu) -> tuple[np.ndarray, np.ndarray | None,
+                                                     np.ndarray | None]:
+        """The block as float arrays of (n, 12), (n, 6) or None, (n, 6) or None; a
+        :class:`UsageError` for anything else (a DataFrame's values are taken in column
+        order: pass ``df.to_numpy()`` of the right columns)."""
+        out = []
+        for name, v, cols in (("imu", imu, 12), ("mag", mag, 6), ("trunk_imu", trunk_imu, 6)):
+            if v is None and name != "imu":
+                out.append(None)
+                continue
+            try:
+                a = np.asarray(v, dtype=float)
+            except (TypeError, ValueError):
+                raise UsageError(f"{name} must be an (n, {cols}) array of numbers, got "
+                                 f"{type(v).__name__}") from None
+            if a.ndim != 2 or a.shape[1] != cols:
+                raise UsageError(f"{name} must be (n, {cols}): one row per sample, time "
+                                 f"first, got shape {a.shape}")
+            out.append(a)
+        n = out[0].shape[0]
+        for name, a in (("mag", out[1]), ("trunk_imu", out[2])):
+            if a is not None and a.shape[0] != n:
+                raise UsageError(f"{name} has {a.shape[0]} rows, imu {n}: one row per sample")
+        return out[0], out[1], out[2]
 
     def _process(self, imu: np.ndarray, mag: np.ndarray | None,
                  trunk_imu: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -1136,6 +1170,10 @@ def track_recording(recording: Recording, config: Config,
     the first samples at rest (:func:`realign_at_start`, which takes ``realign_pose_at``;
     stats ``realign``).
     """
+    if not isinstance(recording, Recording):
+        raise UsageError(f"recording must be an armtrack Recording (armtrack.io.opal."
+                         f"read_recording reads a file; armtrack.track takes a path), got "
+                         f"{type(recording).__name__}")
     if len(recording) < 2:
         raise CalibrationError("the recording has fewer than 2 samples on the common time base",
                                recording.source)

@@ -194,3 +194,223 @@ def test_the_api_start_pose_options_are_checked():
     # sample holds its arm straight down (elbow within 5 deg of 0)
     cal = armtrack.calibrate(f"{SAMPLE}.h5", f"{SAMPLE}.toml", initial_pose_from="gravity")
     assert abs(cal.initial_pose_deg[3]) < 5.0  # the elbow sample starts straight
+
+
+# --------------------------------------------------------------------------- built in Python
+
+
+def _recording():
+    from armtrack.io.opal import read_recording
+
+    cfg = armtrack.load_config(f"{SAMPLE}.toml")
+    return cfg, read_recording(f"{SAMPLE}.h5", cfg.sensors.upper_arm.label,
+                               cfg.sensors.forearm.label)
+
+
+def test_a_config_changed_in_python_is_checked_as_a_file_is():
+    """Config.replace and a Config handed to track() get the checks a TOML file gets: the
+    other arm's built-in geometry with a changed side (before: 67 deg of abduction error,
+    no word), bad values, unknown keys; a dict changes only the keys it names."""
+    import dataclasses
+
+    from armtrack.config import default_config
+    from armtrack.errors import ConfigError
+
+    right = default_config("right")
+    s = right.sensors
+    with pytest.raises(ConfigError, match=r"arm.side changed from \"right\" to \"left\", but "
+                       r"'arm.pronation_axis' is still the right arm's built-in value: start "
+                       r"from default_config\(\"left\"\)"):
+        right.replace(arm=dataclasses.replace(right.arm, side="left"),
+                      sensors=dataclasses.replace(
+                          s, upper_arm=dataclasses.replace(s.upper_arm, label="Left Upper Arm"),
+                          forearm=dataclasses.replace(s.forearm, label="Left Wrist")))
+    with pytest.raises(ConfigError, match=r"'arm.upper_arm_length' must be a number, got '0.3'"):
+        right.replace(arm=dataclasses.replace(right.arm, upper_arm_length="0.3"))
+    with pytest.raises(ConfigError, match=r"'filter.process_noise_var' must be > 0"):
+        right.replace(filter={"process_noise_var": -1})
+    with pytest.raises(ConfigError, match=r"'calibration.self_calibration' must be one of"):
+        right.replace(calibration={"self_calibration": "maybe"})
+    with pytest.raises(ConfigError, match=r"unknown key 'arm.sde'"):
+        right.replace(arm={"sde": "left"})
+    with pytest.raises(ConfigError, match=r"unknown section\(s\) 'filters'"):
+        right.replace(filters={})
+    longer = right.replace(arm={"upper_arm_length": 0.32})
+    assert longer.arm.upper_arm_length == 0.32
+    assert dataclasses.replace(longer.arm, upper_arm_length=0.30) == right.arm  # nothing else
+    # dataclasses.replace on the Config itself skips Config.replace: track() checks it
+    bad = dataclasses.replace(right, arm=dataclasses.replace(right.arm, upper_arm_length=-0.3))
+    with pytest.raises(ConfigError, match=r"'arm.upper_arm_length' must be > 0, got -0.3"):
+        armtrack.track(f"{SAMPLE}.h5", bad)
+    # every shipped config survives the round trip unchanged (the check changes no value)
+    from armtrack.config import checked_config
+
+    root = SAMPLE.parents[1]
+    for f in [*root.glob("configs/*.toml"), *root.glob("data-samples/*.toml")]:
+        if f.name == "markers.toml":  # an optical marker config, not an armtrack one
+            continue
+        cfg = armtrack.load_config(f)
+        assert checked_config(cfg.to_dict(), cfg.source) == cfg, f
+
+
+def test_a_recording_built_from_arrays_is_checked():
+    """What a notebook builds by hand is checked as the file reader's data are: shapes,
+    time in seconds, a sample rate that is the data's, inf; one InputError line each
+    (before: numpy errors from deep inside, or silently wrong angles)."""
+    import dataclasses
+
+    from armtrack.errors import InputError
+    from armtrack.recording import SensorData
+
+    cfg, rec = _recording()
+    s = rec.forearm
+
+    def with_forearm(**kw):
+        return dataclasses.replace(rec, forearm=SensorData(
+            s.label, s.sensor_id, kw.get("acc", s.acc), kw.get("gyro", s.gyro), s.mag))
+
+    n = len(rec)
+    cases = [
+        (with_forearm(acc=s.acc.T), rf"the forearm acc has shape \(3, {n}\), expected "
+                                    rf"\({n}, 3\): one row per time_s sample, time first"),
+        (with_forearm(acc=s.acc[:-5]), rf"the forearm acc has shape \({n - 5}, 3\)"),
+        (with_forearm(acc=s.acc.tolist()), None),  # a list of rows is fine
+        (dataclasses.replace(rec, time_s=rec.time_s * 1000), r"does not match the spacing of "
+                                                             r"time_s .*give time_s in seconds"),
+        (dataclasses.replace(rec, fs=0.0, dt=None), r"fs must be a positive finite number"),
+        (dataclasses.replace(rec, dt=float("nan")), r"dt must be a positive finite number"),
+        (dataclasses.replace(rec, fs=100.0, dt=None), r"the sample period dt = 0.01 s \(fs 100 "
+                                                      r"Hz\) does not match"),
+    ]
+    gyro = s.gyro.copy()
+    gyro[700, 1] = np.inf
+    cases.append((with_forearm(gyro=gyro), r"the forearm gyro holds inf at sample 700: mark "
+                                           r"missing samples with NaN"))
+    for bad, message in cases:
+        if message is None:
+            from armtrack.recording import checked_recording
+
+            assert isinstance(checked_recording(bad).forearm.acc, np.ndarray)
+            continue
+        with pytest.raises(InputError, match=message):
+            armtrack.track(bad, cfg)
+    with pytest.raises(UsageError, match=r"recording must be a path \(str or pathlib.Path\) "
+                                         r"or an armtrack Recording"):
+        armtrack.track(pd.DataFrame({"a": [1]}), cfg)
+    with pytest.raises(UsageError, match=r"recording must be an armtrack Recording"):
+        track_recording(f"{SAMPLE}.h5", cfg)
+
+
+def test_argument_mistakes_are_found_before_any_file_is_read():
+    """A wrong argument is named first, even with a recording that does not exist; flags
+    must be booleans (the string "no" would switch an option on)."""
+    missing = "/nonexistent/rec.h5"
+    with pytest.raises(UsageError, match="either initial_pose_deg or initial_pose_from"):
+        armtrack.track(missing, initial_pose_deg=[0] * 5, initial_pose_from="x.csv")
+    with pytest.raises(UsageError, match=r"initial_pose_from \(an optical CSV path or "
+                                         r"'gravity'\) must be a path"):
+        armtrack.track(missing, initial_pose_from=5)
+    with pytest.raises(UsageError, match="realign_at_start needs a calibration"):
+        armtrack.track(missing, realign_at_start=True)
+    with pytest.raises(UsageError, match=r"smooth must be True or False, got 'no'"):
+        armtrack.track(missing, smooth="no")
+    with pytest.raises(UsageError, match=r"realign_at_start must be True or False"):
+        armtrack.track(missing, realign_at_start="false")
+    with pytest.raises(UsageError, match=r"progress must be a function"):
+        armtrack.track_full(missing, progress=5)
+    with pytest.raises(UsageError, match="either initial_pose_deg or initial_pose_from"):
+        armtrack.calibrate(missing, initial_pose_deg=[0] * 5, initial_pose_from="gravity")
+
+
+def test_the_api_gives_the_clis_warnings_and_hints(tmp_path):
+    """A start pose outside the range of motion, a magnetometer that reads zeros and a
+    moving start come out as in the CLI; warnings name the caller's line (this file), not
+    armtrack's."""
+    import dataclasses
+    import warnings
+
+    from armtrack.errors import ArmtrackWarning, CalibrationError
+    from armtrack.recording import SensorData
+
+    cfg, rec = _recording()
+    def rom_warnings(**kw):
+        """The range-of-motion warnings of one run (the pose also turns the forearm's tilt:
+        that warning is test_the_api_warns_where_the_cli_does's)."""
+        with warnings.catch_warnings(record=True) as w:
+            warnings.simplefilter("always")
+            armtrack.track(rec, **kw)
+        return [x for x in w if "range of motion" in str(x.message)]
+
+    w = rom_warnings(config=cfg, initial_pose_deg=[0, 0, 0, 200, 0])
+    assert [str(x.message) for x in w] == [
+        "initial_pose_deg: elbow_flexion_deg 200 is outside the range of motion [-10, 160] "
+        "deg ([filter] rom_min_deg / rom_max_deg); the filter holds it at the limit"]
+    assert w[0].category is ArmtrackWarning and w[0].filename == __file__
+    # the config's own pose, where no pose is given
+    w = rom_warnings(config=cfg.replace(calibration={"initial_pose_deg": [0, 0, 0, 170, 0]}))
+    assert len(w) == 1 and str(w[0].message).startswith(
+        f"{cfg.source}: [calibration] initial_pose_deg: elbow_flexion_deg 170 is outside")
+    # an upper-arm magnetometer that reads all zeros (the sample has none: give it one)
+    n = len(rec)
+    zeros = SensorData(rec.upper_arm.label, rec.upper_arm.sensor_id, rec.upper_arm.acc,
+                       rec.upper_arm.gyro, np.zeros((n, 3)))
+    dead = dataclasses.replace(rec, upper_arm=zeros)
+    with pytest.warns(ArmtrackWarning, match=r"magnetometers not used: the upper arm "
+                                             r"magnetometer gives no field") as w:
+        armtrack.track(dead, cfg)
+    assert all(x.filename == __file__ for x in w)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # switched off: no warning
+        armtrack.track(dead, cfg.replace(filter={"use_magnetometer": False}))
+    # a start that moves: where the first still period is, and the API's way to use it
+    from test_still_start import mid_still_sim
+
+    from armtrack.config import default_config
+
+    with pytest.raises(CalibrationError, match=r"; the first still period starts at [\d.]+ s "
+                                               r"\(still_start_s=\"auto\" uses it\)"):
+        armtrack.track(mid_still_sim().recording(), default_config())
+    with pytest.raises(CalibrationError, match=r"holds no still period of 3 s anywhere"):
+        armtrack.track(rec.slice(450, n), cfg)  # the sample moves from 3.5 s to its end
+
+
+def test_streaming_blocks_are_checked_and_an_empty_block_is_nothing():
+    """A live reader's empty read returns no rows (before: IndexError); blocks of another
+    shape, a DataFrame of other columns and a dt in ms are UsageErrors."""
+    from armtrack.tracker import StreamingTracker
+
+    cfg, rec = _recording()
+    cal = armtrack.calibrate(rec, cfg)
+    Z = rec.imu_matrix()
+    st = StreamingTracker(cfg, cal, rec.dt)
+    a, s = st.process(Z[:0])
+    assert a.shape == (0, 5) and s.shape == (0, 5)
+    a, _ = st.process(Z[:100])
+    assert a.shape == (100, 5)
+    whole = track_recording(rec, cfg, cal).angles_deg
+    st2 = StreamingTracker(cfg, cal, rec.dt)
+    parts = [st2.process(Z[i:i + 300])[0] for i in range(0, len(Z), 300)] + \
+        [st2.process(Z[:0])[0], st2.flush()[0]]
+    # the same as one run (the self-calibration is the whole-recording path's only extra:
+    # off in this comparison's calibration, which track_recording was given)
+    np.testing.assert_allclose(np.vstack(parts), whole, rtol=0, atol=1e-9)
+    with pytest.raises(UsageError, match=r"imu must be \(n, 12\).*got shape \(10, 6\)"):
+        st.process(Z[:10, :6])
+    with pytest.raises(UsageError, match=r"imu must be \(n, 12\).*got shape \(12,\)"):
+        st.process(Z[0])
+    with pytest.raises(UsageError, match=r"mag has 5 rows, imu 10"):
+        st.process(Z[:10], mag=np.zeros((5, 6)))
+    with pytest.raises(UsageError, match=r"dt must be the sample period in seconds"):
+        StreamingTracker(cfg, cal, 1000 * rec.dt)
+    with pytest.raises(UsageError, match=r"dt must be the sample period in seconds"):
+        StreamingTracker(cfg, cal, 0.0)
+
+
+def test_calibrations_compare_by_value_and_are_read_only():
+    _, rec = _recording()
+    cfg = armtrack.load_config(f"{SAMPLE}.toml")
+    a, b = armtrack.calibrate(rec, cfg), armtrack.calibrate(rec, cfg)
+    assert a == b and a is not b  # before: "truth value of an array is ambiguous"
+    assert a != armtrack.calibrate(rec, cfg, [0, 5, 0, 0, 0])
+    with pytest.raises(ValueError, match="read-only"):
+        a.upper_arm.gyro_bias[0] = 1.0

@@ -380,6 +380,22 @@ def test_an_initial_pose_outside_the_range_of_motion_is_warned_about(tmp_path):
                     "the filter holds it at the limit"]
 
 
+def test_a_config_pose_outside_the_range_of_motion_is_warned_about_too(tmp_path):
+    """The same pose as [calibration] initial_pose_deg (before: no word); with a session
+    calibration the pose is the calibration's, and nothing is said."""
+    cfg = tmp_path / "c.toml"
+    text = Path(f"{SAMPLE}.toml").read_text()
+    zeros = "initial_pose_deg = [0.0, 0.0, 0.0, 0.0, 0.0]"
+    assert text.count(zeros) == 1  # the sample's pose: zeros
+    cfg.write_text(text.replace(zeros, "initial_pose_deg = [0, 0, 0, 200, 0]"))
+    r = run("track", f"{SAMPLE}.h5", "-c", cfg, "-o", tmp_path / "p.csv")
+    assert r.exit_code == 0, r.output
+    warn = [ln for ln in r.stderr.splitlines() if "range of motion" in ln]
+    assert warn == [f"armtrack: warning: {cfg}: [calibration] initial_pose_deg: "
+                    "elbow_flexion_deg 200 is outside the range of motion [-10, 160] deg "
+                    "([filter] rom_min_deg / rom_max_deg); the filter holds it at the limit"]
+
+
 def test_sigterm_mid_run_leaves_no_partial_output(tmp_path):
     """kill (or a cron job's timeout) while the angles are being written: exit 143, one
     line ("armtrack: terminated"), and neither the CSV nor its temporary file left (the

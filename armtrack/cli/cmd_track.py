@@ -81,7 +81,7 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
     """
     from ..io.calibfile import read_calibration
     from ..io.opal import open_recording
-    from ..pipeline import still_start_of, track_to_files
+    from ..pipeline import dead_magnetometer_note, still_start_of, track_to_files
 
     t_start = time.perf_counter()
     still_spec = parse_still_start(still_start)
@@ -151,15 +151,9 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
             why = sc.get("why_not") or "no rotation determined to 0.5 deg"
             click.echo(f"mounting self-calibration: not applied ({why})")
     stats = res.sidecar["stats"]
-    dead = [what for what, name, there in (("upper arm", "upper_arm", has_mag[0]),
-                                           ("forearm", "forearm", has_mag[1]))
-            if there and res.calibration.sensor(name).mag_mean is None]
-    if cfg.filter.use_magnetometer and dead:
-        click.echo(f"armtrack: warning: {recording}: magnetometers not used: the "
-                   f"{' and the '.join(dead)} magnetometer gives no field over the still "
-                   "period (readings all zero, or missing); the heading rests on the "
-                   "gyroscopes alone ([filter] use_magnetometer = false says so and "
-                   "silences this)", err=True)
+    dead = dead_magnetometer_note(cfg, has_mag, res.calibration)
+    if dead:
+        click.echo(f"armtrack: warning: {recording}: {dead}", err=True)
     if stats.get("realign"):
         click.echo(realign_line(stats["realign"]))
     line = accel_bias_line(stats.get("accel_bias"))

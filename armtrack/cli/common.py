@@ -90,6 +90,22 @@ def parse_pose(text: str) -> np.ndarray:
 def resolve_pose(config: Config, initial_pose: str | None, initial_pose_from: Path | None,
                  t0: float, still: bool = True, first=None,
                  calibration=None) -> np.ndarray | None:
+    """:func:`_resolve_pose`, with a warning for each angle of the pose tracking starts
+    from (the one asked for; else the config's, without a calibration) that lies outside
+    the range of motion."""
+    from ..config import pose_rom_notes
+
+    pose = _resolve_pose(config, initial_pose, initial_pose_from, t0, still, first,
+                         calibration)
+    what = "--initial-pose-deg" if initial_pose else f"--initial-pose-from {initial_pose_from}"
+    for n in pose_rom_notes(config, pose, what, calibration is not None):
+        click.echo(f"armtrack: warning: {n}", err=True)
+    return pose
+
+
+def _resolve_pose(config: Config, initial_pose: str | None, initial_pose_from: Path | None,
+                  t0: float, still: bool = True, first=None,
+                  calibration=None) -> np.ndarray | None:
     """The pose the user asked for, or None (= the config's / the calibration's).
 
     still: the recording starts with its still period (the optical mean is taken over it);
@@ -103,18 +119,7 @@ def resolve_pose(config: Config, initial_pose: str | None, initial_pose_from: Pa
     if initial_pose and initial_pose_from:
         raise UsageError("give either --initial-pose-deg or --initial-pose-from, not both")
     if initial_pose:
-        pose = parse_pose(initial_pose)
-        f = config.filter
-        if f.rom_limits:
-            from ..config import ANGLE_COLUMNS
-
-            for c, v, lo, hi in zip(ANGLE_COLUMNS, pose, f.rom_min_deg, f.rom_max_deg,
-                                    strict=True):
-                if not lo <= v <= hi:
-                    click.echo(f"armtrack: warning: --initial-pose-deg: {c} {v:g} is outside "
-                               f"the range of motion [{lo:g}, {hi:g}] deg ([filter] rom_min_deg "
-                               "/ rom_max_deg); the filter holds it at the limit", err=True)
-        return pose
+        return parse_pose(initial_pose)
     if initial_pose_from is not None and str(initial_pose_from) == "gravity":
         if first is None:
             raise UsageError("--initial-pose-from gravity is not available here")

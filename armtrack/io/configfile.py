@@ -18,7 +18,10 @@ from typing import Any
 
 import numpy as np
 
+from ..config import SIDED_KEYS as _SIDED_KEYS
 from ..config import Config, config_from_dict, default_config
+from ..config import _as_floats as _as_float
+from ..config import _get_key as _get
 from ..errors import ConfigError
 
 
@@ -99,22 +102,6 @@ def load_config_layers(paths: Sequence[str | os.PathLike]) -> Config:
     return config_from_dict(merged, source=" + ".join(str(Path(p)) for p in paths))
 
 
-# keys whose values belong to one arm (the left arm's are the right's mirrored)
-_SIDED_KEYS: tuple[tuple[str, ...], ...] = (
-    ("arm", "elbow_axis"), ("arm", "pronation_axis"), ("arm", "anatomical_humerus"),
-    ("arm", "anatomical_forearm"),
-    *(("sensors", s, k) for s in ("upper_arm", "forearm") for k in ("label", "position",
-                                                                     "mounting")))
-
-
-def _get(table: dict[str, Any], key: tuple[str, ...]) -> Any:
-    for k in key:
-        if not isinstance(table, dict) or k not in table:
-            return None
-        table = table[k]
-    return table
-
-
 def _side(table: dict[str, Any]) -> str | None:
     arm = table.get("arm")
     return arm.get("side") if isinstance(arm, dict) else None
@@ -173,15 +160,6 @@ def _other_sides_defaults(table: dict[str, Any], path: Path) -> None:
                 f"built-in value; the {side} arm's is {_get(mine, key)} (configs/"
                 f"{'left' if side == 'left' else 'default'}.toml): leave the key out to take "
                 f"it, or give the {side} arm's own value", path)
-
-
-def _as_float(value: Any) -> Any:
-    """Nested lists of numbers as floats (so 1 and 1.0 compare equal); other values as they
-    are."""
-    if isinstance(value, list):
-        return [_as_float(v) for v in value]
-    return float(value) if isinstance(value, int | float) and not isinstance(value, bool) \
-        else value
 
 
 _BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
