@@ -4,7 +4,9 @@
     >>> cfg = armtrack.load_config("configs/default.toml")
     >>> df = armtrack.track("rec.h5", cfg)             # doctest: +SKIP
 
-The CLI is a thin layer over these functions.
+They take what the CLI takes and give the same angles (the CLI streams files through
+:mod:`armtrack.pipeline` in bounded memory; these hold the recording in memory). What is
+built in Python (a Config, a Recording from arrays) is checked as a file would be.
 """
 
 from __future__ import annotations
@@ -211,13 +213,18 @@ def calibrate(recording: str | os.PathLike | Recording,
               initial_pose_deg: np.ndarray | None = None, *,
               still_start_s: float | str | None = None,
               initial_pose_from: str | os.PathLike | None = None) -> Calibration:
-    """Gyro biases and mounting tilt from the recording's still period (``[calibration]
-    duration_s`` seconds from its first sample, or from ``still_start_s``: seconds on the
-    file's clock or "auto", as ``calibrate --still-start-s``), held in ``initial_pose_deg``
-    (five angles, deg, contract order; default: the config's) or the pose
-    ``initial_pose_from`` gives (an optical CSV's mean over the still period, or "gravity",
-    as ``calibrate --initial-pose-from``). Raises armtrack's own errors
-    (:class:`~armtrack.errors.ArmtrackError`) for bad input."""
+    """Gyro biases and mounting tilt from the recording's still period.
+
+    ``recording``: an Opal .h5 path or a :class:`~armtrack.recording.Recording`;
+    ``config``: a Config, a TOML path or None (the defaults). The still period is
+    ``[calibration] duration_s`` seconds from the first sample, or from ``still_start_s``
+    (seconds on the file's clock or "auto", as ``calibrate --still-start-s``), held in
+    ``initial_pose_deg`` (five angles, deg, contract order; default: the config's) or the
+    pose ``initial_pose_from`` gives (an optical CSV's mean over the still period, or
+    "gravity", as ``calibrate --initial-pose-from``). Returns the
+    :class:`~armtrack.calibration.Calibration` (``to_dict()``: the JSON ``calibrate``
+    writes). Raises armtrack's own errors (:class:`~armtrack.errors.ArmtrackError`) for bad
+    input."""
     from .pipeline import still_start_of
 
     pose = _as_pose(initial_pose_deg)
@@ -248,7 +255,11 @@ def track_full(recording: str | os.PathLike | Recording,
                progress: Callable[[int, int], None] | None = None,
                initial_pose_from: str | os.PathLike | None = None,
                realign_at_start: bool = False) -> TrackResult:
-    """Like :func:`track` but returns the full :class:`TrackResult` (calibration, stats)."""
+    """Like :func:`track` but returns the full :class:`~armtrack.tracker.TrackResult`:
+    ``angles_deg``, ``sd_deg``, ``time_s``, the ``calibration`` used and ``stats`` (what the
+    sidecar's ``stats`` holds: the self-calibration, the re-alignment, the accelerometer
+    biases, the magnetometer verdict...; ``to_dataframe()`` gives :func:`track`'s
+    DataFrame). ``progress``: called as progress(samples_done, samples_total)."""
     from .pipeline import still_start_of
 
     if engine not in ENGINES:

@@ -510,6 +510,19 @@ def compare(
     :class:`UsageError` for impossible options.
     """
     src = {"angles": "inertial angles", "optical": "optical reference", **(sources or {})}
+    import pandas as pd
+
+    for name, df in (("inertial", inertial), ("optical", optical)):
+        if not isinstance(df, pd.DataFrame):
+            raise UsageError(f"{name} must be a pandas DataFrame with time_s and angle columns "
+                             f"(as armtrack.track returns, or read_angles_csv / "
+                             f"read_optical_csv read), got {type(df).__name__}")
+    for name, v in (("skip_s", skip_s), ("still_s", still_s), ("max_lag_s", max_lag_s),
+                    ("max_gap_frames", max_gap_frames), ("min_samples", min_samples)):
+        if v is None and name == "still_s":
+            continue
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+            raise UsageError(f"{name} (--{name.replace('_', '-')}) must be a number, got {v!r}")
     if skip_s < 0 or not math.isfinite(skip_s):
         raise UsageError(f"--skip-s must be >= 0 s, got {skip_s}")
     if still_s is None:
@@ -585,7 +598,9 @@ def compare(
 
     warnings: list[str] = []
     opt_abs = np.abs(Yf[np.isfinite(Yf)])
-    in_span = np.nanmax(Xr, axis=0) - np.nanmin(Xr, axis=0) if np.isfinite(Xr).any() else [0]
+    # deg, each inertial angle's span (0 for a column without a number: no All-NaN warning)
+    in_span = np.array([float(np.ptp(Xr[np.isfinite(Xr[:, k]), k])) if np.isfinite(Xr[:, k]).any()
+                        else 0.0 for k in range(Xr.shape[1])] or [0.0])
     if opt_abs.size and opt_abs.max() <= math.pi + 1e-9 and np.nanmax(in_span) > RADIANS_SPAN_DEG:
         warnings.append(
             f"every optical angle in {src['optical']} lies within +-3.14 while the inertial "

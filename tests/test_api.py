@@ -414,3 +414,36 @@ def test_calibrations_compare_by_value_and_are_read_only():
     assert a != armtrack.calibrate(rec, cfg, [0, 5, 0, 0, 0])
     with pytest.raises(ValueError, match="read-only"):
         a.upper_arm.gyro_bias[0] = 1.0
+
+
+def test_other_wrong_types_are_the_projects_errors():
+    """load_config with a number or a dict, compare with an array or a text option, and
+    simulate with a config path (which track accepts)."""
+    import warnings
+
+    from armtrack.compare import compare
+    from armtrack.config import default_config
+    from armtrack.errors import ConfigError
+    from armtrack.simulate import simulate
+
+    for bad in (5, {"arm": {"side": "left"}}):
+        with pytest.raises(ConfigError, match="load_config takes the path of a TOML file"):
+            armtrack.load_config(bad)
+    t = np.arange(200) / 60.0
+    df = pd.DataFrame({"time_s": t, **{c: np.sin(t + k) for k, c in enumerate(ANGLE_COLUMNS)}})
+    with pytest.raises(UsageError, match=r"optical must be a pandas DataFrame"):
+        compare(df, df.to_numpy())
+    with pytest.raises(UsageError, match=r"skip_s \(--skip-s\) must be a number, got '3'"):
+        compare(df, df, skip_s="3")
+    # a reference angle without a single number: no numpy "All-NaN slice" warning leaks
+    gone = df.assign(**{ANGLE_COLUMNS[4]: np.nan})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        res = compare(gone, df, skip_s=0.0)
+    assert res.angles[ANGLE_COLUMNS[4]].n == 0 and res.angles[ANGLE_COLUMNS[0]].n == 200
+    root = SAMPLE.parents[1]
+    a = simulate("still", str(root / "configs" / "left.toml"), duration_s=4.0, seed=1)
+    b = simulate("still", default_config("left"), duration_s=4.0, seed=1)
+    np.testing.assert_array_equal(a.recording().imu_matrix(), b.recording().imu_matrix())
+    with pytest.raises(UsageError, match="config must be a Config, a TOML path or None"):
+        simulate("still", 5, duration_s=4.0)

@@ -33,6 +33,10 @@ def load_config(path: str | os.PathLike | None = None) -> Config:
     """
     if path is None:
         return default_config("right")
+    if not isinstance(path, (str, os.PathLike)):
+        raise ConfigError(f"load_config takes the path of a TOML file (str or pathlib.Path) or "
+                          f"None, got {type(path).__name__}; for a dict of values use "
+                          f"armtrack.config.config_from_dict", "<argument>")
     table = read_config_table(path)
     cfg = config_from_dict(table, source=str(Path(path)))
     _other_sides_defaults(table, Path(path))

@@ -301,6 +301,15 @@ def simulate(motion: str | Trajectory, config: Config | None = None, *, fs: floa
     """
     from .sensors import add_errors, ideal_readings, perturb_geometry, sternum_ideal
 
+    if config is not None and not isinstance(config, Config):
+        import os
+
+        if not isinstance(config, (str, os.PathLike)):
+            raise UsageError(f"config must be a Config, a TOML path or None, got "
+                             f"{type(config).__name__}")
+        from ..io.configfile import load_config
+
+        config = load_config(config)  # a path, as armtrack.track takes it
     config = default_config("right") if config is None else config
     fs = _check_fs(fs)
     seed = _check_seed(seed)
