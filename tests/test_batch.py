@@ -209,6 +209,41 @@ def test_kill_mid_run_leaves_complete_files_and_rerun_finishes(tmp_path):
         assert p.read_text().count("\n") == rows
 
 
+def test_a_timeout_signalling_twice_still_gets_the_summary(tmp_path):
+    """GNU `timeout` (cron's usual guard) sends SIGTERM to the batch and then to its whole
+    process group, so the batch gets a second signal while it writes its summary; before,
+    that one ended it with no summary (exit 143). Now: the first signal stops the run, the
+    rest are ignored until the summary is written and the lock freed; exit 130."""
+    src = tmp_path / "in"
+    src.mkdir()
+    for i in range(4):
+        make_recording(src / f"r{i}.h5", 60.0, seed=20 + i)
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "armtrack", "batch", str(src), "-o",
+                             str(out), "--jobs", "1", "--no-figures"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    deadline = time.monotonic() + 120
+    while not list(out.rglob("*.manifest.json")):
+        assert proc.poll() is None, "the batch ended before it could be signalled"
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    # as timeout does: the process, then its group; 20 ms apart, so that the second one
+    # arrives while the first is being handled (at once, Python would see one signal)
+    os.kill(proc.pid, signal.SIGTERM)
+    time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGTERM)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stdout + stderr
+    doc = summary(out)
+    assert doc["interrupted"] is True and doc["counts"]["total"] == 4
+    # (the first recording's result may or may not have reached the batch process before
+    # the signal: its row is "ok" or "not run"; the others were not finished)
+    assert doc["counts"]["ok"] + doc["counts"]["failed"] == 4
+    assert "batch interrupted: " in stdout.splitlines()[-1]
+    assert (out / batch.SUMMARY_CSV).is_file() and not (out / batch.LOCK_NAME).exists()
+
+
 def test_lock_refuses_a_second_run_and_stale_lock_is_taken_over(tmp_path):
     src = tmp_path / "in"
     src.mkdir()

@@ -22,7 +22,6 @@ from .common import (
     config_option,
     dangling_link_message,
     dangling_link_on_the_way,
-    on_sigterm,
 )
 
 _SHORT = {"shoulder_flexion_deg": "flex", "shoulder_abduction_deg": "abd",
@@ -120,12 +119,31 @@ class _Reporter:
             self._progress = None
 
 
-def _sigterm_as_interrupt():
-    """SIGTERM (a cron timeout, kill) ends the run like Ctrl-C: summary written, lock freed."""
+def _stop_on_first_signal() -> dict[int, Any] | None:
+    """SIGTERM (a cron timeout, kill) and SIGINT (Ctrl-C) end the run once, as an
+    interrupt: the first one raises KeyboardInterrupt and from then on both are ignored,
+    so that the summary is written and the lock freed even when a second one follows (GNU
+    ``timeout`` signals the process and then its whole process group; a second Ctrl-C).
+    Returns the handlers to put back with :func:`_restore_signals` when the run ends
+    without a signal (None outside the main thread, where nothing is changed)."""
+    import signal
+
     def handler(signum, frame):
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         raise KeyboardInterrupt
 
-    return on_sigterm(handler)
+    try:
+        return {s: signal.signal(s, handler) for s in (signal.SIGTERM, signal.SIGINT)}
+    except ValueError:  # not the main thread (an embedding application)
+        return None
+
+
+def _restore_signals(old: dict[int, Any] | None) -> None:
+    import signal
+
+    for s, h in (old or {}).items():
+        signal.signal(s, h)
 
 
 @click.command()
@@ -243,6 +261,7 @@ def command(input_dir: Path, output_dir: Path | None, config_path: Path | None,
     rows: list[dict[str, Any]] = []
     reporter: _Reporter | None = None
     interrupted = False
+    signals = None
     try:
         def log(text: str) -> None:
             _say(f"{_now()} {text}", err=terminal)
@@ -267,12 +286,12 @@ def command(input_dir: Path, output_dir: Path | None, config_path: Path | None,
         if not job_list:
             log(f"warning: no *.h5 recordings found below {input_dir}")
         reporter = _Reporter(len(job_list), terminal)
+        signals = _stop_on_first_signal()
         try:
-            with _sigterm_as_interrupt():
-                if scheduler:
-                    batch.run_dask(job_list, scheduler, _collect(rows, reporter))
-                else:
-                    batch.run_local(job_list, n_jobs, _collect(rows, reporter))
+            if scheduler:
+                batch.run_dask(job_list, scheduler, _collect(rows, reporter))
+            else:
+                batch.run_local(job_list, n_jobs, _collect(rows, reporter))
         except KeyboardInterrupt:
             interrupted = True
             done = {r["recording"] for r in rows}
@@ -301,6 +320,11 @@ def command(input_dir: Path, output_dir: Path | None, config_path: Path | None,
         _say(f"{_now()} {final}")
     finally:
         lock.release()
+        if not interrupted:
+            _restore_signals(signals)
+        # interrupted: SIGTERM and SIGINT stay ignored until the process has exited, so that
+        # a late second one (timeout's to the process group) cannot turn exit 130 into a
+        # death by signal after the summary
     if interrupted:
         sys.exit(130)
     if batch.counts(rows)["failed"]:

@@ -210,7 +210,10 @@ def on_sigterm(handler):
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, old)
+        # put the old one back, unless the block set another on purpose (batch, interrupted,
+        # ignores further signals until the process has exited)
+        if signal.getsignal(signal.SIGTERM) is handler:
+            signal.signal(signal.SIGTERM, old)
 
 
 def file_in_the_way(path: str | os.PathLike) -> Path | None:
