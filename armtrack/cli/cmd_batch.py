@@ -185,8 +185,10 @@ def command(input_dir: Path, output_dir: Path | None, config_path: Path | None,
     Per recording: NAME.angles.csv, NAME.angles.json and, where an optical CSV of the same
     name exists, the compare report NAME.report/ (plus NAME.manifest.json, which marks a
     finished result). A NAME.toml beside a recording is merged over -c for it. Recordings
-    whose outputs are up to date (same input content, effective config and armtrack version)
-    are skipped. Writes batch-summary.json and .csv. Exit code 0: all recordings succeeded;
+    whose outputs are up to date (same input content, effective config, calibration file,
+    optical and ref_ok files, options, output format and armtrack version; docs/batch.md,
+    "Skip rules") are skipped. Writes batch-summary.json and .csv. Exit code 0: all
+    recordings succeeded;
     1: some failed, or another batch runs on OUTPUT_DIR; 2: bad usage.
     """
     from .. import batch
