@@ -82,6 +82,29 @@ def test_plot_command_default_output_and_window(tracked, tmp_path):
     assert (tmp_path / "w" / "part.png").is_file()
 
 
+def test_the_empty_isb_cells_are_empty_text_and_plot_and_compare_read_them(tracked, tmp_path):
+    # below 15 deg of elevation the plane of elevation and the axial rotation are empty
+    # cells in the CSV's text (as in the optical CSVs; README), never the text "nan", and
+    # the five contract angles are numbers in every row
+    d, _ = tracked
+    csv = d / "rec.angles.csv"
+    lines = csv.read_text(encoding="utf-8").splitlines()
+    assert lines[0].split(",")[-3:] == list(HUMEROTHORACIC_COLUMNS)
+    assert "nan" not in "\n".join(lines[1:]).lower()
+    rows = [line.split(",") for line in lines[1:]]
+    empty = [r[-3] == "" for r in rows]
+    assert 0 < sum(empty) < len(rows)
+    assert all((r[-1] == "") == e and r[-2] != "" for r, e in zip(rows, empty, strict=True))
+    assert all(all(c != "" for c in r[:6]) for r in rows)
+    r = run("plot", csv, "-o", tmp_path / "p.png")
+    assert r.exit_code == 0, r.output
+    r = run("compare", csv, f"{SAMPLE}.optical.csv", "-o", tmp_path / "rep", "--no-figures")
+    assert r.exit_code == 0, r.output
+    rmse = json.loads((tmp_path / "rep" / "report.json").read_text())["derived"][
+        "humeral_elevation_deg"]["rmse"]
+    assert np.isfinite(rmse)
+
+
 @pytest.mark.parametrize("args, expected", [
     (["--from", "6", "--to", "3"], "--from 6 s is not before --to 3 s"),
     (["--from", "100", "--to", "200"], "0 row(s) between 100 s and 200 s (its time_s runs "

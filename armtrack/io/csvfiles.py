@@ -14,7 +14,8 @@ Angle CSV (output of ``track``, input of ``compare``)::
 ``shoulder_flexion_sd_deg``). Time in s, angles in degrees, written with ``%.6f``. ``track``
 writes the uncertainties and then the ISB humerothoracic angles
 (:data:`armtrack.angles.HUMEROTHORACIC_COLUMNS`) as extra columns
-(:func:`write_track_csv`).
+(:func:`write_track_csv`); an extra column's NaN (the plane of elevation and the axial
+rotation within 15 deg of the vertical) is an empty cell, as in the optical CSVs.
 """
 
 from __future__ import annotations
@@ -22,7 +23,8 @@ from __future__ import annotations
 import contextlib
 import os
 import re
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from typing import IO
 
 import numpy as np
 import pandas as pd
@@ -63,6 +65,7 @@ def write_angles_csv(
     sd_deg:     (N, 5) deg, one-sigma uncertainties, written as ``<angle>_sd_deg``, or None
     extra:      name -> (N,) array, written after the other columns in the given order;
                 integer and boolean arrays as integers, everything else with ``%.6f``
+                (NaN as an empty cell)
 
     A wrong shape, a non-finite or unsorted time, or an extra name that repeats a column
     raises ``ValueError`` (a programming error, not a user's one).
@@ -93,7 +96,31 @@ def write_angles_csv(
     data = np.hstack(blocks)
     with atomic_write(path, "w", encoding="utf-8", newline="") as fh:
         fh.write(",".join(columns) + "\n")
-        np.savetxt(fh, data, fmt=fmts, delimiter=",")
+        write_rows(fh, data, fmts, blank_nan=range(len(columns) - len(extra or {}),
+                                                   len(columns)))
+
+
+def write_rows(fh: IO[str], data: np.ndarray, fmts: Sequence[str],
+               blank_nan: Iterable[int] = ()) -> None:
+    """Write the rows of ``data`` (n, k) as CSV lines, column j with ``fmts[j]`` (the bytes
+    of ``np.savetxt``); a NaN in a column whose index is in ``blank_nan`` is an empty cell."""
+    cols = list(blank_nan)
+    nan = np.isnan(data[:, cols]) if cols else None
+    if nan is None or not nan.any():
+        np.savetxt(fh, data, fmt=list(fmts), delimiter=",")
+        return
+    pattern = nan @ (1 << np.arange(len(cols)))  # which of those cells are NaN, per row
+
+    def line(p: int) -> str:
+        cells = list(fmts)
+        for k, j in enumerate(cols):
+            if p >> k & 1:
+                cells[j] = "%.0s"  # the value formatted as nothing
+        return ",".join(cells) + "\n"
+
+    lines = {p: line(p) for p in np.unique(pattern).tolist()}
+    fh.write("".join([lines[p] % tuple(row)
+                      for p, row in zip(pattern.tolist(), data.tolist(), strict=True)]))
 
 
 def write_track_csv(

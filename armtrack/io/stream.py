@@ -2,12 +2,12 @@
 
 :class:`AnglesCsvWriter` produces the same bytes as
 :func:`armtrack.io.csvfiles.write_angles_csv` given the whole arrays (same header, ``%.6f``,
-``\\n`` line ends), so a recording tracked block by block gives the file a whole-file run
-gives. Rows go to a hidden temporary file beside the target (``.<name>.<random>.tmp``); it is
-fsynced and renamed to the target when the ``with`` block ends normally, and removed when it
-ends with an exception, so a reader never sees a partial file. A run killed with SIGKILL can
-leave the hidden temporary file behind (never the target): ``armtrack batch`` removes such
-files at its start.
+an extra column's NaN as an empty cell, ``\\n`` line ends), so a recording tracked block by
+block gives the file a whole-file run gives. Rows go to a hidden temporary file beside the
+target (``.<name>.<random>.tmp``); it is fsynced and renamed to the target when the ``with``
+block ends normally, and removed when it ends with an exception, so a reader never sees a
+partial file. A run killed with SIGKILL can leave the hidden temporary file behind (never the
+target): ``armtrack batch`` removes such files at its start.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import numpy as np
 
 from ..config import N_ANGLES
 from .atomic import atomic_write
-from .csvfiles import _FLOAT_FMT, ANGLES_HEADER, SD_COLUMNS
+from .csvfiles import _FLOAT_FMT, ANGLES_HEADER, SD_COLUMNS, write_rows
 
 
 class AnglesCsvWriter:
@@ -35,7 +35,8 @@ class AnglesCsvWriter:
     sd: write the one-sigma columns ``<angle>_sd_deg`` (then every block must give
     ``sd_deg``); extra: names of further columns, in order (every block must give each as an
     (n,) array; integer and boolean columns are written as integers, decided by the first
-    block, everything else with ``%.6f``, as :func:`write_angles_csv` does).
+    block, everything else with ``%.6f`` and NaN as an empty cell, as :func:`write_angles_csv`
+    does).
     A wrong shape, a non-finite time, time not increasing (also across blocks), an extra name
     that repeats a column, or no rows at all raise ``ValueError`` (programming errors) and
     leave no file.
@@ -116,7 +117,8 @@ class AnglesCsvWriter:
             self._fmts = fmts
         elif fmts != self._fmts:
             raise ValueError("an extra column changed between integer and float values")
-        np.savetxt(self._fh, np.hstack(blocks), fmt=self._fmts, delimiter=",")
+        write_rows(self._fh, np.hstack(blocks), self._fmts,
+                   blank_nan=range(len(self.columns) - len(self.extra), len(self.columns)))
         self.n_rows += n
         self._last_t = float(t[-1])
 
