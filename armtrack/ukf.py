@@ -147,8 +147,8 @@ def hold_noise(dt: float, Q: np.ndarray, n_joints: int = 5) -> np.ndarray:
     The rates decay to rest with HOLD_TIME_CONSTANT_S, but the arm may just as well have
     kept moving: each rate is an Ornstein-Uhlenbeck process of stationary one-sigma
     HOLD_RATE_SD_DEG_S (variance added per sample: sd^2 (1 - decay^2)), so the angles'
-    one-sigma grows through the gap as far as the arm could have gone (about 9 deg after
-    0.3 s), instead of staying at its value before it.
+    one-sigma grows through the gap as far as the arm could have gone (about 5 deg after
+    0.3 s, 27 deg after 2 s), instead of staying at its value before it.
     """
     J = n_joints
     decay = np.exp(-dt / HOLD_TIME_CONSTANT_S)
