@@ -180,7 +180,10 @@ def test_a_gravity_pose_is_not_turned_into_the_anatomical_frames_twice(tmp_path)
     base.write_text((sample.with_suffix(".toml")).read_text())
     turned = tmp_path / "turned.toml"
     c, s = np.cos(np.deg2rad(10.0)), np.sin(np.deg2rad(10.0))
-    turned.write_text(base.read_text().replace(
+    # the sample's own (identity) anatomical_humerus gives way to the turned one
+    text = "".join(ln for ln in base.read_text().splitlines(keepends=True)
+                   if not ln.startswith("anatomical_humerus"))
+    turned.write_text(text.replace(
         "[arm]\n", f"[arm]\nanatomical_humerus = [[{c}, 0, {s}], [0, 1, 0], [{-s}, 0, {c}]]\n"))
     poses, printed = [], []
     for cfg in (base, turned):
