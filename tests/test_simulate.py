@@ -528,6 +528,21 @@ def test_cli_bad_option_exits_2_with_one_line(tmp_path, args):
     assert list(tmp_path.iterdir()) == []  # nothing written
 
 
+@pytest.mark.parametrize("args, expected", [
+    (("--fs", "5"), "--fs (fs) must be a sample rate between 10 and 10000 Hz, got 5.0"),
+    (("--mounting-error-deg", "50"), "--mounting-error-deg (mounting_error_deg) must be <= 45"),
+    (("--optical-fs", "0"), "--optical-fs (optical fs) must be a rate in Hz above 0"),
+    (("--bias-walk", "-1"), "--bias-walk (gyro_bias_walk) must be a finite number >= 0"),
+])
+def test_cli_range_errors_name_the_option(tmp_path, args, expected):
+    """A value out of range is named by its command-line option (before: by the Python
+    parameter alone, "fs must be ..."), the parameter beside it for the Python API."""
+    res = run("simulate", "planar", *args, "-o", tmp_path / "x")
+    assert res.exit_code == 2, res.output
+    assert expected in res.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_shoulder_shift_adds_the_centre_acceleration_only_to_the_accelerometers():
     """The moving shoulder centre changes the accelerometers by the second derivative of
     d(t) rotated into each sensor (checked here against finite differences of the sensor

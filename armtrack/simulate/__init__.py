@@ -30,6 +30,7 @@ import numpy as np
 from ..config import ANGLE_COLUMNS, Config, default_config
 from ..errors import UsageError
 from .motions import MOTION_PARAMS, MOTIONS, Phase, Trajectory, make_motion, resolve_params
+from .options import named
 from .sensors import SensorErrors, SoftTissue
 
 __all__ = ["MOTIONS", "MOTION_PARAMS", "SensorErrors", "Simulation", "SoftTissue", "simulate",
@@ -137,12 +138,13 @@ class Simulation:
         import pandas as pd
 
         if not (isinstance(fs, (int, float)) and math.isfinite(fs) and 0 < fs <= MAX_OPTICAL_FS):
-            raise UsageError(f"optical fs must be a rate in Hz above 0 and at most "
+            raise UsageError(f"--optical-fs (optical fs) must be a rate in Hz above 0 and at most "
                              f"{MAX_OPTICAL_FS:g} (optical systems record up to a few hundred "
                              f"Hz), got {fs!r}")
         if not (isinstance(noise_deg, (int, float)) and math.isfinite(noise_deg)
                 and noise_deg >= 0):
-            raise UsageError(f"optical noise_deg must be a number >= 0, got {noise_deg!r}")
+            raise UsageError(f"--optical-noise-deg (optical noise_deg) must be a number >= 0, "
+                             f"got {noise_deg!r}")
         rng = _streams(self.seed)["optical"]
         n = int(math.floor(self.duration_s * fs + 1e-9)) + 1
         t = np.arange(n) / fs
@@ -275,13 +277,14 @@ def optical_gaps(duration_s: float, still_s: float, fs: float, rng: np.random.Ge
 def _check_fs(fs: Any) -> float:
     if isinstance(fs, bool) or not isinstance(fs, (int, float)) or not math.isfinite(fs) \
             or not 10.0 <= fs <= 10000.0:
-        raise UsageError(f"fs must be a sample rate between 10 and 10000 Hz, got {fs!r}")
+        raise UsageError(f"{named('fs')} must be a sample rate between 10 and 10000 Hz, got "
+                         f"{fs!r}")
     return float(fs)
 
 
 def _check_seed(seed: Any) -> int:
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise UsageError(f"seed must be an integer >= 0, got {seed!r}")
+        raise UsageError(f"{named('seed')} must be an integer >= 0, got {seed!r}")
     return int(seed)
 
 

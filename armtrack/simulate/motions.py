@@ -33,6 +33,7 @@ import numpy as np
 
 from ..config import ANGLE_COLUMNS
 from ..errors import UsageError
+from .options import named
 
 JOINT_NAMES = tuple(c[: -len("_deg")] for c in ANGLE_COLUMNS)
 """shoulder_flexion, shoulder_abduction, shoulder_rotation, elbow_flexion, forearm_pronation"""
@@ -395,13 +396,13 @@ def _positive(name: str, v: Any, *, allow_zero: bool = False) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) \
             or not math.isfinite(float(v)) or float(v) < 0 or (float(v) == 0 and not allow_zero):
         bound = ">= 0" if allow_zero else "> 0"
-        raise UsageError(f"{name} must be a finite number {bound}, got {v!r}")
+        raise UsageError(f"{named(name)} must be a finite number {bound}, got {v!r}")
     return float(v)
 
 
 def _count(name: str, v: Any) -> int:
     if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or int(v) < 1:
-        raise UsageError(f"{name} must be an integer >= 1, got {v!r}")
+        raise UsageError(f"{named(name)} must be an integer >= 1, got {v!r}")
     return int(v)
 
 

@@ -32,6 +32,7 @@ from numba import njit
 
 from ..config import GRAVITY, Config, config_from_dict
 from ..errors import UsageError
+from .options import named
 
 _DEG = math.pi / 180.0
 STANDARD_GRAVITY = 9.80665  # m/s^2, the unit "g" of sensor ranges
@@ -137,16 +138,19 @@ class SensorErrors:
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
                     or v < 0:
-                raise UsageError(f"sensor error {f.name} must be a finite number >= 0, "
-                                 f"got {v!r}")
+                raise UsageError(f"sensor error {named(f.name)} must be a finite number "
+                                 f">= 0, got {v!r}")
         if self.length_error >= 0.5:
-            raise UsageError(f"length_error must be < 0.5 (a fraction), got {self.length_error}")
+            raise UsageError(f"{named('length_error')} must be < 0.5 (a fraction), got "
+                             f"{self.length_error}")
         if self.mounting_error_deg > 45.0:
-            raise UsageError(f"mounting_error_deg must be <= 45, got {self.mounting_error_deg}")
+            raise UsageError(f"{named('mounting_error_deg')} must be <= 45 deg, got "
+                             f"{self.mounting_error_deg}")
         if self.shoulder_shift_m > 0.1:
             raise UsageError(f"shoulder_shift_m must be <= 0.1 m, got {self.shoulder_shift_m}")
         if self.position_error_m > 0.1:
-            raise UsageError(f"position_error_m must be <= 0.1 m, got {self.position_error_m}")
+            raise UsageError(f"{named('position_error_m')} must be <= 0.1 m, got "
+                             f"{self.position_error_m}")
 
     @classmethod
     def none(cls) -> SensorErrors:
