@@ -190,7 +190,7 @@ def test_a_recording_without_annotations_is_said(tmp_path, monkeypatch):
     assert res.exit_code == 0, res.output
     assert res.stderr.strip() == (f"armtrack: warning: {tmp_path / 'rec.h5'}: the recording has "
                                   "no annotations (/Annotations), so there are no task "
-                                  "segments; give them with --segments SEG.csv")
+                                  "segments; give them with --segments SEGMENTS.csv")
 
 
 def test_recording_annotations_are_tasks(tmp_path, monkeypatch):

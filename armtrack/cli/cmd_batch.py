@@ -1,4 +1,4 @@
-"""armtrack batch INPUT_DIR -o OUTPUT_DIR [-c CONFIG] [--jobs N] [--optical-dir DIR] [--force]
+"""armtrack batch INPUT_DIR -o OUTPUT_DIR [-c CONFIG.toml] [--jobs N] [--optical-dir DIR] [--force]
 
 See ``docs/batch.md``; the machinery is :mod:`armtrack.batch`.
 """

@@ -1,4 +1,4 @@
-"""armtrack calibrate REC.h5 [-c CONFIG] [-o CALIB.json]"""
+"""armtrack calibrate REC.h5 [-c CONFIG.toml] [-o CALIB.json]"""
 
 from __future__ import annotations
 
@@ -16,21 +16,21 @@ from .common import (
     default_output,
     load_config_option,
     parse_still_start,
-    pose_options,
+    pose_options_for,
     refuse_overwriting_inputs,
     resolve_pose,
     still_hint,
-    still_start_option,
+    still_start_option_for,
 )
 
 
 @click.command()
 @click.argument("recording", type=click.Path(dir_okay=False, path_type=Path))
 @config_option
-@click.option("-o", "--output", type=OutputFile(), default=None,
+@click.option("-o", "--output", type=OutputFile(), default=None, metavar="CALIB.json",
               help="Calibration JSON to write (default: ./REC.calib.json).")
-@add_options(pose_options)
-@still_start_option
+@add_options(pose_options_for("calibrate"))
+@still_start_option_for("calibrate")
 @click.option("--self-calibrate", is_flag=True,
               help="Also estimate each sensor's rotation about its segment's long axis from "
                    "the movement that follows the still period (30 s of ordinary movement; "

@@ -95,7 +95,7 @@ def command(angles_csv: Path, optical_csv: Path, out_dir: Path | None, skip_s: f
         if not notes:
             click.echo(f"armtrack: warning: {recording}: the recording has no annotations "
                        "(/Annotations), so there are no task segments; give them with "
-                       "--segments SEG.csv", err=True)
+                       "--segments SEGMENTS.csv", err=True)
         segments += segments_from_annotations(notes, end_s)
 
     try:

@@ -79,26 +79,40 @@ def command() -> None:
     """
 
 
-_common = [
-    click.argument("files", nargs=-1, required=True, type=_FILE, metavar="CSV..."),
-    click.option("-o", "--output", "output", required=True, type=OutputFile(), metavar="REC.h5",
-                 help="The Opal-style v5 recording to write (atomically)."),
-    click.option("--label", "labels", multiple=True, metavar="FILE=LABEL",
-                 help="Body-location label of a sensor (Opal 'Label 0', matched by the config's "
-                      "sensor labels); FILE is a file name or path (with or without "
-                      ".csv[.gz]), a MAC or a segment code. Repeatable."),
-    click.option("--start-utc", default=None, metavar="ISO",
-                 help="UTC date and time of the earliest sample (default xsens-dot: the clock "
-                      "in the file name; csv: none, the time column counts from the Unix "
-                      "epoch)."),
-    click.option("--rate", type=click.FloatRange(min=0.0, min_open=True), default=None,
-                 metavar="HZ", help="Sample Rate to write (default: from the time stamps; "
-                                    "xsens-dot snaps it to a DOT rate, e.g. 120)."),
-]
+def _common(xsens: bool) -> list:
+    """The options both formats take, their help for xsens-dot (``xsens``) or csv."""
+    return [
+        click.argument("files", nargs=-1, required=True, type=_FILE, metavar="CSV..."),
+        click.option("-o", "--output", "output", required=True, type=OutputFile(),
+                     metavar="REC.h5", help="The Opal-style v5 recording to write (atomically)."),
+        click.option(
+            "--label", "labels", multiple=True, metavar="FILE=LABEL",
+            help="Body-location label of a sensor (Opal 'Label 0', matched by the config's "
+                 "sensor labels); "
+                 + ("FILE is a file name or path (with or without .csv[.gz]), a MAC or a "
+                    "segment code (RUA or 3RUA). Default: by segment code (TRK Sternum, RUA "
+                    "Right Upper Arm, RLA Right Wrist, L... for the left)."
+                    if xsens else
+                    "FILE is the file's path or name, or the sensor id (the name without "
+                    ".csv[.gz]). Default: the id.")
+                 + " Repeatable."),
+        click.option(
+            "--start-utc", default=None, metavar="ISO",
+            help=("UTC date and time of the earliest sample (ISO 8601; without a zone, UTC) "
+                  "[default: the clock in the file name]." if xsens else
+                  "UTC date and time the time column counts from (ISO 8601; without a zone, "
+                  "UTC), for times that count from the recording's start [default: the Unix "
+                  "epoch].")),
+        click.option(
+            "--rate", type=click.FloatRange(min=0.0, min_open=True), default=None,
+            metavar="HZ",
+            help="Sample Rate to write [default: from the time stamps"
+                 + (", snapped to a DOT rate, e.g. 120]." if xsens else "].")),
+    ]
 
 
 @command.command("xsens-dot", cls=_OneLineCommand, context_settings=_CTX)
-@add_options(_common)
+@add_options(_common(xsens=True))
 def xsens_dot(files: tuple[Path, ...], output: Path, labels: tuple[str, ...],
               start_utc: str | None, rate: float | None) -> None:
     """Xsens/Movella DOT CSV exports (one .csv or .csv.gz per sensor) to REC.h5.
@@ -132,7 +146,7 @@ def _span_warning(sensors, output: Path) -> None:
 
 
 @command.command("csv", cls=_OneLineCommand, context_settings=_CTX)
-@add_options(_common)
+@add_options(_common(xsens=False))
 @click.option("--time", "time_col", required=True, metavar="COL", help="The time column.")
 @click.option("--time-unit", type=click.Choice(["us", "ms", "s"]), default="s",
               show_default=True, help="Unit of the time column.")

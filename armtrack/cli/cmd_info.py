@@ -1,4 +1,4 @@
-"""armtrack info REC.h5... [-c CONFIG] [--json]"""
+"""armtrack info REC.h5... [-c CONFIG.toml] [--json]"""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""armtrack track REC.h5 [-c CONFIG] [--calibration CALIB.json] [-o ANGLES.csv]"""
+"""armtrack track REC.h5 [-c CONFIG.toml] [--calibration CALIB.json] [-o ANGLES.csv]"""
 
 from __future__ import annotations
 
@@ -17,12 +17,12 @@ from .common import (
     default_output,
     load_config_option,
     parse_still_start,
-    pose_options,
+    pose_options_for,
     progress_bar,
     refuse_overwriting_inputs,
     resolve_pose,
     still_hint,
-    still_start_option,
+    still_start_option_for,
 )
 
 
@@ -30,14 +30,14 @@ from .common import (
 @click.argument("recording", type=click.Path(dir_okay=False, path_type=Path))
 @config_option
 @click.option("--calibration", "calibration_path", type=click.Path(dir_okay=False,
-              path_type=Path), default=None,
+              path_type=Path), default=None, metavar="CALIB.json",
               help="Calibration JSON from 'armtrack calibrate' (default: calibrate on this "
                    "recording's own still period).")
-@click.option("-o", "--output", type=OutputFile(), default=None,
+@click.option("-o", "--output", type=OutputFile(), default=None, metavar="ANGLES.csv",
               help="Angles CSV to write (default: ./REC.angles.csv); a sidecar JSON is "
                    "written beside it with the .json suffix.")
-@add_options(pose_options)
-@still_start_option
+@add_options(pose_options_for("track"))
+@still_start_option_for("track")
 @click.option("--engine", type=click.Choice(["compiled", "pinocchio"]), default="compiled",
               show_default=True,
               help="Measurement model: compiled kernel (fast) or Pinocchio per sigma point "

@@ -17,27 +17,40 @@ from ..io.optical_pose import FIRST_POSE_S, pose_from_optical
 
 config_option = click.option(
     "-c", "--config", "config_path", type=click.Path(dir_okay=False, path_type=Path),
-    default=None, help="TOML config (keys not given come from the defaults).")
-
-pose_options = [
-    click.option("--initial-pose-deg", "initial_pose", default=None, metavar="A,B,C,D,E",
-                 help="Pose held in the still period: five angles in contract order, deg "
-                      "(default: [calibration] initial_pose_deg)."),
-    click.option("--initial-pose-from", "initial_pose_from", default=None,
-                 type=click.Path(dir_okay=False, path_type=Path), metavar="OPTICAL.csv|gravity",
-                 help="Take the pose from an optical CSV (mean of each angle over the still "
-                      "period; angles it lacks come from the config), or 'gravity': what the "
-                      "accelerometers tell of the first 0.25 s (the heading about the "
-                      "vertical stays at the config's pose)."),
-]
+    default=None, metavar="CONFIG.toml",
+    help="TOML config (keys not given come from the defaults).")
 
 
-still_start_option = click.option(
-    "--still-start-s", "still_start", default=None, metavar="S|auto",
-    help="Where the still period starts: seconds on the file's clock, or 'auto' (the first "
-         "[calibration] duration_s seconds anywhere in the recording in which the sensors "
-         "are still). Default: the recording's first sample. track tracks the samples "
-         "before it backwards in time from it.")
+def pose_options_for(command: str) -> list:
+    """--initial-pose-deg and --initial-pose-from, their help for ``command`` ("track" or
+    "calibrate": only track takes --calibration, which changes where the pose comes from)."""
+    track = command == "track"
+    return [
+        click.option("--initial-pose-deg", "initial_pose", default=None, metavar="A,B,C,D,E",
+                     help="Pose held in the still period: five angles in contract order, deg "
+                          "(default: [calibration] initial_pose_deg)."),
+        click.option(
+            "--initial-pose-from", "initial_pose_from", default=None,
+            type=click.Path(dir_okay=False, path_type=Path), metavar="OPTICAL.csv|gravity",
+            help="Take the pose from an optical CSV (mean of each angle over the still "
+                 "period" + (f", or over its first {FIRST_POSE_S:g} s with --calibration"
+                             if track else "")
+                 + "; angles it lacks come from the config), or 'gravity': what the "
+                 f"accelerometers tell of the first {FIRST_POSE_S:g} s (the heading about the "
+                 "vertical stays at the config's pose"
+                 + (", or at the calibration's with --calibration" if track else "") + ")."),
+    ]
+
+
+def still_start_option_for(command: str):
+    """--still-start-s, its help for ``command`` ("track" or "calibrate")."""
+    then = ("The samples before it are tracked backwards in time from it." if command == "track"
+            else "The calibration is estimated on that period.")
+    return click.option(
+        "--still-start-s", "still_start", default=None, metavar="S|auto",
+        help="Where the still period starts: seconds on the file's clock, or 'auto' (the first "
+             "[calibration] duration_s seconds anywhere in the recording in which the sensors "
+             f"are still). Default: the recording's first sample. {then}")
 
 
 def parse_still_start(text: str | None) -> float | str | None:
