@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import dataclasses
 import errno
 import hashlib
 import io
@@ -53,7 +54,7 @@ from typing import Any
 import numpy as np
 
 from . import __version__
-from .errors import ArmtrackError, CalibrationError, UsageError
+from .errors import ArmtrackError, CalibrationError, InputError, UsageError
 
 MANIFEST_FORMAT = "armtrack-batch-manifest"
 SUMMARY_FORMAT = "armtrack-batch-summary"
@@ -126,6 +127,7 @@ class Job:
     align: bool = False  # the report: estimate the clock offset (compare --align)
     skip_s: float | None = None  # the report: s not scored (None: the still period, or 0
     # with a calibration: such recordings have no still period of their own)
+    refused: str | None = None  # found wrong when planning: the job fails with this message
 
     @property
     def report_skip_s(self) -> float | None:
@@ -220,15 +222,24 @@ def discover(input_dir: str | os.PathLike, exclude: str | os.PathLike | None = N
 
     Hidden files and folders (names starting with ".", such as temporary files) are skipped,
     and so is the folder ``exclude`` (the output folder, when it lies inside the input).
-    Symbolic links to files are followed, links to folders are not.
+    Symbolic links are followed, to files and to folders (a study whose subject folders are
+    links to where the data live); a folder reached a second time (a link to one already
+    searched, or a link loop) is searched once, under the path met first.
     """
     root = Path(input_dir)
     skip = Path(exclude).resolve() if exclude is not None else None
+    seen = {root.resolve()}
     found = []
-    for folder, dirs, files in os.walk(root):
+    for folder, dirs, files in os.walk(root, followlinks=True):
         here = Path(folder)
-        dirs[:] = sorted(d for d in dirs if not d.startswith(".")
-                         and (skip is None or (here / d).resolve() != skip))
+        keep = []
+        for d in sorted(dirs):
+            real = (here / d).resolve()
+            if d.startswith(".") or real == skip or real in seen:
+                continue
+            seen.add(real)
+            keep.append(d)
+        dirs[:] = keep
         found += [here / f for f in files if f.endswith(".h5") and not f.startswith(".")]
     return sorted(found, key=lambda p: p.relative_to(root).as_posix())
 
@@ -307,7 +318,29 @@ def plan_jobs(input_dir: str | os.PathLike, output_dir: str | os.PathLike, *,
                                      else None),
                         pose_from_optical=pose_from_optical, find_still=find_still,
                         realign=realign, smooth=smooth, align=align, skip_s=skip_s))
-    return jobs
+    return _refuse_shared_optical(jobs)
+
+
+def _refuse_shared_optical(jobs: list[Job]) -> list[Job]:
+    """Recordings of one NAME in several sub folders all find the same NAME.optical.csv
+    directly in --optical-dir (the flat fallback of :func:`find_optical`): each would be
+    scored against one subject's reference, with nothing to show for it. Those jobs fail,
+    naming the file and the recordings."""
+    users: dict[str, list[Job]] = {}
+    for j in jobs:
+        if j.optical is not None:
+            users.setdefault(j.optical, []).append(j)
+    out = []
+    for j in jobs:
+        shared = users.get(j.optical, []) if j.optical is not None else []
+        if len(shared) > 1:
+            names = ", ".join(x.key for x in shared[:4]) + (" ..." if len(shared) > 4 else "")
+            j = dataclasses.replace(j, refused=(
+                f"{j.optical}: the optical reference of {len(shared)} recordings ({names}), "
+                "found by name directly in --optical-dir: give each its own (--optical-dir "
+                "DIR/<sub folder>/NAME.optical.csv, or NAME.optical.csv beside the recording)"))
+        out.append(j)
+    return out
 
 
 # --------------------------------------------------------------------------- one recording
@@ -369,18 +402,24 @@ def read_manifest(path: str | os.PathLike) -> dict[str, Any] | None:
 
 def is_up_to_date(job: Job, manifest: dict[str, Any] | None, fingerprint: dict[str, Any]
                   ) -> bool:
-    """True when ``manifest`` matches ``fingerprint`` and every output exists."""
+    """True when ``manifest`` matches ``fingerprint`` and every output it lists exists
+    (:meth:`Job.outputs` for a manifest without the list: the report is left out of it
+    where the optical file could not be compared)."""
     if manifest is None:
         return False
     if any(manifest.get(k) != v for k, v in fingerprint.items()):
         return False
+    listed = manifest.get("outputs")
+    if isinstance(listed, list) and listed and all(isinstance(x, str) for x in listed):
+        return all((job.manifest.parent / x).is_file() for x in listed)
     return all(p.is_file() for p in job.outputs())
 
 
 def _row(job: Job, **values: Any) -> dict[str, Any]:
     row = {"recording": job.key, "status": "failed", "error": "", "duration_s": None,
            "n_samples": None, "run_time_s": None, "magnetometers": None, "accel_bias": None,
-           "rmse_deg": None, "angles_csv": str(job.angles_csv), "report": None}
+           "rmse_deg": None, "optical": job.optical, "angles_csv": str(job.angles_csv),
+           "report": None}
     row.update(values)
     return row
 
@@ -428,18 +467,24 @@ def _process(job: Job) -> dict[str, Any]:
     from .io.configfile import load_config_layers
     from .io.opal import file_identity
 
+    if job.refused is not None:
+        raise InputError(job.refused)
+
     cfg = load_config_layers(job.config_files)
     identity = file_identity(job.recording)
     fingerprint = _fingerprint(job, identity["sha256"], config_hash(cfg.to_dict()))
     manifest = read_manifest(job.manifest)
     if not job.force and is_up_to_date(job, manifest, fingerprint):
         assert manifest is not None
+        # where the report is now (the output folder may have been moved since)
+        report = str(job.report_dir / "report.json") if manifest.get("report") else None
         return _row(job, status="skipped", duration_s=manifest.get("duration_s"),
                     n_samples=manifest.get("n_samples"),
                     magnetometers=manifest.get("magnetometers"),
                     accel_bias=manifest.get("accel_bias"),
-                    rmse_deg=_with_elevation(manifest.get("rmse_deg"), manifest.get("report")),
-                    report=manifest.get("report"))
+                    rmse_deg=_with_elevation(manifest.get("rmse_deg"), report),
+                    report=report, **({"warnings": manifest["warnings"]}
+                                      if manifest.get("warnings") else {}))
     # from here on the old outputs no longer describe a finished result
     with contextlib.suppress(FileNotFoundError):
         job.manifest.unlink()
@@ -507,17 +552,32 @@ def _track_and_compare(job: Job, cfg, cal, identity: dict[str, Any],
     mags = magnetometer_status(res.sidecar["stats"])
     acc_bias = accel_bias_status(res.sidecar["stats"])
     rmse = report = None
+    outputs = job.outputs()
     if job.optical is not None:
-        rmse = _compare(job, cfg, stage)
-        report = str(job.report_dir / "report.json")
+        try:
+            rmse = _compare(job, cfg, stage)
+            report = str(job.report_dir / "report.json")
+        except InputError as exc:
+            # the optical reference is unusable (markers lost throughout, another clock,
+            # too short): the angles, the primary data, are kept; no report, and a warning
+            # that says why and that the report is made once the optical file is fixed
+            # (its hash is in the fingerprint: a changed file redoes the recording)
+            shutil.rmtree(stage.report_dir, ignore_errors=True)
+            why = " ".join(str(exc).split())
+            if job.optical not in why:
+                why = f"{job.optical}: {why}"
+            warnings.append(f"not compared (the angles are written): {why}; fix the optical "
+                            "file and run again for the report")
+            outputs = [p for p in outputs if job.report_dir not in p.parents]
     stage.commit()
     manifest = {"format": MANIFEST_FORMAT, "format_version": 1, **fingerprint,
                 "recording": job.key, "input": identity, "config_sources": list(job.config_files),
                 "optical": job.optical, "optical_valid": job.optical_valid,
-                "outputs": [os.path.relpath(p, job.manifest.parent) for p in job.outputs()],
+                "outputs": [os.path.relpath(p, job.manifest.parent) for p in outputs],
                 "duration_s": res.duration_s, "n_samples": res.n_samples,
                 "magnetometers": mags, "accel_bias": acc_bias, "rmse_deg": rmse,
-                "report": report, "run_time_s": time.perf_counter() - t_start,
+                "report": report, "warnings": warnings,
+                "run_time_s": time.perf_counter() - t_start,
                 "finished": datetime.now().astimezone().isoformat(timespec="seconds")}
     write_json(job.manifest, manifest)  # last: its presence marks a complete result
     return _row(job, status="ok", duration_s=res.duration_s, n_samples=res.n_samples,
@@ -786,6 +846,39 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
+def _held_by_a_live_run(path: Path) -> dict[str, Any] | None:
+    """The record of the live batch holding the lock file ``path`` ({} if unreadable), or
+    None when there is no such file or nobody holds it (a stale one is left alone: it is
+    not this run's)."""
+    import fcntl
+
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:  # held
+            data = os.read(fd, 65536)
+            with contextlib.suppress(ValueError):
+                info = json.loads(data.decode("utf-8"))
+                return info if isinstance(info, dict) else {}
+            return {}
+        except OSError:  # no flock here: the PID decides
+            with contextlib.suppress(OSError, ValueError):
+                info = json.loads(os.read(fd, 65536).decode("utf-8"))
+                if (isinstance(info, dict) and info.get("host") == socket.gethostname()
+                        and int(info.get("pid", -1)) != os.getpid()
+                        and _pid_alive(int(info.get("pid", -1)))):
+                    return info
+            return None
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return None
+    finally:
+        os.close(fd)
+
+
 @dataclass
 class BatchLock:
     """An exclusive lock on an output folder: ``<folder>/.armtrack-batch.lock``.
@@ -858,9 +951,35 @@ class BatchLock:
             os.write(fd, (json.dumps(mine) + "\n").encode("utf-8"))
             os.fsync(fd)
             self._fd = fd
+            try:
+                self._refuse_nested()
+            except BaseException:
+                self.release()
+                raise
             return previous
         raise BatchLocked(f"could not take the lock {self.path} (it keeps changing): is another "
                           "batch starting? Run again", self.folder)
+
+    def _refuse_nested(self) -> None:
+        """:class:`BatchLocked` when a live batch holds a folder this one lies in or one
+        inside it (a subject re-run by hand into ``OUTPUT_DIR/s01`` while the nightly run
+        writes ``OUTPUT_DIR``): the two would remove each other's temporary files and write
+        the same outputs."""
+        there = [p / LOCK_NAME for p in self.folder.absolute().parents]
+        for here, dirs, files in os.walk(self.folder):
+            dirs[:] = [d for d in dirs if not _TMP_NAME.match(d)]
+            if LOCK_NAME in files and Path(here) != self.folder:
+                there.append(Path(here) / LOCK_NAME)
+        for path in there:
+            info = _held_by_a_live_run(path)
+            if info is not None:
+                who = (f"pid {info.get('pid')} on {info.get('host')}, started "
+                       f"{info.get('started')}") if info else "another run"
+                inside = self.folder.absolute() in path.parent.absolute().parents
+                where = (f"into {path.parent}, inside this output folder" if inside
+                         else f"{path.parent}, which holds this output folder")
+                raise BatchLocked(f"another armtrack batch ({who}) is writing {where} (its "
+                                  f"lock {path}): run again when it has finished", self.folder)
 
     def release(self) -> None:
         """Remove the lock file and release the lock (idempotent)."""
@@ -907,8 +1026,7 @@ def clean_stale_temporaries(folder: str | os.PathLike) -> list[Path]:
 
 SUMMARY_COLUMNS = ("recording", "status", "error", "duration_s", "n_samples", "run_time_s",
                    "magnetometers", "accel_bias", *(f"rmse_{a}" for a in (*_ANGLES, _ELEVATION)),
-                   "angles_csv",
-                   "report")
+                   "optical", "angles_csv", "report", "warnings")
 
 
 def counts(rows: Iterable[dict[str, Any]]) -> dict[str, int]:
@@ -940,7 +1058,7 @@ def write_summary(output_dir: str | os.PathLike, rows: Sequence[dict[str, Any]],
     ordered = sorted(rows, key=lambda r: r["recording"])
     doc = {"format": SUMMARY_FORMAT, "format_version": 1, "armtrack_version": __version__,
            **meta, "counts": counts(ordered),
-           "recordings": [{k: v for k, v in r.items() if k != "traceback"} for r in ordered]}
+           "recordings": list(ordered)}  # an internal error's row keeps its "traceback"
     write_json(out / SUMMARY_JSON, doc)
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
@@ -952,8 +1070,8 @@ def write_summary(output_dir: str | os.PathLike, rows: Sequence[dict[str, Any]],
                     _cell(r.get("run_time_s"), "{:.3f}"), _cell(r.get("magnetometers")),
                     _cell(r.get("accel_bias")),
                     *(_cell(rmse.get(a)) for a in (*_ANGLES, _ELEVATION)),
-                    _cell(r.get("angles_csv")),
-                    _cell(r.get("report"))])
+                    _cell(r.get("optical")), _cell(r.get("angles_csv")),
+                    _cell(r.get("report")), " | ".join(r.get("warnings") or [])])
     with atomic_write(out / SUMMARY_CSV, "w", encoding="utf-8", newline="") as fh:
         fh.write(buf.getvalue())
     return out / SUMMARY_JSON, out / SUMMARY_CSV

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+import pandas as pd
 import pytest
 from _recordings import make_recording
 from click.testing import CliRunner
@@ -699,3 +700,236 @@ def test_a_skipped_recording_of_an_older_manifest_gets_its_elevation_from_its_re
     assert batch._with_elevation(five, str(report)) == five
     report.write_text(json.dumps({"derived": {"humeral_elevation_deg": {"rmse": None}}}))
     assert batch._with_elevation(five, str(report)) == {**five, "humeral_elevation_deg": None}
+
+
+def test_a_file_name_that_is_not_utf8_is_processed_like_any_other(tmp_path):
+    """Names copied from Windows or a USB stick may be Latin-1 bytes ('M\\xfcller.h5'):
+    before, the summary CSV failed with a traceback (and the compared recording's report);
+    now every output is written, the name as the file system has it."""
+    import shutil
+
+    samples = Path(__file__).resolve().parents[1] / "data-samples"
+    src = tmp_path / "in"
+    src.mkdir()
+    name = os.fsdecode(b"M\xfcller")  # a surrogate-escaped str, as os.listdir gives it
+    for suffix in (".h5", ".optical.csv", ".toml"):
+        shutil.copy(samples / f"elbow_flexion_right{suffix}", src / f"{name}{suffix}")
+    out = tmp_path / "out"
+    r = run(src, "-o", out, "--jobs", "1", "--no-figures")
+    assert r.exit_code == 0, r.output
+    doc = summary(out)
+    assert [x["status"] for x in doc["recordings"]] == ["ok"]
+    assert doc["recordings"][0]["recording"] == f"{name}.h5"
+    assert doc["recordings"][0]["rmse_deg"]["elbow_flexion_deg"] < 1.0  # deg; the noise sample
+    raw = (out / batch.SUMMARY_CSV).read_bytes()
+    assert b"\nM\xfcller.h5,ok," in raw  # the file system's bytes
+    assert (out / f"{name}.report" / "report.md").is_file()
+    assert run(src, "-o", out, "--jobs", "1", "--no-figures").exit_code == 0  # and again
+    assert statuses(out) == {f"{name}.h5": "skipped"}
+
+
+def test_one_flat_optical_file_for_two_recordings_fails_them_both(tmp_path):
+    """Two subjects' reach.h5 would both find DIR/reach.csv in a flat --optical-dir: each
+    scored against one subject's reference, silently (the audit's case: 93.6 deg elbow
+    RMSE, status ok). Both fail, naming the file and the recordings; with a sub folder per
+    subject each finds its own, and the summary's optical column says which."""
+    import shutil
+
+    samples = Path(__file__).resolve().parents[1] / "data-samples"
+    src, opt = tmp_path / "in", tmp_path / "opt"
+    for sub, sample in (("s01", "elbow_flexion_right"), ("s02", "touch_nose_right")):
+        (src / sub).mkdir(parents=True)
+        for suffix in (".h5", ".toml"):
+            shutil.copy(samples / f"{sample}{suffix}", src / sub / f"reach{suffix}")
+    opt.mkdir()
+    shutil.copy(samples / "elbow_flexion_right.optical.csv", opt / "reach.csv")
+    out = tmp_path / "out"
+    r = run(src, "-o", out, "--optical-dir", opt, "--jobs", "1", "--no-figures")
+    assert r.exit_code == 1, r.output
+    rows = {x["recording"]: x for x in summary(out)["recordings"]}
+    for key in ("s01/reach.h5", "s02/reach.h5"):
+        assert rows[key]["status"] == "failed"
+        assert rows[key]["error"] == (
+            f"{opt / 'reach.csv'}: the optical reference of 2 recordings (s01/reach.h5, "
+            "s02/reach.h5), found by name directly in --optical-dir: give each its own "
+            "(--optical-dir DIR/<sub folder>/NAME.optical.csv, or NAME.optical.csv beside the "
+            "recording)")
+    (opt / "s01").mkdir()
+    shutil.move(opt / "reach.csv", opt / "s01" / "reach.csv")
+    r = run(src, "-o", out, "--optical-dir", opt, "--jobs", "1", "--no-figures")
+    assert r.exit_code == 0, r.output
+    with open(out / batch.SUMMARY_CSV, newline="") as fh:
+        table = {t["recording"]: t for t in csv.DictReader(fh)}
+    assert table["s01/reach.h5"]["optical"] == str(opt / "s01" / "reach.csv")
+    assert table["s02/reach.h5"]["optical"] == ""  # none: tracked, not compared
+    assert float(table["s01/reach.h5"]["rmse_elbow_flexion_deg"]) < 1.0  # deg, its own
+
+
+def test_linked_subject_folders_are_searched_once(tmp_path):
+    """Subject folders that are symbolic links to where the data live are searched (before:
+    skipped without a word); a link back up (a loop) or to a folder already searched adds
+    nothing."""
+    data = tmp_path / "data" / "s01"
+    data.mkdir(parents=True)
+    make_recording(data / "a.h5", 6.0, seed=1)
+    src = tmp_path / "in"
+    (src / "s02").mkdir(parents=True)
+    make_recording(src / "s02" / "b.h5", 6.0, seed=2)
+    os.symlink(data, src / "s01")
+    os.symlink(src, src / "s02" / "loop")  # back to the top
+    os.symlink(data, src / "s03")  # s01 again
+    assert [p.relative_to(src).as_posix() for p in batch.discover(src)] == ["s01/a.h5",
+                                                                            "s02/b.h5"]
+
+
+def test_an_empty_input_folder_does_not_wipe_a_studys_summary(tmp_path):
+    """An input share not mounted at night looks like an empty folder: with outputs of an
+    earlier run in OUTPUT_DIR, exit 1 with one line, and the summary left as it was."""
+    src = tmp_path / "in"
+    src.mkdir()
+    make_recording(src / "a.h5", 6.0, seed=1)
+    out = tmp_path / "out"
+    assert run(src, "-o", out, "--jobs", "1").exit_code == 0
+    before = (out / batch.SUMMARY_JSON).read_bytes()
+    empty = tmp_path / "unmounted"
+    empty.mkdir()
+    r = run(empty, "-o", out, "--jobs", "1")
+    assert r.exit_code == 1, r.output
+    assert (f"error: no *.h5 recordings found below {empty}, but {out} holds the outputs of 1 "
+            "recording(s) from an earlier run: is the input folder mounted") in r.output
+    assert (out / batch.SUMMARY_JSON).read_bytes() == before
+    assert not (out / batch.LOCK_NAME).exists()
+    # a first run on an empty folder has nothing to protect: a warning, exit 0
+    r = run(empty, "-o", tmp_path / "new", "--jobs", "1")
+    assert r.exit_code == 0 and "warning: no *.h5 recordings found" in r.output
+
+
+def test_skipped_rows_keep_their_warnings_and_find_a_moved_report(tmp_path, monkeypatch):
+    """A row's warnings are in the manifest, so a skipped rerun repeats them (log line, JSON,
+    the CSV's warnings column); a skipped row's report is where the outputs are now, after
+    the output folder was moved."""
+    import shutil
+
+    samples = Path(__file__).resolve().parents[1] / "data-samples"
+    src = tmp_path / "in"
+    src.mkdir()
+    for suffix in (".h5", ".optical.csv"):
+        shutil.copy(samples / f"elbow_flexion_right{suffix}", src / f"a{suffix}")
+    # a config whose start pose is outside the range of motion: a warning for the row
+    toml = (samples / "elbow_flexion_right.toml").read_text().replace(
+        "initial_pose_deg = [0.0, 0.0, 0.0, 0.0, 0.0]", "initial_pose_deg = [0, 0, 0, 170, 0]")
+    (src / "a.toml").write_text(toml)
+    out = tmp_path / "out"
+    r = run(src, "-o", out, "--jobs", "1", "--no-figures")
+    assert r.exit_code == 0, r.output
+    want = (f"{src / 'a.toml'}: [calibration] initial_pose_deg: elbow_flexion_deg 170 is "
+            "outside the range of motion")
+    (row,) = summary(out)["recordings"]
+    assert any(w.startswith(want) for w in row["warnings"])
+    moved = tmp_path / "moved"
+    shutil.move(out, moved)
+    r = run(src, "-o", moved, "--jobs", "1", "--no-figures")
+    assert r.exit_code == 0 and want in r.output  # the log line repeats it
+    (row,) = summary(moved)["recordings"]
+    assert row["status"] == "skipped" and any(w.startswith(want) for w in row["warnings"])
+    assert row["report"] == str(moved / "a.report" / "report.json")
+    with open(moved / batch.SUMMARY_CSV, newline="") as fh:
+        (line,) = list(csv.DictReader(fh))
+    assert want in line["warnings"] and line["optical"] == str(src / "a.optical.csv")
+
+
+def test_an_internal_errors_traceback_is_kept_and_shown_with_debug(tmp_path, monkeypatch):
+    """'internal error ... please report it' now leaves something to report: the traceback
+    in batch-summary.json, and on stderr with --debug."""
+    src = tmp_path / "in"
+    src.mkdir()
+    make_recording(src / "a.h5", 6.0, seed=1)
+
+    def bug(*_a, **_k):
+        raise KeyError("simulated bug")
+
+    monkeypatch.setattr(batch, "_track_and_compare", bug)
+    job, = batch.plan_jobs(src, tmp_path / "out")
+    row = batch.run_job(job)
+    assert row["error"] == "internal error (KeyError: 'simulated bug'); please report it"
+    assert "KeyError: 'simulated bug'" in row["traceback"]
+    batch.write_summary(tmp_path / "out", [row], {})
+    assert "KeyError" in summary(tmp_path / "out")["recordings"][0]["traceback"]
+    from armtrack.cli import cmd_batch
+
+    shown = []
+    monkeypatch.setattr(cmd_batch, "_say", lambda text, err=False: shown.append((text, err)))
+    rep = cmd_batch._Reporter(1, terminal=False, debug=True)
+    rep.result({**row, "run_time_s": 0.1})
+    assert shown[-1][1] is True and shown[-1][0].startswith("Traceback (most recent call")
+
+
+def test_a_batch_into_a_folder_inside_another_runs_output_is_refused(tmp_path):
+    """A subject re-run by hand into OUTPUT_DIR/s01 while the nightly run writes OUTPUT_DIR
+    (before: each removed the other's live temporary files and wrote the same outputs):
+    whichever comes second is refused, exit 1, naming the other's lock."""
+    out = tmp_path / "out"
+    (out / "s01").mkdir(parents=True)
+    nightly = batch.BatchLock(out)
+    nightly.acquire()
+    try:
+        with pytest.raises(batch.BatchLocked, match=(
+                rf"another armtrack batch \(pid {os.getpid()} on .*\) is writing {out}, which "
+                rf"holds this output folder \(its lock {out / batch.LOCK_NAME}\)")):
+            batch.BatchLock(out / "s01").acquire()
+        src = tmp_path / "in"
+        src.mkdir()
+        make_recording(src / "a.h5", 6.0, seed=1)
+        r = run(src, "-o", out / "s01", "--jobs", "1")
+        assert r.exit_code == 1 and "which holds this output folder" in r.stderr
+        assert not (out / "s01" / batch.LOCK_NAME).exists()  # its own lock given back
+    finally:
+        nightly.release()
+    by_hand = batch.BatchLock(out / "s01")
+    by_hand.acquire()
+    try:
+        with pytest.raises(batch.BatchLocked, match=rf"is writing into {out / 's01'}, inside "
+                                                    "this output folder"):
+            batch.BatchLock(out).acquire()
+    finally:
+        by_hand.release()
+    # a lock file below that no live run holds (left by a killed run) refuses nothing
+    (out / "s01" / batch.LOCK_NAME).write_text('{"pid": 1, "host": "elsewhere"}\n')
+    lock = batch.BatchLock(out)
+    assert lock.acquire() is None
+    lock.release()
+
+
+def test_an_unusable_optical_file_keeps_the_angles(tmp_path):
+    """Markers lost throughout (every angle empty): before, the recording failed and its
+    good angles were thrown away. Now the angles are written, the row is ok with a warning
+    naming the optical file, a rerun skips it (warning repeated), and a fixed optical file
+    redoes it with the report."""
+    import shutil
+
+    samples = Path(__file__).resolve().parents[1] / "data-samples"
+    src = tmp_path / "in"
+    src.mkdir()
+    for suffix in (".h5", ".toml"):
+        shutil.copy(samples / f"elbow_flexion_right{suffix}", src / f"a{suffix}")
+    good = pd.read_csv(samples / "elbow_flexion_right.optical.csv")
+    lost = good.copy()
+    lost.loc[:, [c for c in lost.columns if c != "time_s"]] = np.nan
+    lost.to_csv(src / "a.optical.csv", index=False)
+    out = tmp_path / "out"
+    r = run(src, "-o", out, "--jobs", "1", "--no-figures")
+    assert r.exit_code == 0, r.output
+    (row,) = summary(out)["recordings"]
+    assert row["status"] == "ok" and row["report"] is None and row["rmse_deg"] is None
+    (w,) = [x for x in row["warnings"] if x.startswith("not compared")]
+    assert w.startswith(f"not compared (the angles are written): {src / 'a.optical.csv'}: ")
+    assert w.endswith("; fix the optical file and run again for the report")
+    assert pd.read_csv(out / "a.angles.csv").shape[0] == 1025  # every sample tracked
+    assert not (out / "a.report").exists()
+    r = run(src, "-o", out, "--jobs", "1", "--no-figures")
+    assert statuses(out) == {"a.h5": "skipped"} and "not compared" in r.output
+    good.to_csv(src / "a.optical.csv", index=False)  # the markers found again
+    r = run(src, "-o", out, "--jobs", "1", "--no-figures")
+    (row,) = summary(out)["recordings"]
+    assert row["status"] == "ok" and row["rmse_deg"]["elbow_flexion_deg"] < 1.0
+    assert (out / "a.report" / "report.json").is_file() and not row.get("warnings")

@@ -37,6 +37,7 @@ class _Group(click.Group):
     def main(self, *args, standalone_mode: bool = True, **kwargs):
         if not standalone_mode:
             return super().main(*args, standalone_mode=False, **kwargs)
+        _lenient_output()
         with _sigterm_exits():
             try:
                 return self._main(*args, **kwargs)
@@ -112,6 +113,16 @@ class _Group(click.Group):
                     f"cannot write it: {exc.strerror or exc} (check the -o path: its folder "
                     "must exist or be creatable, and be writable)")
             abort(OutputError(what, target), debug=bool(ctx.obj and ctx.obj.get("debug")))
+
+
+def _lenient_output() -> None:
+    """A file name that is not valid UTF-8 (Latin-1 bytes from Windows or a USB stick,
+    which Python holds as surrogates) is printed as the bytes the file system has, as ls
+    does, instead of ending the command with a UnicodeEncodeError; in a UTF-8 locale
+    Python's stdout and stderr are strict."""
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(AttributeError, ValueError, OSError):
+            stream.reconfigure(errors="surrogateescape")
 
 
 def _sigterm_exits():

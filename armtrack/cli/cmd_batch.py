@@ -70,10 +70,11 @@ def _say(text: str, err: bool = False) -> None:
 class _Reporter:
     """Progress: a rich bar on a terminal; otherwise (cron) one time-stamped line per event."""
 
-    def __init__(self, total: int, terminal: bool):
+    def __init__(self, total: int, terminal: bool, debug: bool = False):
         self.total = total
         self.done = 0
         self.terminal = terminal
+        self.debug = debug  # --debug: an internal error's traceback after its line
         self._progress = None
         self._task = None
         if terminal:
@@ -112,6 +113,8 @@ class _Reporter:
             self._progress.update(self._task, advance=1, description=row["recording"][-40:])
         else:
             _say(f"{_now()} {text}")
+        if row.get("traceback") and self.debug:  # an internal error, with --debug
+            _say(row["traceback"].rstrip(), err=True)
 
     def close(self) -> None:
         if self._progress is not None:
@@ -286,8 +289,18 @@ def command(input_dir: Path, output_dir: Path | None, config_path: Path | None,
         log(f"armtrack batch {__version__}: {len(job_list)} recording(s) in {input_dir} -> "
             f"{output_dir}, {where}")
         if not job_list:
+            before = sum(1 for _ in output_dir.rglob("*" + batch.MANIFEST_SUFFIX))
+            if before:  # an input share not mounted tonight, a wrong path: keep the summary
+                log(f"error: no *.h5 recordings found below {input_dir}, but {output_dir} "
+                    f"holds the outputs of {before} recording(s) from an earlier run: is the "
+                    "input folder mounted, is it the right one? Nothing was done; the "
+                    "summary is left as it was")
+                sys.exit(1)  # (the lock is released on the way out)
             log(f"warning: no *.h5 recordings found below {input_dir}")
-        reporter = _Reporter(len(job_list), terminal)
+        ctx = click.get_current_context(silent=True)
+        reporter = _Reporter(len(job_list), terminal,
+                             debug=bool(ctx and ctx.find_root().obj
+                                        and ctx.find_root().obj.get("debug")))
         signals = _stop_on_first_signal()
         try:
             if scheduler:

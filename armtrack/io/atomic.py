@@ -50,9 +50,14 @@ def _naming(exc: OSError, path: Path) -> OSError:
 def atomic_write(path: str | os.PathLike, mode: str = "w", **kwargs: Any) -> Iterator[IO]:
     """Open a temporary file in ``path``'s folder; on success fsync and rename it to ``path``.
 
-    On any exception the temporary file is removed and ``path`` is left untouched.
+    On any exception the temporary file is removed and ``path`` is left untouched. Text is
+    written with ``errors="surrogateescape"`` unless told otherwise: a file name that is
+    not valid UTF-8 (copied from Windows or a USB stick; Python holds its bytes as
+    surrogates) goes out as the bytes the file system has, instead of failing the write.
     """
     path = Path(path)
+    if "b" not in mode:
+        kwargs.setdefault("errors", "surrogateescape")
     fd, tmp = _make_temp(path, ".tmp")
     try:
         with os.fdopen(fd, mode, **kwargs) as fh:
