@@ -7,6 +7,7 @@ import errno
 import json
 import os
 import re
+import shutil
 import signal
 import socket
 import subprocess
@@ -596,6 +597,62 @@ def test_summarize_of_a_batch_output_reads_the_last_runs_reports(tmp_path):
     s = __import__("pandas").read_csv(tmp_path / "s" / "summary.csv")
     got = s[(s["task"] == "(all)") & (s["angle"] == ANGLE_COLUMNS[3])]["rmse_mean"].item()
     assert got == pytest.approx(expected, abs=1e-6)  # %.6f in the CSV
+
+
+def test_summarize_of_a_batch_output_counts_failures_and_leaves_out_bad_reports(tmp_path):
+    """A batch of four: a and b compared, c without an optical CSV, broken failed (NaN in a
+    gyroscope). summarize OUTPUT_DIR says on one line how many recordings the batch lists,
+    failed and had no optical reference (before: only "2 report(s)"); a listed report
+    deleted since is left out with a warning naming it, not an abort of the summary (exit
+    0 with one report). A summary of an interrupted run that lists no report (what
+    cmd_batch writes when Ctrl-C comes before any recording finished: every row failed,
+    "not run") says so (before: "no report.json in this directory or below it", false with
+    the two report.json below it) and how to summarise the reports it does not vouch for."""
+    src = tmp_path / "study"
+    src.mkdir()
+    make_recording(src / "a.h5", 8.0, seed=10, optical=True)
+    make_recording(src / "b.h5", 8.0, seed=11, optical=True)
+    make_recording(src / "c.h5", 8.0, seed=12)
+    bad = make_recording(src / "broken.h5", 8.0, seed=13)
+    with h5py.File(bad, "r+") as f:
+        f["Sensors/XI-000101/Gyroscope"][200:230] = np.nan
+    out = tmp_path / "out"
+    assert run(src, "-o", out, "--no-figures").exit_code == 1  # broken failed
+
+    def summarize(*extra):
+        return CliRunner().invoke(main, ["summarize", str(out), *extra], env=ENV)
+
+    counted = (f"{out}: 2 report(s): the reports of its last batch run (batch-summary.json); "
+               "of the 4 recording(s) it lists, 1 failed and 1 had no optical reference (no "
+               "report)")
+    res = summarize()
+    assert res.exit_code == 0, res.output
+    assert res.stderr.splitlines() == [counted]
+    shutil.rmtree(out / "b.report")
+    res = summarize()
+    assert res.exit_code == 0, res.output
+    assert res.stderr.splitlines() == [
+        counted,
+        f"armtrack: warning: {out / 'b.report'}: left out of the summary: not found (expected "
+        "the output folder of `armtrack compare -o`)"]
+    assert "Mean ± SD across 1 recording(s)" in res.stdout and "1 report(s) found were " \
+        "left out" in res.stdout
+    shutil.copytree(out / "a.report", out / "b.report")  # as it was, for the next case
+    doc = summary(out)
+    for row in doc["recordings"]:
+        row.update(status="failed", error="not run: the batch was interrupted", report=None,
+                   rmse_deg=None)
+    doc["interrupted"] = True
+    (out / batch.SUMMARY_JSON).write_text(json.dumps(doc))
+    res = summarize()
+    assert res.exit_code == 2
+    assert res.stderr.splitlines() == [
+        f"armtrack: error: {out / batch.SUMMARY_JSON}: lists no report (of the 4 "
+        "recording(s) it lists, 4 failed and 0 had no optical reference (no report); that run "
+        "was interrupted: run the batch again to finish it); 2 report.json file(s) lie below "
+        "the folder from earlier runs, not read as the batch does not vouch for them: run the "
+        f"batch again, or name them (armtrack summarize $(find {out} -name report.json -not "
+        "-path '*/.*'))"]
 
 
 def test_a_still_period_far_from_the_configured_pose_is_a_warning_of_the_row(tmp_path):

@@ -359,13 +359,21 @@ def test_a_reference_in_radians_is_suspected(tmp_path):
     (lambda r: r.update(tasks=5), "'tasks' is 5, expected a list"),
     (lambda r: r.update(tasks=[{"foo": 1}]), "'tasks\\[0\\]' is \\{'foo': 1\\}"),
     (lambda r: r.update(angles="none"), "'angles' is str, expected a table of angles"),
+    # a metric missing (before: accepted, counted in one column and not in another)
+    (lambda r: r["angles"][ANGLE_COLUMNS[1]].pop("rmse"),
+     f"'angles.{ANGLE_COLUMNS[1]}' has no rmse, expected all of rmse, r, peak, bias, mae, n "
+     "\\(null where undefined\\)"),
+    (lambda r: [r["tasks"][0]["angles"][ANGLE_COLUMNS[0]].pop(k) for k in ("n", "mae")],
+     f"'tasks\\[0\\].angles.{ANGLE_COLUMNS[0]}' has no mae, n, expected all of"),
 ])
 def test_summarize_refuses_a_report_that_is_wrong_inside(tmp_path, edit, key):
     """Valid JSON, wrong inside (hand-edited, another tool's): one line naming the key
     (before: AttributeError, ValueError, TypeError or KeyError tracebacks, exit 1)."""
     a, o = write_pair(tmp_path)
+    seg = tmp_path / "seg.csv"
+    seg.write_text("start_s,end_s,name\n3,8,reach\n")
     d = tmp_path / "report"
-    assert run("compare", a, o, "-o", d, "--no-figures").exit_code == 0
+    assert run("compare", a, o, "-o", d, "--no-figures", "--segments", seg).exit_code == 0
     rep = json.loads((d / "report.json").read_text())
     edit(rep)
     (d / "report.json").write_text(json.dumps(rep))
@@ -464,6 +472,71 @@ def test_summarize_a_folder_of_reports_and_its_figure(tmp_path):
     (empty / "sub").mkdir(parents=True)
     assert "no report.json in this directory or below it" in one_error_line(
         run("summarize", empty))
+
+
+def _study_of_reports(tmp_path, n=4):
+    """study/recK.report for K < n (phases 0.2, 0.4, ...): the report folders, sorted."""
+    dirs = []
+    for i in range(n):
+        a, o = write_pair(tmp_path, phi=0.2 * (i + 1), name=f"rec{i}")
+        d = tmp_path / "study" / f"rec{i}.report"
+        assert run("compare", a, o, "-o", d, "--no-figures").exit_code == 0
+        dirs.append(d)
+    return dirs
+
+
+def test_summarize_a_folder_leaves_out_its_bad_reports_and_names_each(tmp_path):
+    """A study folder of four reports, one corrupt (not JSON), one whose angle lacks its
+    rmse: before, the first bad one aborted the whole summary (exit 2) and the rmse-less
+    one was counted (Recordings 3 for elbow flexion, r averaged over 4). Now the two good
+    ones are summarised (exit 0), one warning per bad report names it and why, and
+    summary.md says what it left out. Named directly, a bad report is still an error."""
+    dirs = _study_of_reports(tmp_path)
+    study = tmp_path / "study"
+    bad_json = dirs[1] / "report.json"
+    bad_json.write_text("{not json")
+    rep = json.loads((dirs[3] / "report.json").read_text())
+    del rep["angles"][ANGLE_COLUMNS[3]]["rmse"]
+    (dirs[3] / "report.json").write_text(json.dumps(rep))
+    out = tmp_path / "s"
+    res = run("summarize", study, "-o", out, "--no-figures")
+    assert res.exit_code == 0, res.output
+    no_rmse = (f"not an armtrack compare report: 'angles.{ANGLE_COLUMNS[3]}' has no rmse, "
+               "expected all of rmse, r, peak, bias, mae, n (null where undefined); make it "
+               "again with `armtrack compare -o`")
+    lines = res.stderr.splitlines()
+    assert lines[0] == f"{study}: 4 report(s): below it"
+    assert lines[1].startswith(f"armtrack: warning: {bad_json}: left out of the summary: not "
+                               "valid JSON: ")
+    assert lines[2:] == [f"armtrack: warning: {dirs[3] / 'report.json'}: left out of the "
+                         f"summary: {no_rmse}"]
+    csv = pd.read_csv(out / "summary.csv")
+    elbow = csv[(csv["task"] == "(all)") & (csv["angle"] == ANGLE_COLUMNS[3])].iloc[0]
+    good = [json.loads((d / "report.json").read_text())["angles"][ANGLE_COLUMNS[3]]
+            for d in (dirs[0], dirs[2])]
+    assert elbow["n_recordings"] == 2
+    assert elbow["r_mean"] == pytest.approx(np.mean([m["r"] for m in good]), abs=1e-6)
+    md = (out / "summary.md").read_text()
+    assert ("Mean ± SD across 2 recording(s); e = inertial − optical. 2 report(s) found "
+            "were left out as unusable (listed at the end).") in md
+    assert md.endswith(f"## Left out\n\n- `{bad_json}`: not valid JSON: Expecting property "
+                       "name enclosed in double quotes: line 1 column 2 (char 1)\n"
+                       f"- `{dirs[3] / 'report.json'}`: {no_rmse}\n")
+    # named one by one, the documented behaviour stays: the bad one is an error
+    line = one_error_line(run("summarize", dirs[0], dirs[1]))
+    assert line.startswith(f"armtrack: error: {bad_json}: not valid JSON: ")
+    # a folder none of whose reports is usable: exit 2, after a warning for each
+    (dirs[0] / "report.json").unlink()
+    (dirs[2] / "report.json").write_text("[]")
+    res = run("summarize", study)
+    assert res.exit_code == 2
+    lines = res.stderr.splitlines()
+    assert lines[0] == f"{study}: 3 report(s): below it"
+    assert [ln.split(": left out")[0] for ln in lines[1:4]] == [
+        f"armtrack: warning: {d / 'report.json'}" for d in dirs[1:]]
+    assert lines[4:] == [f"armtrack: error: {study}: none of the 3 report(s) found is usable "
+                         "(the warnings above say why); make them again with `armtrack "
+                         "compare -o` or `armtrack batch`"]
 
 
 def test_summarize_says_when_the_mean_r_includes_rs_that_say_little(tmp_path):

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import json
+import shlex
 from pathlib import Path
 from typing import Any
 
 import click
 
+from ..compare import METRIC_KEYS
 from ..errors import InputError
 
 _REQUIRED = ("angles", "clock_offset_s", "offsets_deg", "excluded_fraction")
@@ -31,32 +33,65 @@ def command(report_dirs: tuple[Path, ...], out_dir: Path | None, no_figures: boo
     folder (every report.json below it). Like the seed paper's Tables
     II and III: one row per angle, and one per task and angle where the reports have
     tasks. With -o, summary.png shows each recording's RMSE, peak error and r per angle.
+
+    A report named directly that cannot be used is an error (exit 2); one found in a
+    folder is left out with a warning naming it and why, unless none of the folder's is
+    usable (exit 2).
     """
     from ..io.atomic import atomic_write
     from ..reporting.tables import summarize_reports, summary_csv, summary_markdown
 
-    expanded: list[Path] = []
-    for d in report_dirs:
-        below, where = reports_below(d)
-        if below:
-            click.echo(f"{d}: {len(below)} report(s): {where}", err=True)
-        expanded += below or [d]
-    # the same report given twice (a glob and a name, dir and dir/report.json) counts once
-    seen: dict[Path, Path] = {}
-    for d in expanded:
-        key = (d / "report.json" if d.is_dir() else d).resolve()
-        if key in seen:
-            click.echo(f"armtrack: warning: {d}: the same report as {seen[key]}; counted once",
-                       err=True)
+    # each report once (a glob and a name, dir and dir/report.json): its label and its
+    # contents, None where it was left out
+    read: dict[Path, tuple[str, dict[str, Any] | None]] = {}
+    left_out: list[tuple[str, str]] = []  # (label, why)
+    for arg in report_dirs:
+        found = reports_below(arg)
+        if found is None:  # a report named directly: a bad one is an error, as it was
+            key = _report_file(arg).resolve()
+            if key in read and read[key][1] is None:
+                read_report(arg)  # left out of a folder given before, but named: an error
+            if key in read:
+                _warn(f"{arg}: the same report as {read[key][0]}; counted once")
+                continue
+            read[key] = (str(arg), read_report(arg))
             continue
-        seen[key] = d
-    report_dirs = tuple(seen.values())
-    labels = [str(d) for d in report_dirs]
-    reports = [read_report(d) for d in report_dirs]
+        paths, note = found
+        if not paths:
+            raise InputError("no report.json in this directory or below it (expected the "
+                             "output folder of `armtrack compare -o`, or a folder with such "
+                             "folders below it)", arg)
+        click.echo(f"{arg}: {len(paths)} report(s): {note}", err=True)
+        usable = 0
+        for p in paths:
+            key = _report_file(p).resolve()
+            if key in read:
+                if read[key][1] is not None:  # a bad one was warned about already
+                    _warn(f"{p}: the same report as {read[key][0]}; counted once")
+                    usable += 1
+                continue
+            try:
+                report = read_report(p)
+            except InputError as exc:
+                # one bad report of a study must not cost the summary of the others
+                why = exc.message if exc.path is not None else str(exc)
+                where = exc.path or str(p)
+                _warn(f"{where}: left out of the summary: {why}")
+                left_out.append((where, why))
+                read[key] = (str(p), None)
+                continue
+            read[key] = (str(p), report)
+            usable += 1
+        if not usable:
+            raise InputError(f"none of the {len(paths)} report(s) found is usable (the "
+                             "warnings above say why); make them again with `armtrack "
+                             "compare -o` or `armtrack batch`", arg)
+    labels = [label for label, rep in read.values() if rep is not None]
+    reports = [rep for _, rep in read.values() if rep is not None]
     for line in mixed_settings(reports, labels):
-        click.echo(f"armtrack: warning: {line}", err=True)
+        _warn(line)
     summary = summarize_reports(reports)
-    md = summary_markdown(summary, labels, reports)
+    md = summary_markdown(summary, labels, reports, left_out)
     click.echo(md, nl=False)
     if out_dir is not None:
         with atomic_write(out_dir / "summary.csv", "w", encoding="utf-8", newline="") as fh:
@@ -72,33 +107,66 @@ def command(report_dirs: tuple[Path, ...], out_dir: Path | None, no_figures: boo
             click.echo(f"wrote summary.md, summary.csv and summary.png to {out_dir}")
 
 
-def reports_below(path: Path) -> tuple[list[Path], str]:
-    """The report folders below ``path`` when it is a folder without a report.json of its
-    own, and where they came from; else ([], "").
+def _warn(text: str) -> None:
+    click.echo(f"armtrack: warning: {text}", err=True)
+
+
+def _report_file(path: Path) -> Path:
+    return path / "report.json" if path.is_dir() else path
+
+
+def _visible_reports_below(path: Path) -> list[Path]:
+    """The folders of every report.json below ``path``, sorted; hidden folders (a running
+    or killed batch's staged ``.NAME.*.tmp.report``) are left out."""
+    return sorted(p.parent for p in path.rglob("report.json") if p.is_file()
+                  and not any(part.startswith(".") for part in p.relative_to(path).parts))
+
+
+def reports_below(path: Path) -> tuple[list[Path], str] | None:
+    """The report folders below ``path`` and where they came from (the text after "N
+    report(s): " on stderr), or None when ``path`` is a report itself (a file, or a folder
+    with a report.json of its own, or not there at all). [] for a folder with none below.
 
     A batch OUTPUT_DIR (it holds ``batch-summary.json``): the reports of the recordings its
     last run lists with a report (``NAME.report`` beside each one's angles), so that the
     old outputs of a recording since removed from INPUT_DIR, or one that failed this time,
-    are not counted. Any other folder: every report.json below it, sorted; hidden folders (a
-    running or killed batch's staged ``.NAME.*.tmp.report``) are left out.
+    are not counted; the note says how many recordings it lists, failed and had no optical
+    reference. One that lists no report is an error that says so and how many report.json
+    lie below it (the batch does not vouch for those: they are not read). Any other folder:
+    :func:`_visible_reports_below`.
     """
     if not path.is_dir() or (path / "report.json").exists():
-        return [], ""
+        return None
     from ..batch import SUMMARY_JSON
 
     summary = path / SUMMARY_JSON
-    if summary.is_file():
-        try:
-            rows = json.loads(summary.read_text(encoding="utf-8"))["recordings"]
-            rel = [Path(r["recording"]) for r in rows if r.get("report")]
-        except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:
-            raise InputError(f"cannot read the batch's recordings ({exc}); run the batch "
-                             "again, or give the report folders themselves", summary) from None
-        return ([path / r.parent / f"{r.stem}.report" for r in rel],
-                f"the reports of its last batch run ({SUMMARY_JSON})")
-    return (sorted(p.parent for p in path.rglob("report.json") if p.is_file()
-                   and not any(part.startswith(".") for part in p.relative_to(path).parts)),
-            "below it")
+    if not summary.is_file():
+        return _visible_reports_below(path), "below it"
+    try:
+        doc = json.loads(summary.read_text(encoding="utf-8"))
+        rows = doc["recordings"]
+        rel = [Path(r["recording"]) for r in rows if r.get("report")]
+        failed = sum(r.get("status") not in ("ok", "skipped") for r in rows)
+        no_optical = len(rows) - failed - len(rel)
+        interrupted = doc.get("interrupted") is True
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError,
+            AttributeError) as exc:
+        raise InputError(f"cannot read the batch's recordings ({exc}); run the batch "
+                         "again, or give the report folders themselves", summary) from None
+    listed = (f"of the {len(rows)} recording(s) it lists, {failed} failed and {no_optical} "
+              "had no optical reference (no report)"
+              + ("; that run was interrupted: run the batch again to finish it"
+                 if interrupted else ""))
+    if not rel:
+        old = _visible_reports_below(path)
+        tail = ("nothing to summarize" if not old else
+                f"{len(old)} report.json file(s) lie below the folder from earlier runs, "
+                "not read as the batch does not vouch for them: run the batch again, or "
+                "name them (armtrack summarize $(find "
+                f"{shlex.quote(str(path))} -name report.json -not -path '*/.*'))")
+        raise InputError(f"lists no report ({listed}); {tail}", summary)
+    return ([path / r.parent / f"{r.stem}.report" for r in rel],
+            f"the reports of its last batch run ({SUMMARY_JSON}); {listed}")
 
 
 # what a report's metrics depend on: reports that differ in one are not alike
@@ -155,8 +223,7 @@ def read_report(path: Path) -> dict[str, Any]:
     try:
         text = file.read_text(encoding="utf-8")
     except FileNotFoundError:
-        what = ("no report.json in this directory or below it" if path.is_dir()
-                else "not found")
+        what = "no report.json in it" if path.is_dir() else "not found"
         raise InputError(f"{what} (expected the output folder of `armtrack compare -o`)",
                          path) from None
     except (OSError, UnicodeDecodeError) as exc:
@@ -183,6 +250,12 @@ def _malformed(report: dict[str, Any]) -> str | None:
         for col, m in angles.items():
             if not isinstance(m, dict):
                 return f"'{where}.{col}' is {m!r}, expected the angle's metrics"
+            # every metric, or the angle would count in one column and not in another
+            # (the Recordings column counts the RMSEs, r is averaged over the rs)
+            missing = [k for k in METRIC_KEYS if k not in m]
+            if missing:
+                return (f"'{where}.{col}' has no {', '.join(missing)}, expected all of "
+                        f"{', '.join(METRIC_KEYS)} (null where undefined)")
             for k, v in m.items():
                 if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
                     return f"'{where}.{col}.{k}' is {v!r}, expected a number or null"

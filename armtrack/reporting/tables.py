@@ -200,14 +200,20 @@ def _mean_sd(row: Mapping[str, Any], k: str) -> str:
 
 
 def summary_markdown(summary: pd.DataFrame, labels: Sequence[str] = (),
-                     reports: Sequence[Mapping[str, Any]] = ()) -> str:
+                     reports: Sequence[Mapping[str, Any]] = (),
+                     left_out: Sequence[tuple[str, str]] = ()) -> str:
     """``summary.md``: mean ± SD across recordings per angle (Table II style), per task
     and angle (Table III style) and, given ``labels`` and ``reports``, each recording's RMSE.
+
+    left_out: (report, why) of the reports found that could not be used: counted in the
+    first sentence and listed at the end, so the summary says what it does not include.
     """
     metric_head = [_HEADINGS[k] for k in _ORDER]
     lines = ["# Agreement across recordings", ""]
     n_rec = len(reports) if reports else int(summary["n_recordings"].max() or 0)
-    lines.append(f"Mean ± SD across {n_rec} recording(s); e = inertial − optical.")
+    more = (f" {len(left_out)} report(s) found were left out as unusable (listed at the "
+            "end)." if left_out else "")
+    lines.append(f"Mean ± SD across {n_rec} recording(s); e = inertial − optical.{more}")
     lines.append("")
     whole = summary[summary["task"] == ALL_TASKS]
     rows = [[angle_label(r["angle"]), str(r["n_recordings"])] + [_mean_sd(r, k) for k in _ORDER]
@@ -229,6 +235,9 @@ def summary_markdown(summary: pd.DataFrame, labels: Sequence[str] = (),
                                 for c in cols]
                 for lab, rep in zip(labels, reports, strict=True)]
         lines.append(_markdown(["Recording", *[angle_label(c) for c in cols]], rows))
+    if left_out:
+        lines += ["", "## Left out", ""]
+        lines += [f"- `{lab}`: {why}" for lab, why in left_out]
     return "\n".join(lines).rstrip() + "\n"
 
 
