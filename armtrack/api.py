@@ -184,6 +184,17 @@ def _as_recording(rec: str | os.PathLike | Recording, config: Config) -> Recordi
                           thorax_label=config.trunk_label)
 
 
+def _check_constant_axes(rec: Recording, config: Config) -> None:
+    """A dead channel (an axis constant over the whole recording): InputError where the arm
+    moves, else an ArmtrackWarning (as the CLI: :func:`armtrack.calibration.
+    constant_axes_note`)."""
+    from .calibration import axis_ranges, constant_axes_note
+
+    note = constant_axes_note(axis_ranges(rec), rec.duration_s, config, rec.source)
+    if note:
+        _warn_user(f"{getattr(rec, 'source', None) or 'the recording'}: {note}")
+
+
 def _as_config(config: Config | str | os.PathLike | None) -> Config:
     if config is None:
         return default_config()
@@ -232,6 +243,7 @@ def calibrate(recording: str | os.PathLike | Recording,
     _check_pose_source(initial_pose_from, pose)
     cfg = _as_config(config)
     rec = _as_recording(recording, cfg)
+    _check_constant_axes(rec, cfg)
     with _plain_interrupts(), _still_hint(rec, cfg):
         i0 = still_start_of(rec, cfg, still)
         given = "initial_pose_deg" if pose is not None else f"initial_pose_from {initial_pose_from}"
@@ -284,6 +296,7 @@ def track_full(recording: str | os.PathLike | Recording,
     cfg = _as_config(config)
     cal = _as_calibration(calibration)
     rec = _as_recording(recording, cfg)
+    _check_constant_axes(rec, cfg)
     with _plain_interrupts(), _still_hint(rec, cfg):
         i0 = still_start_of(rec, cfg, still_start_s)
         given = ("initial_pose_deg" if initial_pose_deg is not None

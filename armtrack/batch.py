@@ -501,6 +501,9 @@ def _track_and_compare(job: Job, cfg, cal, identity: dict[str, Any],
                 raise
             raise with_still_hint(exc, stream, cfg, "--find-still-period") from exc
     warnings = [f"{job.optical}: {n}" if job.optical else n for n in notes] + rom
+    constant = res.sidecar["stats"].get("constant_axes_warning")
+    if constant:  # a still recording with a constant axis (a moving one fails)
+        warnings.append(f"{job.recording}: {constant}")
     tilt = res.sidecar["stats"].get("still_period_warning")
     if tilt:  # calibrated on its own still period, the arm far from the assumed pose
         warnings.append(f"{job.recording}: {tilt}")

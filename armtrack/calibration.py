@@ -520,6 +520,110 @@ def check_units(recording: Recording) -> None:
                              "rad/s (x pi/180)", recording.source)
 
 
+# --------------------------------------------------------------------------- dead channels
+
+# A dead or broken axis (a gyroscope that reads all zeros, an accelerometer axis stuck at one
+# value) gives angles tens of degrees wrong and no other sign. A live axis never holds one
+# value over seconds: its noise alone changes it by several counts. The finest counts of
+# common IMUs: gyroscope +-125 deg/s at 16 bit, 0.0038 deg/s = 6.7e-5 rad/s (+-2000 deg/s,
+# an Opal's range: 1.1e-3 rad/s); accelerometer +-2 g at 16 bit, 6.0e-4 m/s^2 (+-16 g:
+# 4.8e-3 m/s^2). An axis whose peak-to-peak over the whole recording stays below a sixth of
+# those never changed by one count of any of them: constant. (An export whose cross-axis
+# calibration mixes the other axes into a dead one is not caught: it is no longer constant.)
+CONSTANT_SPAN = {"gyro": 1e-5, "acc": 1e-4}  # rad/s, m/s^2
+# movement on the other channels: a peak-to-peak no still sensor's noise reaches (the paper's
+# gyroscope noise, sd 0.032 rad/s, spans ~0.35 rad/s over a day of samples, +-5.5 sd; its
+# accelerometer's, sd 0.1 m/s^2, ~1.1 m/s^2), which an arm's movement exceeds
+MOVING_SPAN = {"gyro": 1.0, "acc": 2.0}  # rad/s, m/s^2
+_CHANNELS = (("gyro", "gyroscope", "rad/s"), ("acc", "accelerometer", "m/s^2"))
+
+
+def axis_ranges(recording: Recording) -> dict[str, dict[str, Any]]:
+    """Per arm sensor: its "label", "sensor_id", and per channel ("acc", "gyro") the (min,
+    max) of each axis over its finite samples ((3,) each; +inf, -inf for an axis without
+    one), the input of :func:`constant_axes_note`. :meth:`armtrack.io.opal.RecordingStream.
+    axis_ranges` gives the same for a file, from the check that reads every sample."""
+    out: dict[str, dict[str, Any]] = {}
+    for name in SENSOR_NAMES:
+        s = getattr(recording, name)
+        out[name] = {"label": s.label, "sensor_id": s.sensor_id}
+        for kind in ("acc", "gyro"):
+            x = np.asarray(getattr(s, kind), dtype=float).reshape(-1, 3)
+            ok = np.isfinite(x)
+            out[name][kind] = (np.where(ok, x, np.inf).min(axis=0, initial=np.inf),
+                               np.where(ok, x, -np.inf).max(axis=0, initial=-np.inf))
+    return out
+
+
+def _axes_text(axes: list[int]) -> str:
+    names = ["xyz"[i] for i in axes]
+    return (names[0] + " axis" if len(names) == 1
+            else ", ".join(names[:-1]) + f" and {names[-1]} axes")
+
+
+def constant_axes_note(ranges: dict[str, dict[str, Any]], duration_s: float, config: Config,
+                       source: str | None = None) -> str | None:
+    """Refuse, or warn of, an arm sensor's gyroscope or accelerometer axis that is constant
+    over the whole recording (peak-to-peak below :data:`CONSTANT_SPAN`).
+
+    ranges: :func:`axis_ranges`; duration_s: s, the recording's length. Raises
+    :class:`InputError` (naming the sensor, channel and axes) when the recording is longer
+    than the still period (``[calibration] duration_s``) and another channel moves (a
+    peak-to-peak of :data:`MOVING_SPAN`): over seconds of movement a constant axis is never
+    real data, and tracking would give wrong angles without a sign. Otherwise (a recording
+    all still, such as a static trial for ``calibrate``, or no longer than its still period)
+    returns a one-line warning (no file name) instead: a still recording cannot tell a dead
+    axis from an idealised one (a noise-free simulation), and its calibration is still
+    usable. None when no axis is constant.
+    """
+    dead: list[str] = []
+    constant: set[tuple[str, str, int]] = set()
+    for name in SENSOR_NAMES:
+        r = ranges[name]
+        for kind, what, unit in _CHANNELS:
+            lo, hi = (np.asarray(v, dtype=float) for v in r[kind])
+            axes = [i for i in range(3) if lo[i] <= hi[i] and hi[i] - lo[i] < CONSTANT_SPAN[kind]]
+            if not axes:
+                continue
+            constant |= {(name, kind, i) for i in axes}
+            values = ", ".join(f"{'xyz'[i]} = {lo[i]:.6g}" for i in axes)
+            spread = max(float(hi[i] - lo[i]) for i in axes)
+            dead.append(f"the {name.replace('_', '-')} {what} ('{r['label']}', "
+                        f"{r['sensor_id']}) is constant on its {_axes_text(axes)} ({values} "
+                        f"{unit}, peak-to-peak {spread:.2g})")
+    if not dead:
+        return None
+    moving = []
+    for name in SENSOR_NAMES:
+        for kind, what, unit in _CHANNELS:
+            lo, hi = (np.asarray(v, dtype=float) for v in ranges[name][kind])
+            for i in range(3):
+                span = float(hi[i] - lo[i]) if lo[i] <= hi[i] else 0.0
+                if (name, kind, i) not in constant and span >= MOVING_SPAN[kind]:
+                    moving.append((span / MOVING_SPAN[kind], f"the {name.replace('_', '-')} "
+                                   f"{what}'s {'xyz'[i]} axis spans {span:.2f} {unit}"))
+    text = "; ".join(dead)
+    still_s = config.calibration.duration_s
+    # The choice: an error where the arm moves, because over seconds of movement a constant
+    # axis is never real data and tracking would give wrong angles with exit 0 (a cron job
+    # would never know). A warning where nothing moves, because a static trial for
+    # `calibrate` must still calibrate, and a still recording cannot tell a dead axis from
+    # an idealised, noise-free one; the warning names it before anyone tracks movement with it.
+    if moving and duration_s > still_s:
+        most = max(moving)[1]
+        raise InputError(f"{text} over all {duration_s:.1f} s, while the arm moves ({most}): "
+                         "a dead or broken channel (a live axis is never constant over "
+                         "seconds: its noise alone changes it by a count or more), and the "
+                         "angles would be wrong: check the sensor and its export (export the "
+                         "file again; if the sensor's axis is dead, record with another "
+                         "sensor)", source)
+    why = ("the recording shows no movement" if not moving else
+           f"the recording is no longer than its {still_s:g} s still period")
+    return (f"{text}: a dead or broken channel? {why}, so it is not refused (a still trial "
+            "calibrates as it is); check the sensor and its export before tracking movement "
+            "with it")
+
+
 def estimate_pose_from_gravity(recording: Recording, config: Config,
                                default_deg: np.ndarray | None = None,
                                window_s: float = 0.25) -> tuple[np.ndarray, str]:

@@ -30,7 +30,9 @@ class RecordingInfo:
     start_s / duration_s / n / fs: the arm sensors' overlap on the file's clock (s since the
     earliest time stamp), its samples and nominal rate, Hz (None when they cannot be read);
     gaps: the arm sensors' gaps as (sensor, start_s, end_s, samples, bridged);
-    magnetometer: per arm sensor, whether it has one; still: True when the still period at
+    magnetometer: per arm sensor, whether it has one; constant_axes_warning: an arm sensor's
+    axis constant over a recording without movement (where the arm moves, that is the
+    ``problem``); still: True when the still period at
     the start ([calibration] duration_s) passes calibrate's tests, False when not (then
     still_problem says why and first_still_s where the first still period starts, None if
     nowhere; still_warning: still, but its gravity far from what the config's initial pose
@@ -56,6 +58,9 @@ class RecordingInfo:
     first_still_s: float | None = None
     still_warning: str | None = None  # still, but far from the assumed pose (large_tilt_note)
     problem: str | None = None
+    # an arm sensor's axis constant over the whole (still) recording, a dead channel?
+    # (:func:`~armtrack.calibration.constant_axes_note`; where the arm moves it is a problem)
+    constant_axes_warning: str | None = None
     calibrated: bool = False
     other_arm: bool = False  # the sensors carry the other arm's labels (problem says so)
 
@@ -86,6 +91,7 @@ class RecordingInfo:
             "arm_sensors": {"start_s": s6(self.start_s), "duration_s": s6(self.duration_s),
                             "samples": self.n, "sample_rate_hz": self.fs,
                             "magnetometer": self.magnetometer,
+                            "constant_axes_warning": self.constant_axes_warning,
                             "gaps": [{"sensor": g[0], "start_s": s6(g[1]), "end_s": s6(g[2]),
                                       "samples": g[3], "bridged": g[4]} for g in self.gaps]},
             "still_period": {"still": self.still, "problem": self.still_problem,
@@ -108,7 +114,7 @@ def describe_recording(path: str | Path, config: Config,
     only ``problem`` set; one whose arm sensors cannot be matched or read, with its sensors
     and ``problem``.
     """
-    from .calibration import calibrate, check_units, large_tilt_note
+    from .calibration import calibrate, check_units, constant_axes_note, large_tilt_note
     from .pipeline import still_start_of
 
     p = str(path)
@@ -138,6 +144,11 @@ def describe_recording(path: str | Path, config: Config,
                                for g in stream.gaps),
                     magnetometer={r: getattr(head, r).mag is not None
                                   for r in ("upper_arm", "forearm")})
+        try:  # from the ranges the opening check took: no sample read again
+            info["constant_axes_warning"] = constant_axes_note(
+                stream.axis_ranges(), stream.duration_s, config, stream.source)
+        except ArmtrackError as exc:
+            return RecordingInfo(**info, problem=exc.message)
         if calibration is not None:
             first = stream.block(0, min(stream.n, 4096))
             try:

@@ -33,6 +33,7 @@ from .calibration import (
     Calibration,
     calibrate,
     check_units,
+    constant_axes_note,
     large_tilt_note,
     realigned_away,
 )
@@ -120,6 +121,10 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
     if n < 2:
         raise CalibrationError("the recording has fewer than 2 samples on the common time base",
                                stream.source)
+    # a dead channel (an axis constant over the whole file, from the check that read every
+    # sample when it was opened): refused where the arm moves, else a warning (a still trial)
+    constant_note = constant_axes_note(stream.axis_ranges(), stream.duration_s, config,
+                                       stream.source)
     i0 = int(still_start)
     own = calibration is None
     if not own:  # no still period of its own checks |acc|: at least the units (first block)
@@ -203,6 +208,8 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
     # a re-alignment at the start replaced the given calibration's tilts: no warning about them
     stats["still_period_warning"] = still_warning if own else realigned_away(still_warning,
                                                                              realigned)
+    if constant_note is not None:
+        stats["constant_axes_warning"] = constant_note
     if back is not None:
         stats["before_still_period"] = back
     if realigned is not None:

@@ -188,6 +188,23 @@ def b_missing_gyroscope(d):
     return Case(p, p, pattern=r"has no /Sensors/XI-000102/Gyroscope dataset")
 
 
+def b_dead_gyroscope(d):
+    # every forearm gyroscope sample exactly 0 (a dead channel) while the arm moves: before,
+    # tracked "ok" with elbow errors of tens of degrees and no warning
+    p = edited(d, "dead_gyro.h5", f"{FA_G}/Gyroscope", np.zeros_like)
+    return Case(p, p, pattern=r"the forearm gyroscope \('Right Wrist', XI-000102\) is "
+                              r"constant on its x, y and z axes \(x = 0, y = 0, z = 0 rad/s")
+
+
+def b_stuck_accelerometer_axis(d):
+    def fn(a):
+        a[:, 1] = 4.2  # a broken axis: one value throughout
+        return a
+    p = edited(d, "stuck_axis.h5", f"{UA_G}/Accelerometer", fn)
+    return Case(p, p, pattern=r"the upper-arm accelerometer \('Right Upper Arm', XI-000101\) "
+                              r"is constant on its y axis \(y = 4\.2 m/s\^2, peak-to-peak 0\)")
+
+
 def b_rates_differ(d):
     p = edit(good(d, "rates.h5"), lambda f: f[f"{FA_G}/Configuration"].attrs.__setitem__(
         "Sample Rate", np.float64(100.0)))
@@ -236,7 +253,7 @@ BUILDERS = {name[2:]: fn for name, fn in sorted(globals().items()) if name.start
 
 def test_the_corpus_is_large_enough():
     assert len(BUILDERS) >= 15  # the issue asks for at least 15 kinds
-    assert len(BUILDERS) == 24
+    assert len(BUILDERS) == 26
 
 
 @pytest.mark.parametrize("kind", list(BUILDERS))

@@ -464,3 +464,102 @@ def test_a_still_period_far_from_the_given_pose_is_warned_about(tmp_path):
     r = run("track", f"{SAMPLE}.h5", "-c", f"{SAMPLE}.toml", "--calibration", cal,
             "-o", tmp_path / "d.csv")  # (c.csv's sidecar would be c.json, the calibration)
     assert r.exit_code == 0 and "turned" not in r.stderr
+
+
+def _dead_forearm_gyro(path: Path, seconds: float, still_s: float = 3.0) -> Path:
+    """make_sensors' recording (seed 7) with every forearm gyroscope sample exactly 0."""
+    from dataclasses import replace
+
+    from _recordings import make_sensors
+
+    from armtrack.io.opal import write_opal
+
+    (ua, fa), _, _ = make_sensors(seconds, seed=7, still_s=still_s)
+    write_opal(path, [ua, replace(fa, gyro=np.zeros_like(fa.gyro))])
+    return path
+
+
+DEAD = ("the forearm gyroscope ('Right Wrist', XI-000102) is constant on its x, y and z axes "
+        "(x = 0, y = 0, z = 0 rad/s, peak-to-peak 0)")
+
+
+def test_a_dead_gyroscope_of_a_moving_arm_is_refused(tmp_path):
+    """The forearm gyroscope all zeros while the arm moves for 5 s after the 3 s still
+    period: before, tracked "ok" with elbow errors of tens of degrees and no warning. Now
+    track, info and the API refuse it with one line naming the file, sensor and axes; the
+    movement it cites is the largest span of a live channel (the forearm accelerometer's x
+    axis: gravity turning with the elbow's 80 deg and the forearm's rotation)."""
+    import armtrack
+    from armtrack.errors import InputError
+
+    rec = _dead_forearm_gyro(tmp_path / "dead.h5", 8.0)
+    message = (f"{DEAD} over all 8.0 s, while the arm moves (the forearm accelerometer's x "
+               "axis spans 14.79 m/s^2): a dead or broken channel (a live axis is never "
+               "constant over seconds: its noise alone changes it by a count or more), and "
+               "the angles would be wrong: check the sensor and its export (export the file "
+               "again; if the sensor's axis is dead, record with another sensor)")
+    r = run("track", rec, "-o", tmp_path / "out" / "a.csv")
+    assert r.exit_code == 2
+    assert r.stderr.splitlines() == [f"armtrack: error: {rec}: {message}"]
+    assert not (tmp_path / "out").exists()
+    info = run("info", rec)
+    assert info.exit_code == 2 and f"  not ready to track: {message}" in info.output
+    with pytest.raises(InputError) as exc:
+        armtrack.track(rec)
+    assert str(exc.value) == f"{rec}: {message}"
+
+
+def test_a_still_trial_with_a_dead_gyroscope_still_calibrates_with_a_warning(tmp_path):
+    """A static trial (6 s, all still) cannot tell a dead axis from an idealised one, and
+    its calibration is usable: calibrate writes it (the dead gyroscope's bias 0) with one
+    warning; the same trial with its gyroscope alive gets none."""
+    import armtrack
+    from armtrack.errors import ArmtrackWarning
+
+    rec = _dead_forearm_gyro(tmp_path / "static.h5", 6.0, still_s=6.0)
+    r = run("calibrate", rec, "-o", tmp_path / "static.calib.json")
+    assert r.exit_code == 0, r.output + r.stderr
+    assert r.stderr.splitlines() == [
+        f"armtrack: warning: {rec}: {DEAD}: a dead or broken channel? the recording shows no "
+        "movement, so it is not refused (a still trial calibrates as it is); check the sensor "
+        "and its export before tracking movement with it"]
+    cal = json.loads((tmp_path / "static.calib.json").read_text())
+    assert cal["sensors"]["forearm"]["gyro_bias_rad_s"] == [0.0, 0.0, 0.0]
+    with pytest.warns(ArmtrackWarning, match="is constant on its x, y and z axes"):
+        armtrack.calibrate(rec)
+    alive = make_recording(tmp_path / "alive.h5", 6.0, seed=7, still_s=6.0)
+    r = run("calibrate", alive, "-o", tmp_path / "alive.calib.json")
+    assert r.exit_code == 0 and r.stderr == ""
+
+
+def test_constant_means_below_one_count_of_the_finest_sensor():
+    """The threshold: an axis that changed by one count of the finest common gyroscope
+    (+-125 deg/s at 16 bit: 6.7e-5 rad/s) or accelerometer (+-2 g at 16 bit: 6.0e-4 m/s^2)
+    is alive; below 1e-5 rad/s / 1e-4 m/s^2 it is constant. And the rule: refused only
+    when the recording is longer than the 3 s still period and another channel moves."""
+    from armtrack.calibration import constant_axes_note
+    from armtrack.config import default_config
+    from armtrack.errors import InputError
+
+    cfg = default_config()
+
+    def ranges(gyro_span, acc_span, moving=True):
+        lo = np.zeros(3)
+        w, a = (3.0, 5.0) if moving else (0.3, 1.0)  # rad/s, m/s^2: an arm's, a still one's
+        return {name: {"label": name, "sensor_id": "X",
+                       "gyro": (lo, np.array([gyro_span, w, w])),
+                       "acc": (lo, np.array([acc_span, a, a]))}
+                for name in ("upper_arm", "forearm")}
+
+    assert constant_axes_note(ranges(6.7e-5, 6.0e-4), 60.0, cfg) is None
+    with pytest.raises(InputError, match=r"upper-arm gyroscope \('upper_arm', X\) is constant "
+                                         r"on its x axis \(x = 0 rad/s, peak-to-peak 5e-06\)"):
+        constant_axes_note(ranges(5e-6, 6.0e-4), 60.0, cfg)
+    with pytest.raises(InputError, match=r"forearm accelerometer .* on its x axis"):
+        constant_axes_note(ranges(6.7e-5, 5e-5), 60.0, cfg)
+    # no movement elsewhere (every span below a still sensor's), or no longer than the
+    # still period: a warning, not an error
+    assert "the recording shows no movement" in constant_axes_note(
+        ranges(0.0, 6.0e-4, moving=False), 60.0, cfg)
+    assert "no longer than its 3 s still period" in constant_axes_note(
+        ranges(0.0, 6.0e-4), 3.0, cfg)

@@ -87,7 +87,7 @@ def command(recording: Path, config_path: Path | None, output: Path | None,
     its rotation about the segment's long axis): that part of the mounting stays as
     configured. Exit 2 if the period is not still.
     """
-    from ..calibration import calibrate
+    from ..calibration import axis_ranges, calibrate, constant_axes_note
     from ..io.calibfile import write_calibration
     from ..io.opal import read_recording
     from ..pipeline import still_start_of
@@ -106,6 +106,10 @@ def command(recording: Path, config_path: Path | None, output: Path | None,
     cfg = load_config_option(config_path)
     rec = read_recording(recording, cfg.sensors.upper_arm.label, cfg.sensors.forearm.label,
                          thorax_label=cfg.trunk_label)
+    # a dead channel: refused where the arm moves; a still trial calibrates, with a warning
+    constant = constant_axes_note(axis_ranges(rec), rec.duration_s, cfg, str(recording))
+    if constant:
+        click.echo(f"armtrack: warning: {recording}: {constant}", err=True)
     i0 = still_start_of(rec, cfg, still_spec)
     if i0:  # everything below reads the recording from its still period on
         rec = rec.slice(i0, len(rec))

@@ -68,6 +68,8 @@ def _text(info, duration_s: float, layers: list[str]) -> list[str]:
             f"{r.replace('_', ' ')} {_yes(v)}" for r, v in info.magnetometer.items()))
         lines.append("  trunk sensor: " + ("yes" if info.roles.get("thorax") is not None
                                            else "no"))
+        if info.constant_axes_warning:
+            lines.append(f"  warning: {info.constant_axes_warning}")
     if info.calibrated and info.problem is None:
         lines.append("  still period: not needed (tracked with --calibration); units and "
                      "sensors fit the calibration")

@@ -138,9 +138,10 @@ def command(recording: Path, config_path: Path | None, calibration_path: Path | 
         back = res.sidecar["stats"]["before_still_period"]
         click.echo(f"still period from {t_still:.2f} s: the {back['samples']} samples before "
                    "it were tracked backwards in time from it")
-    note = res.sidecar["stats"].get("still_period_warning")
-    if note:
-        click.echo(f"armtrack: warning: {recording}: {note}", err=True)
+    for key in ("constant_axes_warning", "still_period_warning"):
+        note = res.sidecar["stats"].get(key)
+        if note:
+            click.echo(f"armtrack: warning: {recording}: {note}", err=True)
     sc = res.sidecar["stats"].get("self_calibration")
     if sc is not None:
         if sc["applied"]:

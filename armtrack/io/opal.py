@@ -38,7 +38,7 @@ import math
 import os
 import re
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, cast
 
@@ -157,6 +157,9 @@ class _Lazy:
     last_us: int
     coarse: np.ndarray
     fs: float
+    # per kind ("acc", "gyro"): (min, max) (3,) SI of each axis over every sample, set by
+    # _check_content (which reads them all anyway): a constant axis is a dead channel
+    ranges: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
 
     def time_block(self, a: int, b: int) -> np.ndarray:
         """(b - a,) int64 µs, the stamps of samples [a, b)."""
@@ -494,6 +497,7 @@ def _check_content(path: Path, entry: _Entry, origin: int | None = None) -> None
             continue
         count = 0
         first_bad = 0
+        lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
         for a in range(0, lz.n, _SCAN):
             arr = lz.data_block(kind, a, min(lz.n, a + _SCAN))
             nonfinite = ~np.all(np.isfinite(arr), axis=1)
@@ -503,6 +507,8 @@ def _check_content(path: Path, entry: _Entry, origin: int | None = None) -> None
             count += c
             if kind == "gyro" and sat is not None and not count:
                 sat.update(arr)
+            if kind != "mag" and not count and len(arr):
+                lo, hi = np.minimum(lo, arr.min(axis=0)), np.maximum(hi, arr.max(axis=0))
         if count:
             t_bad = int(lz.time_block(first_bad, first_bad + 1)[0])
             raise InputError(f"{who}: {lz.where}/{lz.names[kind]} has {count} NaN/inf "
@@ -510,6 +516,8 @@ def _check_content(path: Path, entry: _Entry, origin: int | None = None) -> None
                              f"({(t_bad - lz.first_us) / 1e6:.3f} s after the sensor's first "
                              f"time stamp, {t_bad} µs); expected finite values: repair or drop "
                              "those samples", path)
+        if kind != "mag":
+            lz.ranges[kind] = (lo, hi)
     run = sat.result() if sat is not None else None
     if run is not None:
         t_run = (int(lz.time_block(run.start, run.start + 1)[0]) - cast(int, origin)) / 1e6
@@ -1066,6 +1074,13 @@ class RecordingStream:
         the file has the trunk sensor that was asked for."""
         arms = self._arms + ((self._trunk,) if self._trunk is not None else ())
         return {a.name: (a.label, a.sensor_id) for a in arms}
+
+    def axis_ranges(self) -> dict[str, dict[str, Any]]:
+        """:func:`armtrack.calibration.axis_ranges` of the two arm sensors, from the check
+        that read every sample when the file was opened (over each sensor's own samples,
+        also any outside the arms' overlap); no sample is read again."""
+        return {a.name: {"label": a.label, "sensor_id": a.sensor_id, **a.lazy.ranges}
+                for a in self._arms}
 
     # -- reading -------------------------------------------------------------------------
     def time_s_block(self, a: int, b: int) -> np.ndarray:
