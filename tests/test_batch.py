@@ -519,11 +519,13 @@ def test_bad_session_calibration_is_bad_usage(tmp_path):
     assert "calibration" in r.stderr and str(bad) in r.stderr
 
 
-def test_a_failed_recording_leaves_its_previous_outputs_as_they_were(tmp_path):
+def test_a_failed_recording_leaves_its_previous_outputs_as_they_were(tmp_path, monkeypatch):
     """docs/batch.md: a failed recording's previous outputs stay as they were until a run
-    succeeds. The failure here comes after tracking (the optical CSV has no angle column):
-    before, the new angles CSV and sidecar had already replaced the old ones while the old
-    report stayed, so the set no longer matched. Nothing staged may be left either."""
+    succeeds. The failure here comes after tracking (a bug in the comparison, injected;
+    an unusable optical file keeps the new angles instead, see
+    test_an_unusable_optical_file_keeps_the_angles): before, the new angles CSV and sidecar
+    had already replaced the old ones while the old report stayed, so the set no longer
+    matched. Nothing staged may be left either."""
     src = tmp_path / "study"
     src.mkdir()
     make_recording(src / "a.h5", 10.0, seed=1, optical=True)
@@ -533,13 +535,28 @@ def test_a_failed_recording_leaves_its_previous_outputs_as_they_were(tmp_path):
               for p in out.rglob("*") if p.is_file() and p.name.startswith("a.")
               and "manifest" not in p.name or p.parent.name == "a.report"}
     assert {"a.angles.csv", "a.angles.json", "a.report/report.json"} <= set(before)
-    (src / "a.optical.csv").write_text("time_s,foo\n0.0,1.0\n1.0,2.0\n")
-    r = run(src, "-o", out, "--no-figures")
-    assert r.exit_code == 1 and statuses(out) == {"a.h5": "failed"}
+    with open(src / "a.optical.csv", "a") as fh:  # a changed reference: the recording is redone
+        fh.write("\n")
+
+    def bug(*_a, **_k):
+        raise RuntimeError("a bug after tracking")
+
+    monkeypatch.setattr(batch, "_compare", bug)  # in this process: run_job below
+    (job,) = batch.plan_jobs(src, out, figures=False)
+    row = batch.run_job(job)
+    assert row["status"] == "failed" and "a bug after tracking" in row["error"]
     after = {k: (out / k).read_bytes() for k in before}
     assert after == before  # byte for byte: the angles, the sidecar, the report
     assert not (out / "a.manifest.json").exists()  # so the next run redoes it
     assert not [p for p in out.rglob(".*") if p.name != ".armtrack-batch.lock"]
+    # the optical file itself unusable (no angle column): not a failure, the new angles
+    # are kept and the old report, of the old angles, removed
+    monkeypatch.undo()
+    (src / "a.optical.csv").write_text("time_s,foo\n0.0,1.0\n1.0,2.0\n")
+    (job,) = batch.plan_jobs(src, out, figures=False)
+    row = batch.run_job(job)
+    assert row["status"] == "ok" and row["warnings"][-1].startswith("not compared")
+    assert not (out / "a.report").exists() and (out / "a.manifest.json").is_file()
 
 
 def test_a_missing_report_file_or_a_gone_optical_csv_redoes_the_recording(tmp_path):
