@@ -201,6 +201,16 @@ class _Staging:
             with contextlib.suppress(FileNotFoundError):
                 f.unlink()
         shutil.rmtree(self.report_dir, ignore_errors=True)
+        # the folders made for this job's outputs, now empty (a failed recording in a sub
+        # folder of its own): rmdir refuses a folder that is not empty, and OUTPUT_DIR
+        # itself holds the lock
+        folder = Path(self.job.out_stem).parent
+        while True:
+            try:
+                folder.rmdir()
+            except OSError:
+                break
+            folder = folder.parent
 
 
 def _replace_dir(new: Path, final: Path) -> None:

@@ -1007,3 +1007,29 @@ def test_an_unusable_optical_file_keeps_the_angles(tmp_path):
     (row,) = summary(out)["recordings"]
     assert row["status"] == "ok" and row["rmse_deg"]["elbow_flexion_deg"] < 1.0
     assert (out / "a.report" / "report.json").is_file() and not row.get("warnings")
+
+
+def test_quiet_logs_only_what_needs_a_look_and_a_failure_leaves_no_empty_folder(tmp_path):
+    """--quiet (cron mail that does not grow with the study): the start line, the failed
+    or warned recordings' lines and the final line; a recording that failed in a sub folder
+    of its own leaves no empty output folder behind."""
+    src = tmp_path / "in"
+    (src / "s01").mkdir(parents=True)
+    (src / "s02").mkdir()
+    make_recording(src / "s01" / "a.h5", 6.0, seed=1)
+    bad = make_recording(src / "s02" / "b.h5", 6.0, seed=2)
+    with h5py.File(bad, "r+") as f:
+        g = f["Sensors/XI-000101/Gyroscope"][()]
+        g[100:110] = np.nan
+        del f["Sensors/XI-000101/Gyroscope"]
+        f["Sensors/XI-000101/Gyroscope"] = g
+    out = tmp_path / "out"
+    r = run(src, "-o", out, "--jobs", "1", "--quiet")
+    assert r.exit_code == 1
+    lines = r.output.splitlines()
+    assert len(lines) == 3, lines
+    assert "armtrack batch" in lines[0] and " FAILED  s02/b.h5: " in lines[1]
+    assert "batch finished: 1 ok, 0 skipped" in lines[2]
+    assert not (out / "s02").exists()  # before: an empty folder per failed recording
+    r = run(src, "-o", out, "--jobs", "1", "--quiet")  # the good one skipped: not logged
+    assert [x for x in r.output.splitlines() if "s01/a.h5" in x] == []

@@ -70,10 +70,11 @@ def _say(text: str, err: bool = False) -> None:
 class _Reporter:
     """Progress: a rich bar on a terminal; otherwise (cron) one time-stamped line per event."""
 
-    def __init__(self, total: int, terminal: bool, debug: bool = False):
+    def __init__(self, total: int, terminal: bool, debug: bool = False, quiet: bool = False):
         self.total = total
         self.done = 0
         self.terminal = terminal
+        self.quiet = quiet  # --quiet: only the lines of failed or warned recordings
         self.debug = debug  # --debug: an internal error's traceback after its line
         self._progress = None
         self._task = None
@@ -111,7 +112,7 @@ class _Reporter:
             if row["status"] == "failed":
                 self._progress.console.print(text, highlight=False, markup=False)
             self._progress.update(self._task, advance=1, description=row["recording"][-40:])
-        else:
+        elif not (self.quiet and row["status"] != "failed" and not row.get("warnings")):
             _say(f"{_now()} {text}")
         if row.get("traceback") and self.debug:  # an internal error, with --debug
             _say(row["traceback"].rstrip(), err=True)
@@ -196,11 +197,15 @@ def _restore_signals(old: dict[int, Any] | None) -> None:
               help="Compare reports without the PNG figures (faster).")
 @click.option("--progress/--no-progress", default=None,
               help="Progress bar [default: when stderr is a terminal; else log lines].")
+@click.option("-q", "--quiet", is_flag=True,
+              help="Log lines only for the recordings that failed or have warnings (and the "
+                   "start and final lines): a cron mail that does not grow with the study.")
 def command(input_dir: Path, output_dir: Path | None, config_path: Path | None,
             jobs: int | None, optical_dir: Path | None, force: bool, scheduler: str | None,
             calibration_path: Path | None, initial_pose_from_optical: bool,
             find_still: bool, realign: bool, smooth: bool, align: bool,
-            skip_s: float | None, no_figures: bool, progress: bool | None) -> None:
+            skip_s: float | None, no_figures: bool, progress: bool | None,
+            quiet: bool) -> None:
     """Track every *.h5 recording below INPUT_DIR into OUTPUT_DIR, safe to rerun (cron).
 
     Per recording: NAME.angles.csv, NAME.angles.json and, where an optical CSV of the same
@@ -298,7 +303,7 @@ def command(input_dir: Path, output_dir: Path | None, config_path: Path | None,
                 sys.exit(1)  # (the lock is released on the way out)
             log(f"warning: no *.h5 recordings found below {input_dir}")
         ctx = click.get_current_context(silent=True)
-        reporter = _Reporter(len(job_list), terminal,
+        reporter = _Reporter(len(job_list), terminal, quiet=quiet,
                              debug=bool(ctx and ctx.find_root().obj
                                         and ctx.find_root().obj.get("debug")))
         signals = _stop_on_first_signal()

@@ -26,11 +26,17 @@ def _umask_mode() -> int:
 def _make_temp(path: Path, suffix: str) -> tuple[int, str]:
     """The temporary file beside ``path`` (its folder made if needed). An OSError names
     ``path`` itself, not the temporary name, so the message points at what the user gave."""
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        return tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
-    except OSError as exc:
-        raise OSError(exc.errno, exc.strerror, str(path)) from exc
+    # the folder is made again if it vanishes between mkdir and mkstemp (a batch worker
+    # removing the empty folder of a failed recording beside this one)
+    for attempt in range(3):
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            return tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+        except OSError as exc:
+            if isinstance(exc, FileNotFoundError) and attempt < 2:
+                continue
+            raise OSError(exc.errno, exc.strerror, str(path)) from exc
+    raise AssertionError("unreachable")
 
 
 # errors that only writing causes: a write or fsync that fails with one of these names no

@@ -230,7 +230,8 @@ def read_flag_csv(
     if bad.any():
         i = int(np.argmax(bad))
         raise InputError(
-            f"column {column!r} must hold 0 or 1, data row {i + 1} has {flags[i]!r}", path
+            f"column {column!r} must hold 0 or 1, data row {i + 1} has "
+            f"{'an empty cell' if np.isnan(flags[i]) else format(float(flags[i]), 'g')}", path
         )
     if time_s is not None:
         t_ref = np.asarray(time_s, dtype=float)
