@@ -46,6 +46,15 @@ def statuses(out: Path) -> dict[str, str]:
     return {r["recording"]: r["status"] for r in summary(out)["recordings"]}
 
 
+def nan_gyro(path: Path, start: int, stop: int) -> None:
+    """NaN in the upper-arm gyroscope's samples [start, stop): a file track refuses."""
+    with h5py.File(path, "r+") as f:
+        g = f["Sensors/XI-000101/Gyroscope"][()]
+        g[start:stop] = np.nan
+        del f["Sensors/XI-000101/Gyroscope"]
+        f["Sensors/XI-000101/Gyroscope"] = g
+
+
 def mtimes(out: Path, pattern: str = "*.angles.csv") -> dict[str, int]:
     return {p.relative_to(out).as_posix(): p.stat().st_mtime_ns for p in out.rglob(pattern)}
 
@@ -61,12 +70,7 @@ def study(tmp_path) -> Path:
     make_recording(src / "s01" / "b.h5", 15.0, seed=2)
     (src / "s01" / "b.toml").write_text("[arm]\nupper_arm_length = 0.32\n")
     make_recording(src / "s02" / "c.h5", 10.0, seed=3)
-    bad = make_recording(src / "s02" / "broken.h5", 10.0, seed=4)
-    with h5py.File(bad, "r+") as f:
-        g = f["Sensors/XI-000101/Gyroscope"][()]
-        g[200:230] = np.nan
-        del f["Sensors/XI-000101/Gyroscope"]
-        f["Sensors/XI-000101/Gyroscope"] = g
+    nan_gyro(make_recording(src / "s02" / "broken.h5", 10.0, seed=4), 200, 230)
     (src / ".hidden.h5").write_text("skipped: hidden")
     return src
 
@@ -1017,12 +1021,7 @@ def test_quiet_logs_only_what_needs_a_look_and_a_failure_leaves_no_empty_folder(
     (src / "s01").mkdir(parents=True)
     (src / "s02").mkdir()
     make_recording(src / "s01" / "a.h5", 6.0, seed=1)
-    bad = make_recording(src / "s02" / "b.h5", 6.0, seed=2)
-    with h5py.File(bad, "r+") as f:
-        g = f["Sensors/XI-000101/Gyroscope"][()]
-        g[100:110] = np.nan
-        del f["Sensors/XI-000101/Gyroscope"]
-        f["Sensors/XI-000101/Gyroscope"] = g
+    nan_gyro(make_recording(src / "s02" / "b.h5", 6.0, seed=2), 100, 110)
     out = tmp_path / "out"
     r = run(src, "-o", out, "--jobs", "1", "--quiet")
     assert r.exit_code == 1
