@@ -190,7 +190,8 @@ def _check_constant_axes(rec: Recording, config: Config) -> None:
     constant_axes_note`)."""
     from .calibration import axis_ranges, constant_axes_note
 
-    note = constant_axes_note(axis_ranges(rec), rec.duration_s, config, rec.source)
+    note = constant_axes_note(axis_ranges(rec), rec.duration_s, config, rec.source,
+                              rec.noise_free_simulation)
     if note:
         _warn_user(f"{getattr(rec, 'source', None) or 'the recording'}: {note}")
 

@@ -233,21 +233,37 @@ def discover(input_dir: str | os.PathLike, exclude: str | os.PathLike | None = N
     Hidden files and folders (names starting with ".", such as temporary files) are skipped,
     and so is the folder ``exclude`` (the output folder, when it lies inside the input).
     Symbolic links are followed, to files and to folders (a study whose subject folders are
-    links to where the data live); a folder reached a second time (a link to one already
-    searched, or a link loop) is searched once, under the path met first.
+    links to where the data live), but a link to a folder that is searched anyway (an alias
+    such as ``latest -> s02``, a link loop) adds nothing: the real folders below
+    ``input_dir`` keep their own paths, and a folder reached only through links is searched
+    once, under the first link met.
     """
     root = Path(input_dir)
     skip = Path(exclude).resolve() if exclude is not None else None
+
+    def wanted(here: Path, d: str) -> bool:
+        return not d.startswith(".") and (skip is None or (here / d).resolve() != skip)
+
+    # the real tree first: its folders are searched under their own paths
     seen = {root.resolve()}
+    for folder, dirs, _ in os.walk(root):
+        dirs[:] = [d for d in dirs if wanted(Path(folder), d)]
+        seen.update((Path(folder) / d).resolve() for d in dirs
+                    if not (Path(folder) / d).is_symlink())
     found = []
+    via_link: set[Path] = set()  # the folders (as walked) reached through a link
     for folder, dirs, files in os.walk(root, followlinks=True):
         here = Path(folder)
         keep = []
         for d in sorted(dirs):
-            real = (here / d).resolve()
-            if d.startswith(".") or real == skip or real in seen:
+            if not wanted(here, d):
                 continue
-            seen.add(real)
+            if (here / d).is_symlink() or here in via_link:
+                real = (here / d).resolve()
+                if real in seen:  # an alias of a folder searched anyway, or a loop
+                    continue
+                seen.add(real)
+                via_link.add(here / d)
             keep.append(d)
         dirs[:] = keep
         found += [here / f for f in files if f.endswith(".h5") and not f.startswith(".")]
@@ -347,8 +363,9 @@ def _refuse_shared_optical(jobs: list[Job]) -> list[Job]:
             names = ", ".join(x.key for x in shared[:4]) + (" ..." if len(shared) > 4 else "")
             j = dataclasses.replace(j, refused=(
                 f"{j.optical}: the optical reference of {len(shared)} recordings ({names}), "
-                "found by name directly in --optical-dir: give each its own (--optical-dir "
-                "DIR/<sub folder>/NAME.optical.csv, or NAME.optical.csv beside the recording)"))
+                "found by name directly in --optical-dir: give each its own in "
+                "--optical-dir's sub folders (DIR/<sub folder>/NAME.optical.csv), or remove "
+                "it and put each one's NAME.optical.csv beside its recording"))
         out.append(j)
     return out
 
@@ -878,12 +895,14 @@ def _held_by_a_live_run(path: Path) -> dict[str, Any] | None:
                 info = json.loads(data.decode("utf-8"))
                 return info if isinstance(info, dict) else {}
             return {}
-        except OSError:  # no flock here: the PID decides
+        except OSError:  # no flock here: the PID decides, as in BatchLock.acquire (a lock of
+            # another host counts as held: its process cannot be asked)
             with contextlib.suppress(OSError, ValueError):
                 info = json.loads(os.read(fd, 65536).decode("utf-8"))
-                if (isinstance(info, dict) and info.get("host") == socket.gethostname()
-                        and int(info.get("pid", -1)) != os.getpid()
-                        and _pid_alive(int(info.get("pid", -1)))):
+                if isinstance(info, dict) and (
+                        info.get("host") != socket.gethostname()
+                        or (int(info.get("pid", -1)) != os.getpid()
+                            and _pid_alive(int(info.get("pid", -1))))):
                     return info
             return None
         fcntl.flock(fd, fcntl.LOCK_UN)
@@ -980,7 +999,8 @@ class BatchLock:
         the same outputs."""
         there = [p / LOCK_NAME for p in self.folder.absolute().parents]
         for here, dirs, files in os.walk(self.folder):
-            dirs[:] = [d for d in dirs if not _TMP_NAME.match(d)]
+            # (no run writes into a report folder or a temporary one)
+            dirs[:] = [d for d in dirs if not _TMP_NAME.match(d) and not d.endswith(".report")]
             if LOCK_NAME in files and Path(here) != self.folder:
                 there.append(Path(here) / LOCK_NAME)
         for path in there:

@@ -562,7 +562,8 @@ def _axes_text(axes: list[int]) -> str:
 
 
 def constant_axes_note(ranges: dict[str, dict[str, Any]], duration_s: float, config: Config,
-                       source: str | None = None) -> str | None:
+                       source: str | None = None, noise_free_simulation: bool = False
+                       ) -> str | None:
     """Refuse, or warn of, an arm sensor's gyroscope or accelerometer axis that is constant
     over the whole recording (peak-to-peak below :data:`CONSTANT_SPAN`).
 
@@ -574,8 +575,13 @@ def constant_axes_note(ranges: dict[str, dict[str, Any]], duration_s: float, con
     all still, such as a static trial for ``calibrate``, or no longer than its still period)
     returns a one-line warning (no file name) instead: a still recording cannot tell a dead
     axis from an idealised one (a noise-free simulation), and its calibration is still
-    usable. None when no axis is constant.
+    usable. None when no axis is constant, or for a ``noise_free_simulation`` (``armtrack
+    simulate --no-noise``, marked in the file): without noise an axis that does not move
+    reads one value exactly there (a planar elbow movement's other gyroscope axes, a
+    segment held still), and that is no dead channel.
     """
+    if noise_free_simulation:
+        return None
     dead: list[str] = []
     constant: set[tuple[str, str, int]] = set()
     for name in SENSOR_NAMES:

@@ -146,7 +146,8 @@ def describe_recording(path: str | Path, config: Config,
                                   for r in ("upper_arm", "forearm")})
         try:  # from the ranges the opening check took: no sample read again
             info["constant_axes_warning"] = constant_axes_note(
-                stream.axis_ranges(), stream.duration_s, config, stream.source)
+                stream.axis_ranges(), stream.duration_s, config, stream.source,
+                stream.noise_free_simulation)
         except ArmtrackError as exc:
             return RecordingInfo(**info, problem=exc.message)
         if calibration is not None:

@@ -124,7 +124,7 @@ def track_to_files(stream: RecordingStream, config: Config, output: str | Path, 
     # a dead channel (an axis constant over the whole file, from the check that read every
     # sample when it was opened): refused where the arm moves, else a warning (a still trial)
     constant_note = constant_axes_note(stream.axis_ranges(), stream.duration_s, config,
-                                       stream.source)
+                                       stream.source, stream.noise_free_simulation)
     i0 = int(still_start)
     own = calibration is None
     if not own:  # no still period of its own checks |acc|: at least the units (first block)

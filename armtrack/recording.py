@@ -63,6 +63,10 @@ class Recording:
     gaps: tuple[Gap, ...] = ()
     annotations: tuple[tuple[float, float, str], ...] = ()  # (start_s, end_s, name)
     thorax: SensorData | None = None  # the trunk (sternum) sensor, when read (mag not kept)
+    # a simulation without white noise (armtrack simulate --no-noise): an axis that does not
+    # move reads exactly one value there, which is no dead channel (see
+    # armtrack.calibration.constant_axes_note)
+    noise_free_simulation: bool = False
 
     def __post_init__(self) -> None:
         if self.dt is None:
@@ -103,7 +107,8 @@ class Recording:
         return Recording(self.time_s[start:stop], self.fs, cut(self.upper_arm),
                          cut(self.forearm), self.dt, self.source, self.identity, self.gaps,
                          self.annotations,
-                         None if self.thorax is None else cut(self.thorax))
+                         None if self.thorax is None else cut(self.thorax),
+                         self.noise_free_simulation)
 
     def trunk_matrix(self) -> np.ndarray | None:
         """(N, 6) the trunk sensor's gyro (rad/s) and acc (m/s^2), its own frame; or None."""
@@ -183,4 +188,5 @@ def checked_recording(rec: Recording) -> Recording:
         parts[name] = SensorData(s.label, s.sensor_id, arrays["acc"], arrays["gyro"],
                                  arrays["mag"])
     return Recording(t, float(rec.fs), parts["upper_arm"], parts["forearm"], float(rec.dt),
-                     rec.source, rec.identity, rec.gaps, rec.annotations, parts["thorax"])
+                     rec.source, rec.identity, rec.gaps, rec.annotations, parts["thorax"],
+                     rec.noise_free_simulation)

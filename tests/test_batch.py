@@ -626,7 +626,7 @@ def test_a_full_output_disk_is_a_one_line_error_not_an_internal_one(tmp_path, mo
     assert row["error"] == (f"{out / 's1'}: cannot write the outputs there (No space left on "
                             "device); free space on its disk or make it writable, and run "
                             "again")
-    assert [p.name for p in (out / "s1").iterdir()] == []
+    assert not (out / "s1").exists()  # nothing staged left, not even the folder made for it
 
 
 def test_summarize_of_a_batch_output_reads_the_last_runs_reports(tmp_path):
@@ -800,7 +800,8 @@ def test_a_file_name_that_is_not_utf8_is_processed_like_any_other(tmp_path):
     assert doc["recordings"][0]["recording"] == f"{name}.h5"
     assert doc["recordings"][0]["rmse_deg"]["elbow_flexion_deg"] < 1.0  # deg; the noise sample
     raw = (out / batch.SUMMARY_CSV).read_bytes()
-    assert b"\nM\xfcller.h5,ok," in raw  # the file system's bytes
+    raw.decode("utf-8")  # the CSV stays UTF-8 (pandas, spreadsheets read it)...
+    assert b"\nM\\udcfcller.h5,ok," in raw  # ...the odd byte written as an escape
     assert (out / f"{name}.report" / "report.md").is_file()
     assert run(src, "-o", out, "--jobs", "1", "--no-figures").exit_code == 0  # and again
     assert statuses(out) == {f"{name}.h5": "skipped"}
@@ -829,9 +830,9 @@ def test_one_flat_optical_file_for_two_recordings_fails_them_both(tmp_path):
         assert rows[key]["status"] == "failed"
         assert rows[key]["error"] == (
             f"{opt / 'reach.csv'}: the optical reference of 2 recordings (s01/reach.h5, "
-            "s02/reach.h5), found by name directly in --optical-dir: give each its own "
-            "(--optical-dir DIR/<sub folder>/NAME.optical.csv, or NAME.optical.csv beside the "
-            "recording)")
+            "s02/reach.h5), found by name directly in --optical-dir: give each its own in "
+            "--optical-dir's sub folders (DIR/<sub folder>/NAME.optical.csv), or remove it and "
+            "put each one's NAME.optical.csv beside its recording")
     (opt / "s01").mkdir()
     shutil.move(opt / "reach.csv", opt / "s01" / "reach.csv")
     r = run(src, "-o", out, "--optical-dir", opt, "--jobs", "1", "--no-figures")
@@ -853,11 +854,19 @@ def test_linked_subject_folders_are_searched_once(tmp_path):
     src = tmp_path / "in"
     (src / "s02").mkdir(parents=True)
     make_recording(src / "s02" / "b.h5", 6.0, seed=2)
+    (data / "deeper").mkdir()
+    make_recording(data / "deeper" / "c.h5", 6.0, seed=3)
     os.symlink(data, src / "s01")
     os.symlink(src, src / "s02" / "loop")  # back to the top
     os.symlink(data, src / "s03")  # s01 again
-    assert [p.relative_to(src).as_posix() for p in batch.discover(src)] == ["s01/a.h5",
-                                                                            "s02/b.h5"]
+    os.symlink(src / "s02", src / "a-latest")  # an alias sorting before the real s02
+    assert [p.relative_to(src).as_posix() for p in batch.discover(src)] == [
+        "s01/a.h5", "s01/deeper/c.h5", "s02/b.h5"]
+    # the input folder itself a link: its real sub folders keep their paths
+    os.symlink(src, tmp_path / "study")
+    assert [p.relative_to(tmp_path / "study").as_posix()
+            for p in batch.discover(tmp_path / "study")] == ["s01/a.h5", "s01/deeper/c.h5",
+                                                             "s02/b.h5"]
 
 
 def test_an_empty_input_folder_does_not_wipe_a_studys_summary(tmp_path):
@@ -1032,3 +1041,26 @@ def test_quiet_logs_only_what_needs_a_look_and_a_failure_leaves_no_empty_folder(
     assert not (out / "s02").exists()  # before: an empty folder per failed recording
     r = run(src, "-o", out, "--jobs", "1", "--quiet")  # the good one skipped: not logged
     assert [x for x in r.output.splitlines() if "s01/a.h5" in x] == []
+
+
+def test_an_interrupted_batch_inside_a_python_session_gives_the_signals_back(tmp_path,
+                                                                              monkeypatch):
+    """Run in process (a notebook, CliRunner), an interrupted batch writes its summary and
+    then puts SIGINT and SIGTERM back (as the command itself it leaves them ignored until
+    the process exits, test_a_timeout_signalling_twice_still_gets_the_summary): before,
+    the session's Ctrl-C stayed ignored."""
+    src = tmp_path / "in"
+    src.mkdir()
+    make_recording(src / "a.h5", 6.0, seed=1)
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+
+    def interrupted_run(*_a, **_k):
+        os.kill(os.getpid(), signal.SIGTERM)  # a cron timeout, in the middle of the work
+        time.sleep(5)  # the handler raises KeyboardInterrupt here
+        raise AssertionError("not interrupted")
+
+    monkeypatch.setattr(batch, "run_local", interrupted_run)
+    r = run(src, "-o", tmp_path / "out", "--jobs", "1")
+    assert r.exit_code == 130, r.output
+    assert summary(tmp_path / "out")["interrupted"] is True
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before

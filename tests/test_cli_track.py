@@ -509,6 +509,38 @@ def test_a_dead_gyroscope_of_a_moving_arm_is_refused(tmp_path):
     assert str(exc.value) == f"{rec}: {message}"
 
 
+def test_a_noise_free_simulation_is_no_dead_channel(tmp_path):
+    """`simulate --no-noise` of an elbow movement: the upper arm does not move and the
+    forearm turns about one axis, so several axes read one value exactly, and the file
+    looked dead (exit 2). The simulator marks such files (the root attribute
+    ArmtrackSimulation = "noise-free") and their in-memory recordings: tracked, no warning;
+    the same readings without the mark are still refused."""
+    import warnings
+
+    import h5py
+
+    import armtrack
+    from armtrack.errors import InputError
+    from armtrack.io.opal import SIMULATION_ATTR
+
+    stem = tmp_path / "nn"
+    assert run("simulate", "planar", "--joint", "elbow", "--no-noise", "-o", stem).exit_code == 0
+    r = run("track", f"{stem}.h5", "-c", f"{stem}.toml", "-o", tmp_path / "a.csv")
+    assert r.exit_code == 0 and "constant" not in r.output, r.output
+    from armtrack.simulate import simulate
+    from armtrack.simulate.sensors import SensorErrors
+
+    sim = simulate("planar", joint="elbow_flexion", errors=SensorErrors(0.0, 0.0, 0.0), seed=1)
+    assert sim.noise_free and sim.recording().noise_free_simulation
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        armtrack.track(sim.recording(), sim.nominal_config)
+    with h5py.File(f"{stem}.h5", "r+") as f:  # without the mark: as a real file
+        del f.attrs[SIMULATION_ATTR]
+    with pytest.raises(InputError, match=r"is constant on its .* a dead or broken channel"):
+        armtrack.track(f"{stem}.h5", f"{stem}.toml")
+
+
 def test_a_still_trial_with_a_dead_gyroscope_still_calibrates_with_a_warning(tmp_path):
     """A static trial (6 s, all still) cannot tell a dead axis from an idealised one, and
     its calibration is usable: calibrate writes it (the dead gyroscope's bias 0) with one

@@ -37,6 +37,9 @@ class _Group(click.Group):
     def main(self, *args, standalone_mode: bool = True, **kwargs):
         if not standalone_mode:
             return super().main(*args, standalone_mode=False, **kwargs)
+        # the console script and python -m armtrack give no args (click reads sys.argv);
+        # CliRunner and applications give them, and go on after the command
+        _AS_COMMAND[0] = not args and kwargs.get("args") is None
         _lenient_output()
         with _sigterm_exits():
             try:
@@ -113,6 +116,17 @@ class _Group(click.Group):
                     f"cannot write it: {exc.strerror or exc} (check the -o path: its folder "
                     "must exist or be creatable, and be writable)")
             abort(OutputError(what, target), debug=bool(ctx.obj and ctx.obj.get("debug")))
+
+
+_AS_COMMAND = [False]  # set when armtrack runs as the command itself, not embedded
+
+
+def running_as_command() -> bool:
+    """True when armtrack runs as its own command (the ``armtrack`` console script or
+    ``python -m armtrack``, arguments from sys.argv), so the process ends when the command
+    does; False when an application (a notebook, click's CliRunner) calls ``main(args)``
+    and goes on afterwards."""
+    return _AS_COMMAND[0]
 
 
 def _lenient_output() -> None:

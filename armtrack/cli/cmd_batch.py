@@ -143,6 +143,14 @@ def _stop_on_first_signal() -> dict[int, Any] | None:
         return None
 
 
+def _ignore_signals(old: dict[int, Any] | None) -> None:
+    """SIGTERM and SIGINT ignored (where :func:`_stop_on_first_signal` set handlers)."""
+    import signal
+
+    for s in (old or {}):
+        signal.signal(s, signal.SIG_IGN)
+
+
 def _restore_signals(old: dict[int, Any] | None) -> None:
     import signal
 
@@ -313,7 +321,7 @@ def command(input_dir: Path, output_dir: Path | None, config_path: Path | None,
             else:
                 batch.run_local(job_list, n_jobs, _collect(rows, reporter))
         except KeyboardInterrupt:
-            interrupted = True
+            interrupted = True  # (the signals are ignored from here on: the handler's doing)
             done = {r["recording"] for r in rows}
             rows += [{"recording": j.key, "status": "failed", "error": "not run: the batch "
                       "was interrupted", "duration_s": None, "n_samples": None,
@@ -321,6 +329,7 @@ def command(input_dir: Path, output_dir: Path | None, config_path: Path | None,
                       "report": None} for j in job_list if j.key not in done]
         finally:
             reporter.close()
+        _ignore_signals(signals)  # the work is done: nothing may stop the summary now
         batch.clean_stale_temporaries(output_dir)  # of workers stopped by a crashed one
         meta = {"input_dir": str(input_dir.absolute()), "output_dir": str(output_dir.absolute()),
                 "config": str(config_path) if config_path else None,
@@ -340,11 +349,14 @@ def command(input_dir: Path, output_dir: Path | None, config_path: Path | None,
         _say(f"{_now()} {final}")
     finally:
         lock.release()
-        if not interrupted:
+        # interrupted, as the command: SIGTERM and SIGINT stay ignored until the process has
+        # exited, so that a late second one (timeout's to the process group) cannot turn
+        # exit 130 into a death by signal after the summary; embedded (a notebook), the
+        # application's handlers come back
+        from . import running_as_command
+
+        if not (interrupted and running_as_command()):
             _restore_signals(signals)
-        # interrupted: SIGTERM and SIGINT stay ignored until the process has exited, so that
-        # a late second one (timeout's to the process group) cannot turn exit 130 into a
-        # death by signal after the summary
     if interrupted:
         sys.exit(130)
     if batch.counts(rows)["failed"]:

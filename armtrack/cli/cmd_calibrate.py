@@ -107,7 +107,8 @@ def command(recording: Path, config_path: Path | None, output: Path | None,
     rec = read_recording(recording, cfg.sensors.upper_arm.label, cfg.sensors.forearm.label,
                          thorax_label=cfg.trunk_label)
     # a dead channel: refused where the arm moves; a still trial calibrates, with a warning
-    constant = constant_axes_note(axis_ranges(rec), rec.duration_s, cfg, str(recording))
+    constant = constant_axes_note(axis_ranges(rec), rec.duration_s, cfg, str(recording),
+                                  rec.noise_free_simulation)
     if constant:
         click.echo(f"armtrack: warning: {recording}: {constant}", err=True)
     i0 = still_start_of(rec, cfg, still_spec)

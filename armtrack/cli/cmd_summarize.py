@@ -147,7 +147,11 @@ def reports_below(path: Path) -> tuple[list[Path], str] | None:
         rows = doc["recordings"]
         rel = [Path(r["recording"]) for r in rows if r.get("report")]
         failed = sum(r.get("status") not in ("ok", "skipped") for r in rows)
-        no_optical = len(rows) - failed - len(rel)
+        # done without a report: no optical reference, or one that could not be compared
+        # (the row names its optical file then, and warns why)
+        ok = [r for r in rows if r.get("status") in ("ok", "skipped") and not r.get("report")]
+        not_compared = sum(bool(r.get("optical")) for r in ok)
+        no_optical = len(ok) - not_compared
         interrupted = doc.get("interrupted") is True
     except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError,
             AttributeError) as exc:
@@ -155,6 +159,8 @@ def reports_below(path: Path) -> tuple[list[Path], str] | None:
                          "again, or give the report folders themselves", summary) from None
     listed = (f"of the {len(rows)} recording(s) it lists, {failed} failed and {no_optical} "
               "had no optical reference (no report)"
+              + (f", {not_compared} an optical file that could not be compared (its row's "
+                 "warnings say why)" if not_compared else "")
               + ("; that run was interrupted: run the batch again to finish it"
                  if interrupted else ""))
     if not rel:

@@ -57,13 +57,15 @@ def atomic_write(path: str | os.PathLike, mode: str = "w", **kwargs: Any) -> Ite
     """Open a temporary file in ``path``'s folder; on success fsync and rename it to ``path``.
 
     On any exception the temporary file is removed and ``path`` is left untouched. Text is
-    written with ``errors="surrogateescape"`` unless told otherwise: a file name that is
-    not valid UTF-8 (copied from Windows or a USB stick; Python holds its bytes as
-    surrogates) goes out as the bytes the file system has, instead of failing the write.
+    written with ``errors="backslashreplace"`` unless told otherwise: a file name that is
+    not valid UTF-8 (copied from Windows or a USB stick; Python holds its odd bytes as
+    surrogates) goes out with those bytes as escapes (``M\\udcfcller.h5``), so that the file
+    stays UTF-8 for every reader, instead of failing the write. (JSON writes every such
+    name as a ``\\udcXX`` escape that Python reads back to the name itself.)
     """
     path = Path(path)
     if "b" not in mode:
-        kwargs.setdefault("errors", "surrogateescape")
+        kwargs.setdefault("errors", "backslashreplace")
     fd, tmp = _make_temp(path, ".tmp")
     try:
         with os.fdopen(fd, mode, **kwargs) as fh:

@@ -190,6 +190,22 @@ class _Entry:
 # --------------------------------------------------------------------------- small helpers
 
 
+# root attribute armtrack simulate writes into a recording without white noise: there an
+# axis that does not move reads one value exactly, which is not a dead channel
+SIMULATION_ATTR = "ArmtrackSimulation"
+SIMULATION_NOISE_FREE = "noise-free"
+
+
+def _text_or_none(value: Any) -> str | None:
+    """An attribute's text, or None when it is absent or not text."""
+    if value is None:
+        return None
+    try:
+        return _text(value)
+    except (TypeError, ValueError, UnicodeDecodeError):
+        return None
+
+
 def _text(value: Any) -> str:
     """A str from an HDF5 attribute value (bytes, str, 1-element array, uint8 array)."""
     if isinstance(value, np.ndarray):
@@ -1039,6 +1055,9 @@ class RecordingStream:
         self.max_bridge = max_bridge
         self.source = str(path)
         self._identity = identity
+        # written by armtrack simulate without white noise (see SIMULATION_ATTR)
+        self.noise_free_simulation = _text_or_none(file.attrs.get(SIMULATION_ATTR)) \
+            == SIMULATION_NOISE_FREE
         self._gaps: list[tuple[int, int, Gap]] = self._scan_gaps()
         self.gaps: tuple[Gap, ...] = tuple(g for _, _, g in self._gaps)
 
@@ -1119,7 +1138,8 @@ class RecordingStream:
         gaps = tuple(g for s, e, g in self._gaps if s < b and e > a)
         return Recording(time_s=time_w[cut], fs=self.fs, upper_arm=sensors["upper_arm"],
                          forearm=sensors["forearm"], dt=self.dt, source=self.source,
-                         identity=self.identity, gaps=gaps, thorax=sensors.get("thorax"))
+                         identity=self.identity, gaps=gaps, thorax=sensors.get("thorax"),
+                         noise_free_simulation=self.noise_free_simulation)
 
     def blocks(self, size: int, start: int = 0) -> Iterator[Recording]:
         """Consecutive blocks of ``size`` samples (the last may be shorter), from ``start``."""
@@ -1391,7 +1411,8 @@ def _bytes_array(texts: Sequence[str]) -> np.ndarray:
 
 def write_opal(path: str | os.PathLike, sensors: Sequence[RawSensor], *, version: int = 5,
                id_style: str = "as-is", units: dict[str, str] | None = None,
-               annotations: Sequence[tuple[int, str]] | None = None) -> None:
+               annotations: Sequence[tuple[int, str]] | None = None,
+               attrs: dict[str, str] | None = None) -> None:
     """Write ``sensors`` as an Opal-style HDF5 file, atomically.
 
     version: 5 (``/Sensors/<id>/...``, plus the root attributes CaseIdList/MonitorLabelList
@@ -1401,7 +1422,8 @@ def write_opal(path: str | os.PathLike, sensors: Sequence[RawSensor], *, version
     of that dataset in every sensor; arrays are written as given (no conversion and no
     validation, so tests can build bad files). annotations: [(time_us, text), ...] written as
     the compound ``/Annotations`` dataset (fields ``Time``, ``Sensor ID``, ``Annotation``).
-    Time is written as uint64 when integer, arrays of floats as float64.
+    Time is written as uint64 when integer, arrays of floats as float64. attrs: more root
+    attributes, as text (e.g. :data:`SIMULATION_ATTR`).
     """
     if version not in (3, 4, 5):
         raise UsageError(f"version must be 3, 4 or 5, got {version!r}")
@@ -1424,6 +1446,8 @@ def write_opal(path: str | os.PathLike, sensors: Sequence[RawSensor], *, version
         f.attrs["FileFormatVersion"] = np.int32(version)
         f.attrs["CaseIdList"] = _bytes_array(ids)
         f.attrs["MonitorLabelList"] = _bytes_array([s.label for s in sensors])
+        for k, v in (attrs or {}).items():
+            f.attrs[k] = np.bytes_(str(v).encode("utf-8"))
         for sid, s in zip(ids, sensors, strict=True):
             if version == 5:
                 grp = f.create_group(f"Sensors/{sid}")

@@ -187,6 +187,12 @@ class Simulation:
                                  mag=self.sternum["mag"] if magnetometer else None))
         return out
 
+    @property
+    def noise_free(self) -> bool:
+        """No white noise on the gyroscopes or the accelerometers (``--no-noise``): an axis
+        that does not move then reads one value exactly (no dead channel)."""
+        return self.errors.gyro_noise_var == 0 or self.errors.accel_noise_var == 0
+
     def recording(self):
         """The arm sensors as an in-memory :class:`armtrack.recording.Recording`."""
         from ..recording import Recording, SensorData
@@ -199,7 +205,8 @@ class Simulation:
             dt=float(np.mean(np.diff(self.time_s))) if len(self) > 1 else 1.0 / self.fs,
             source=f"<simulate {self.motion} seed {self.seed}>",
             annotations=tuple((p.start_s, p.end_s, f"{p.kind}: {p.label}".rstrip(": "))
-                              for p in self.phases))
+                              for p in self.phases),
+            noise_free_simulation=self.noise_free)
 
     def metadata(self) -> dict[str, Any]:
         """JSON-able description: parameters, seed, errors and every perturbation drawn."""
@@ -453,7 +460,7 @@ def write_simulation(sim: Simulation, out_stem: str | Path, *, optical_fs: float
     """
     from ..io.atomic import atomic_path
     from ..io.csvfiles import write_truth_csv
-    from ..io.opal import write_opal
+    from ..io.opal import SIMULATION_ATTR, SIMULATION_NOISE_FREE, write_opal
 
     paths = output_paths(out_stem)
     optical = sim.optical(fs=optical_fs, noise_deg=optical_noise_deg, gaps=optical_gaps)
@@ -471,7 +478,8 @@ def write_simulation(sim: Simulation, out_stem: str | Path, *, optical_fs: float
     with contextlib.ExitStack() as stack:
         tmp = {k: stack.enter_context(atomic_path(p)) for k, p in paths.items()}
         write_opal(tmp["recording"], sim.raw_sensors(sternum=sternum, magnetometer=magnetometer),
-                   version=5, annotations=annotations)
+                   version=5, annotations=annotations,
+                   attrs={SIMULATION_ATTR: SIMULATION_NOISE_FREE} if sim.noise_free else None)
         write_truth_csv(tmp["truth"], sim.time_s, sim.angles_deg)
         optical.to_csv(tmp["optical"], index=False, float_format="%.6f", na_rep="",
                        lineterminator="\n")

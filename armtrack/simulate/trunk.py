@@ -93,4 +93,5 @@ def with_trunk_lean(sim, lean_deg: float, pivot_m: float = PIVOT_M) -> Recording
                            imu[:, 6:9], None),
         dt=rec.dt, source=f"{rec.source} + trunk lean {lean_deg:g} deg",
         annotations=rec.annotations,
-        thorax=SensorData("Sternum", "XI-000103", acc, gyro, None))
+        thorax=SensorData("Sternum", "XI-000103", acc, gyro, None),
+        noise_free_simulation=rec.noise_free_simulation)
