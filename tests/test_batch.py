@@ -1013,6 +1013,10 @@ def test_an_unusable_optical_file_keeps_the_angles(tmp_path):
     assert w.endswith("; fix the optical file and run again for the report")
     assert pd.read_csv(out / "a.angles.csv").shape[0] == 1025  # every sample tracked
     assert not (out / "a.report").exists()
+    res = CliRunner().invoke(main, ["summarize", str(out), "-o", str(tmp_path / "s")], env=ENV)
+    assert res.exit_code == 2  # nothing to summarize; and it says why, apart from "no optical"
+    assert ("of the 1 recording(s) it lists, 0 failed and 0 had no optical reference (no "
+            "report), 1 an optical file that could not be compared") in res.stderr
     r = run(src, "-o", out, "--jobs", "1", "--no-figures")
     assert statuses(out) == {"a.h5": "skipped"} and "not compared" in r.output
     good.to_csv(src / "a.optical.csv", index=False)  # the markers found again
