@@ -404,14 +404,24 @@ def test_summary_angle_names_match_the_contract():
     assert batch._ANGLES == ANGLE_COLUMNS  # armtrack.batch avoids importing numpy
 
 
-def copy_real_sample(inp: Path) -> Path:
-    """The bundled real trial with its config, optical CSV and ref_ok flags, in ``inp``."""
+SAMPLES = Path(__file__).resolve().parents[1] / "data-samples"
+
+
+def copy_sample(sample: str, folder: Path, name: str, suffixes: tuple[str, ...]) -> None:
+    """The bundled ``sample``'s files with ``suffixes`` as ``folder/name<suffix>`` (the
+    folder made if needed)."""
     import shutil
 
-    samples = Path(__file__).resolve().parents[1] / "data-samples"
+    folder.mkdir(parents=True, exist_ok=True)
+    for suffix in suffixes:
+        shutil.copy(SAMPLES / f"{sample}{suffix}", folder / f"{name}{suffix}")
+
+
+def copy_real_sample(inp: Path) -> Path:
+    """The bundled real trial with its config, optical CSV and ref_ok flags, in ``inp``."""
     inp.mkdir()
-    for suffix in (".h5", ".toml", ".optical.csv", ".optical_extra.csv"):
-        shutil.copy(samples / f"real_elbow_flexion{suffix}", inp / f"real_elbow_flexion{suffix}")
+    copy_sample("real_elbow_flexion", inp, "real_elbow_flexion",
+                (".h5", ".toml", ".optical.csv", ".optical_extra.csv"))
     return inp
 
 
@@ -784,14 +794,9 @@ def test_a_file_name_that_is_not_utf8_is_processed_like_any_other(tmp_path):
     """Names copied from Windows or a USB stick may be Latin-1 bytes ('M\\xfcller.h5'):
     before, the summary CSV failed with a traceback (and the compared recording's report);
     now every output is written, the name as the file system has it."""
-    import shutil
-
-    samples = Path(__file__).resolve().parents[1] / "data-samples"
     src = tmp_path / "in"
-    src.mkdir()
     name = os.fsdecode(b"M\xfcller")  # a surrogate-escaped str, as os.listdir gives it
-    for suffix in (".h5", ".optical.csv", ".toml"):
-        shutil.copy(samples / f"elbow_flexion_right{suffix}", src / f"{name}{suffix}")
+    copy_sample("elbow_flexion_right", src, name, (".h5", ".optical.csv", ".toml"))
     out = tmp_path / "out"
     r = run(src, "-o", out, "--jobs", "1", "--no-figures")
     assert r.exit_code == 0, r.output
@@ -814,14 +819,11 @@ def test_one_flat_optical_file_for_two_recordings_fails_them_both(tmp_path):
     subject each finds its own, and the summary's optical column says which."""
     import shutil
 
-    samples = Path(__file__).resolve().parents[1] / "data-samples"
     src, opt = tmp_path / "in", tmp_path / "opt"
     for sub, sample in (("s01", "elbow_flexion_right"), ("s02", "touch_nose_right")):
-        (src / sub).mkdir(parents=True)
-        for suffix in (".h5", ".toml"):
-            shutil.copy(samples / f"{sample}{suffix}", src / sub / f"reach{suffix}")
+        copy_sample(sample, src / sub, "reach", (".h5", ".toml"))
     opt.mkdir()
-    shutil.copy(samples / "elbow_flexion_right.optical.csv", opt / "reach.csv")
+    shutil.copy(SAMPLES / "elbow_flexion_right.optical.csv", opt / "reach.csv")
     out = tmp_path / "out"
     r = run(src, "-o", out, "--optical-dir", opt, "--jobs", "1", "--no-figures")
     assert r.exit_code == 1, r.output
@@ -897,13 +899,10 @@ def test_skipped_rows_keep_their_warnings_and_find_a_moved_report(tmp_path, monk
     the output folder was moved."""
     import shutil
 
-    samples = Path(__file__).resolve().parents[1] / "data-samples"
     src = tmp_path / "in"
-    src.mkdir()
-    for suffix in (".h5", ".optical.csv"):
-        shutil.copy(samples / f"elbow_flexion_right{suffix}", src / f"a{suffix}")
+    copy_sample("elbow_flexion_right", src, "a", (".h5", ".optical.csv"))
     # a config whose start pose is outside the range of motion: a warning for the row
-    toml = (samples / "elbow_flexion_right.toml").read_text().replace(
+    toml = (SAMPLES / "elbow_flexion_right.toml").read_text().replace(
         "initial_pose_deg = [0.0, 0.0, 0.0, 0.0, 0.0]", "initial_pose_deg = [0, 0, 0, 170, 0]")
     (src / "a.toml").write_text(toml)
     out = tmp_path / "out"
@@ -992,14 +991,9 @@ def test_an_unusable_optical_file_keeps_the_angles(tmp_path):
     good angles were thrown away. Now the angles are written, the row is ok with a warning
     naming the optical file, a rerun skips it (warning repeated), and a fixed optical file
     redoes it with the report."""
-    import shutil
-
-    samples = Path(__file__).resolve().parents[1] / "data-samples"
     src = tmp_path / "in"
-    src.mkdir()
-    for suffix in (".h5", ".toml"):
-        shutil.copy(samples / f"elbow_flexion_right{suffix}", src / f"a{suffix}")
-    good = pd.read_csv(samples / "elbow_flexion_right.optical.csv")
+    copy_sample("elbow_flexion_right", src, "a", (".h5", ".toml"))
+    good = pd.read_csv(SAMPLES / "elbow_flexion_right.optical.csv")
     lost = good.copy()
     lost.loc[:, [c for c in lost.columns if c != "time_s"]] = np.nan
     lost.to_csv(src / "a.optical.csv", index=False)
